@@ -1,0 +1,104 @@
+"""Pinhole intrinsics and depth conventions (DESIGN §2).
+
+Image coordinates: origin top-left, i = row (v), j = column (u). Camera space: x right,
+y down, z forward, in metres unless a function says millimetres.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from glovelabel.errors import InputError
+
+#: Valid depth range R_D of §3, metres.
+DEPTH_MIN_M = 0.15
+DEPTH_MAX_M = 1.5
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels at resolution ``width`` x ``height``."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @classmethod
+    def from_K(cls, K, width: int, height: int) -> "Intrinsics":
+        K = np.asarray(K, dtype=float).reshape(3, 3)
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height))
+
+    def scaled(self, alpha: float) -> "Intrinsics":
+        """Intrinsics of the image resized by ``alpha`` (§4.1.2: fx, fy, cx, cy all scale)."""
+        return Intrinsics(self.fx * alpha, self.fy * alpha, self.cx * alpha, self.cy * alpha,
+                          int(round(self.width * alpha)), int(round(self.height * alpha)))
+
+    def resized(self, width: int, height: int) -> "Intrinsics":
+        """Intrinsics of the image resized to ``width`` x ``height`` (per-axis scale)."""
+        sx, sy = width / self.width, height / self.height
+        return Intrinsics(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, int(width), int(height))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Intrinsics":
+        return cls(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]), int(d["width"]), int(d["height"]))
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def parse(cls, text: str, width: int, height: int) -> "Intrinsics":
+        """Parse the CLI form ``"fx,fy,cx,cy"`` (pixels at ``width`` x ``height``)."""
+        try:
+            fx, fy, cx, cy = (float(v) for v in text.split(","))
+        except ValueError:
+            raise InputError(None, f"--intrinsics must be fx,fy,cx,cy (four numbers), got {text!r}") from None
+        if fx <= 0 or fy <= 0:
+            raise InputError(None, f"--intrinsics: focal lengths must be positive, got {text!r}")
+        return cls(fx, fy, cx, cy, int(width), int(height))
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Project Nx3 camera points (any unit) to Nx2 pixel coordinates (u = column, v = row)."""
+        p = np.asarray(points, dtype=np.float64)
+        z = p[..., 2]
+        u = self.fx * p[..., 0] / z + self.cx
+        v = self.fy * p[..., 1] / z + self.cy
+        return np.stack([u, v], axis=-1)
+
+    def backproject(self, depth: np.ndarray) -> np.ndarray:
+        """HxW depth (any unit, NaN invalid) to HxWx3 camera points in the same unit."""
+        h, w = depth.shape
+        jj, ii = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        z = depth.astype(np.float64)
+        x = (jj - self.cx) * z / self.fx
+        y = (ii - self.cy) * z / self.fy
+        return np.stack([x, y, z], axis=-1)
+
+
+def depth_to_uint16(depth_m: np.ndarray, unit_m: float = 0.001) -> np.ndarray:
+    """float32 metres (NaN invalid) to uint16 in ``unit_m`` steps (0 invalid), rounding."""
+    d = np.asarray(depth_m, dtype=np.float64) / unit_m
+    valid = np.isfinite(d) & (d > 0) & (d < 65535.5)
+    out = np.zeros(d.shape, dtype=np.uint16)
+    out[valid] = np.rint(d[valid]).astype(np.uint16)
+    return out
+
+
+def depth_from_uint16(raw: np.ndarray, unit_m: float = 0.001) -> np.ndarray:
+    """uint16 depth in ``unit_m`` steps (0 invalid) to float32 metres with NaN invalid."""
+    d = raw.astype(np.float32) * np.float32(unit_m)
+    d[raw == 0] = np.nan
+    return d

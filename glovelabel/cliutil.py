@@ -1,0 +1,46 @@
+"""Shared CLI plumbing: user errors become one line on stderr and exit code 2."""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+from rich.console import Console
+
+from glovelabel.errors import GloveLabelError
+
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def print_error(message: str) -> None:
+    """Print ``error: message`` on one line of stderr."""
+    err_console.print(f"[bold red]error:[/] {' '.join(str(message).split())}", markup=True)
+
+
+def fail(message: str, code: int = 2) -> typer.Exit:
+    """Print ``error: message`` and exit with ``code`` (use as ``raise fail(...)``)."""
+    print_error(message)
+    return typer.Exit(code)
+
+
+def run_app(app: typer.Typer, argv: list[str] | None = None) -> int:
+    """Run a typer app; :class:`GloveLabelError` becomes one line and exit code 2.
+
+    Usage errors are handled by typer itself (usage line, exit code 2).
+    """
+    try:
+        app(args=argv)
+    except SystemExit as e:
+        code = e.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    except GloveLabelError as e:
+        print_error(str(e))
+        return 2
+    except KeyboardInterrupt:
+        print_error("interrupted")
+        return 130
+    return 0
+
+
+def main_for(app: typer.Typer) -> None:
+    sys.exit(run_app(app))

@@ -1,0 +1,1 @@
+"""Model family (filled in by its owner); registers its variants on import."""

@@ -1,0 +1,36 @@
+import numpy as np
+
+from glovelabel.camera import Intrinsics, depth_from_uint16, depth_to_uint16
+
+
+def test_scaled_intrinsics_scale_all_four():
+    k = Intrinsics(500.0, 510.0, 320.0, 240.0, 640, 480).scaled(0.5)
+    assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (250.0, 255.0, 160.0, 120.0, 320, 240)
+
+
+def test_project_backproject_roundtrip():
+    k = Intrinsics(241.42, 241.42, 160.0, 120.0, 320, 240)
+    depth = np.full((240, 320), 0.5, dtype=np.float32)
+    pts = k.backproject(depth)
+    uv = k.project(pts.reshape(-1, 3)).reshape(240, 320, 2)
+    jj, ii = np.meshgrid(np.arange(320), np.arange(240))
+    assert np.allclose(uv[..., 0], jj) and np.allclose(uv[..., 1], ii)
+
+
+def test_uint16_roundtrip_keeps_nan_invalid():
+    d = np.array([[0.5, np.nan], [1.2345, 0.0]], dtype=np.float32)
+    raw = depth_to_uint16(d)
+    assert raw.dtype == np.uint16 and raw[0, 0] == 500 and raw[0, 1] == 0 and raw[1, 1] == 0
+    assert raw[1, 0] in (1234, 1235)
+    back = depth_from_uint16(raw)
+    assert np.isnan(back[0, 1]) and np.isnan(back[1, 1])
+    assert abs(back[0, 0] - 0.5) < 1e-6
+
+
+def test_intrinsics_parse_rejects_garbage():
+    import pytest
+
+    from glovelabel.errors import InputError
+
+    with pytest.raises(InputError):
+        Intrinsics.parse("1,2,3", 640, 480)
