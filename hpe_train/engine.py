@@ -1,0 +1,425 @@
+"""The training engine shared by segmentation and pose training.
+
+It covers what every trainer here needs and nothing model-specific:
+
+* process setup: single process, or PyTorch DistributedDataParallel under ``torchrun``
+  (NCCL on CUDA, Gloo on CPU);
+* data loaders whose shuffling depends only on ``(seed, epoch)`` (a DistributedSampler is used
+  even in one process), so ``--resume`` reproduces the uninterrupted run exactly;
+* CUDA mixed precision (autocast + GradScaler), a no-op on CPU;
+* atomic checkpoints carrying model, optimiser, scheduler, scaler, epoch, config, metrics and
+  the Python / NumPy / torch (/ CUDA) RNG states, loaded with ``weights_only=True``;
+* a metric logger (CSV + JSON lines, TensorBoard when installed) and a NaN guard.
+
+Typical loop::
+
+    ctx = setup_distributed()
+    model = wrap_model(model, ctx)
+    loader = make_loader(ds, 32, shuffle=True, ctx=ctx, workers=2, seed=seed)
+    for epoch in range(start, epochs):
+        set_epoch(loader, epoch)
+        for step, batch in enumerate(loader):
+            with autocast(ctx):
+                loss = ...
+            check_finite(loss, f"epoch {epoch} step {step}")
+            ...
+        if ctx.is_main:
+            save_checkpoint(run / "last.pt", model=model, optimizer=opt, epoch=epoch + 1, ...)
+    cleanup_distributed(ctx)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import datetime as _dt
+import io
+import json
+import os
+import platform
+import random
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import torch
+from torch import nn
+
+from glovelabel.atomic import atomic_path, write_text
+from glovelabel.errors import TrainingError
+from hpe_train import __version__
+
+CHECKPOINT_FORMAT = "hpe_train.checkpoint"
+CHECKPOINT_VERSION = 1
+
+GradScaler = torch.amp.GradScaler
+
+
+@dataclass(frozen=True)
+class DistContext:
+    """Where this process runs: its rank among ``world_size`` processes and its device."""
+
+    rank: int
+    world_size: int
+    local_rank: int
+    device: torch.device
+    is_main: bool
+    backend: str | None  # None when not distributed
+
+
+def _pick_device(device: str, local_rank: int) -> torch.device:
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise TrainingError(f"device {device!r} requested but CUDA is not available (use --device cpu)")
+        if device == "cuda":
+            device = f"cuda:{local_rank}"
+    elif device != "cpu":
+        raise TrainingError(f"unknown device {device!r}; use auto, cpu, cuda or cuda:N")
+    return torch.device(device)
+
+
+def setup_distributed(device: str = "auto") -> DistContext:
+    """Read torchrun's RANK / WORLD_SIZE / LOCAL_RANK and join the process group (NCCL on CUDA,
+    Gloo on CPU); without them (or with WORLD_SIZE=1) run as a single process.
+    ``device``: "auto" (CUDA when present, else CPU), "cpu", "cuda" or "cuda:N"."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    dev = _pick_device(device, local_rank)
+    if world <= 1:
+        return DistContext(0, 1, 0, dev, True, None)
+    import torch.distributed as dist
+
+    backend = "nccl" if dev.type == "cuda" else "gloo"
+    if dev.type == "cuda":
+        torch.cuda.set_device(dev)
+    if not dist.is_initialized():
+        dist.init_process_group(backend=backend, rank=rank, world_size=world)
+    return DistContext(rank, world, local_rank, dev, rank == 0, backend)
+
+
+def cleanup_distributed(ctx: DistContext) -> None:
+    """Leave the process group (no-op for a single process)."""
+    if ctx.world_size > 1:
+        import torch.distributed as dist
+
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def barrier(ctx: DistContext) -> None:
+    """Wait for every rank (no-op for a single process)."""
+    if ctx.world_size > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+
+
+def all_reduce_sum(t: torch.Tensor, ctx: DistContext) -> torch.Tensor:
+    """Sum ``t`` over all ranks (in place on ``t``; returned for convenience)."""
+    if ctx.world_size > 1:
+        import torch.distributed as dist
+
+        # Gloo cannot reduce every integer dtype on every build; int64 and float64 are safe.
+        dist.all_reduce(t, op=dist.ReduceOp.SUM)
+    return t
+
+
+def broadcast_object(obj: Any, ctx: DistContext) -> Any:
+    """Rank 0's ``obj`` on every rank (e.g. a stop decision)."""
+    if ctx.world_size <= 1:
+        return obj
+    import torch.distributed as dist
+
+    box = [obj]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def unwrap(model: nn.Module) -> nn.Module:
+    """The plain module inside a DistributedDataParallel wrapper (or ``model`` itself)."""
+    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+
+
+def wrap_model(model: nn.Module, ctx: DistContext, sync_bn: bool = False) -> nn.Module:
+    """Move ``model`` to ``ctx.device``; wrap it in DistributedDataParallel when
+    ``world_size > 1`` (``sync_bn`` converts BatchNorm to SyncBatchNorm first)."""
+    model = model.to(ctx.device)
+    if ctx.world_size <= 1:
+        return model
+    if sync_bn:
+        model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    ids = [ctx.device.index] if ctx.device.type == "cuda" else None
+    return nn.parallel.DistributedDataParallel(model, device_ids=ids)
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python, NumPy and torch (all devices)."""
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _worker_init(worker_id: int) -> None:
+    # torch gives each worker a distinct base seed derived from the loader's generator; NumPy and
+    # Python are re-seeded from it so forked workers do not share the parent's RNG streams.
+    s = torch.initial_seed() % 2**32
+    np.random.seed(s)
+    random.seed(s)
+
+
+def make_loader(dataset, batch_size: int, *, shuffle: bool, ctx: DistContext, workers: int, seed: int,
+                drop_last: bool = False) -> torch.utils.data.DataLoader:
+    """A DataLoader whose order depends only on ``(seed, epoch)``; call :func:`set_epoch`
+    before each epoch. With ``world_size > 1`` each rank gets its own shard of the samples
+    (DistributedSampler pads the last one by repeating samples)."""
+    from torch.utils.data import DataLoader
+    from torch.utils.data.distributed import DistributedSampler
+
+    sampler = DistributedSampler(dataset, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=shuffle,
+                                 seed=seed, drop_last=drop_last)
+    g = torch.Generator()
+    g.manual_seed(seed + 7919 * ctx.rank)
+    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers,
+                      worker_init_fn=_worker_init if workers > 0 else None, generator=g,
+                      drop_last=drop_last, pin_memory=ctx.device.type == "cuda",
+                      persistent_workers=False)
+
+
+def set_epoch(loader: torch.utils.data.DataLoader, epoch: int) -> None:
+    """Tell the loader's sampler (and its dataset, if it has ``set_epoch``) the epoch number,
+    so shuffling and per-sample augmentation are functions of (seed, epoch, index)."""
+    if hasattr(loader.sampler, "set_epoch"):
+        loader.sampler.set_epoch(epoch)
+    if hasattr(loader.dataset, "set_epoch"):
+        loader.dataset.set_epoch(epoch)
+
+
+def amp_enabled(ctx: DistContext) -> bool:
+    """Mixed precision is used on CUDA only."""
+    return ctx.device.type == "cuda"
+
+
+def autocast(ctx: DistContext):
+    """CUDA float16 autocast context; a no-op context on CPU."""
+    if amp_enabled(ctx):
+        return torch.autocast("cuda", dtype=torch.float16)
+    return contextlib.nullcontext()
+
+
+def make_scaler(ctx: DistContext) -> torch.amp.GradScaler:
+    """A GradScaler that is active on CUDA and a pass-through on CPU."""
+    return GradScaler(ctx.device.type, enabled=amp_enabled(ctx))
+
+
+# --- checkpoints ---------------------------------------------------------------------------
+
+def _rng_state() -> dict:
+    # Stored as tensors and plain lists so the checkpoint loads with weights_only=True.
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    py_version, py_state, py_gauss = random.getstate()
+    state = {
+        "python": [py_version, list(py_state), py_gauss],
+        "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict) -> None:
+    v, s, g = state["python"]
+    random.setstate((v, tuple(s), g))
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_checkpoint(path: str | os.PathLike, *, model: nn.Module, optimizer: torch.optim.Optimizer | None,
+                    scheduler=None, scaler: torch.amp.GradScaler | None = None, epoch: int, config: dict,
+                    metrics: dict, best: dict | None = None) -> None:
+    """Atomically write a checkpoint (temp file + rename: a kill leaves the previous one).
+
+    ``epoch`` is the number of *completed* epochs; ``config`` must be JSON-like (str, int,
+    float, bool, lists, dicts) and should hold everything needed to rebuild the model and data
+    pipeline. Call it on the main rank only."""
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_VERSION,
+        "tool_version": __version__,
+        "torch_version": str(torch.__version__),
+        "python_version": platform.python_version(),
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "epoch": int(epoch),
+        "config": config,
+        "metrics": metrics,
+        "best": best,
+        "model_state": unwrap(model).state_dict(),
+        "optimizer_state": optimizer.state_dict() if optimizer is not None else None,
+        "scheduler_state": scheduler.state_dict() if scheduler is not None else None,
+        "scaler_state": scaler.state_dict() if scaler is not None else None,
+        "rng": _rng_state(),
+    }
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.getvalue())
+
+
+def load_checkpoint(path: str | os.PathLike, *, model: nn.Module | None = None,
+                    optimizer: torch.optim.Optimizer | None = None, scheduler=None,
+                    scaler: torch.amp.GradScaler | None = None, map_location="cpu",
+                    restore_rng: bool = True) -> dict:
+    """Read a checkpoint written by :func:`save_checkpoint`, load the given objects from it and
+    (by default) restore the RNG states; return the whole payload dict.
+
+    Raises TrainingError naming the file when it is missing, not a checkpoint, or saved for a
+    different model (missing / unexpected keys or shape mismatch)."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrainingError(f"{path}: no such checkpoint file")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # pickle / zip errors of many kinds: all mean "not a readable checkpoint"
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        # torch's weights-only message puts the useful line ("Unsupported global ...") in the middle.
+        detail = next((ln for ln in lines if "error:" in ln.lower()), lines[-1] if lines else "no detail")
+        raise TrainingError(f"{path}: not a readable hpe_train checkpoint ({type(e).__name__}: "
+                            f"{detail[:200]})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise TrainingError(f"{path}: not an hpe_train checkpoint (no '{CHECKPOINT_FORMAT}' format tag)")
+    if int(payload.get("format_version", 0)) > CHECKPOINT_VERSION:
+        raise TrainingError(f"{path}: checkpoint format version {payload['format_version']} is newer than "
+                            f"this tool supports ({CHECKPOINT_VERSION}); upgrade hpe_train")
+    if model is not None:
+        try:
+            unwrap(model).load_state_dict(payload["model_state"], strict=True)
+        except RuntimeError as e:
+            detail = " ".join(str(e).split())[:300]
+            raise TrainingError(f"{path}: checkpoint does not match the model "
+                                f"(saved config model={payload.get('config', {}).get('model')!r}): {detail}") from None
+    try:
+        if optimizer is not None and payload.get("optimizer_state") is not None:
+            optimizer.load_state_dict(payload["optimizer_state"])
+        if scheduler is not None and payload.get("scheduler_state") is not None:
+            scheduler.load_state_dict(payload["scheduler_state"])
+        if scaler is not None and payload.get("scaler_state"):
+            scaler.load_state_dict(payload["scaler_state"])
+    except (ValueError, KeyError, RuntimeError) as e:
+        raise TrainingError(f"{path}: optimiser / scheduler state does not match: {' '.join(str(e).split())[:200]}") \
+            from None
+    if restore_rng and payload.get("rng"):
+        _set_rng_state(payload["rng"])
+    return payload
+
+
+# --- logging -------------------------------------------------------------------------------
+
+class MetricLogger:
+    """Append metrics to ``run_dir/metrics.jsonl`` (one object per call) and
+    ``run_dir/metrics.csv`` (long format: step, split, name, value), plus TensorBoard events
+    under ``run_dir/tb`` when ``torch.utils.tensorboard`` and tensorboard are importable.
+
+    ``resume_step``: when resuming, pass the checkpoint's ``epoch`` (completed epochs); rows with
+    ``step > resume_step`` (written after that checkpoint) are dropped so the log matches the
+    restored state. Log epoch-level rows at step = completed epochs (1-based) for this to hold."""
+
+    def __init__(self, run_dir: str | os.PathLike, enabled: bool = True, resume_step: int | None = None):
+        self.run_dir = Path(run_dir)
+        self.enabled = enabled
+        self._tb = None
+        if not enabled:
+            return
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.jsonl = self.run_dir / "metrics.jsonl"
+        self.csv = self.run_dir / "metrics.csv"
+        if resume_step is None:
+            for p in (self.jsonl, self.csv):
+                p.unlink(missing_ok=True)
+        else:
+            self._truncate(resume_step)
+        if not self.csv.exists():
+            self.csv.write_text("step,split,name,value\n")
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(self.run_dir / "tb"))
+        except Exception:  # tensorboard not installed: CSV/JSON only
+            self._tb = None
+
+    def _truncate(self, resume_step: int) -> None:
+        rows = self.read(self.run_dir)
+        keep = [r for r in rows if int(r["step"]) <= resume_step]
+        write_text(self.jsonl, "".join(json.dumps(r) + "\n" for r in keep))
+        out = io.StringIO()
+        w = csv.writer(out)
+        w.writerow(["step", "split", "name", "value"])
+        for r in keep:
+            for k, v in r.items():
+                if k not in ("step", "split", "time") and isinstance(v, (int, float)):
+                    w.writerow([r["step"], r["split"], k, v])
+        write_text(self.csv, out.getvalue())
+
+    def log(self, step: int, split: str, metrics: dict) -> None:
+        """Record scalar ``metrics`` (non-numbers go to JSON only) of ``split`` at ``step``."""
+        if not self.enabled:
+            return
+        row = {"step": int(step), "split": split, "time": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+               **{k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v)
+                  for k, v in metrics.items()}}
+        with open(self.jsonl, "a") as f:
+            f.write(json.dumps(row, default=str) + "\n")
+        with open(self.csv, "a", newline="") as f:
+            w = csv.writer(f)
+            for k, v in row.items():
+                if k not in ("step", "split", "time") and isinstance(v, float):
+                    w.writerow([step, split, k, v])
+        if self._tb is not None:
+            for k, v in row.items():
+                if k not in ("step", "split", "time") and isinstance(v, float):
+                    self._tb.add_scalar(f"{split}/{k}", v, step)
+            self._tb.flush()
+
+    @staticmethod
+    def read(run_dir: str | os.PathLike) -> list[dict]:
+        """All rows of ``run_dir/metrics.jsonl`` (empty when there is none)."""
+        p = Path(run_dir) / "metrics.jsonl"
+        if not p.exists():
+            return []
+        return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+
+    def close(self) -> None:
+        if self._tb is not None:
+            self._tb.close()
+
+
+def check_finite(loss: torch.Tensor, where: str) -> None:
+    """Raise TrainingError("NaN loss at <where>: ...") when ``loss`` is NaN or infinite."""
+    if not bool(torch.isfinite(loss.detach()).all()):
+        raise TrainingError(f"NaN loss at {where}: loss is {loss.detach().float().flatten()[0].item()}; "
+                            "training stopped and the last good checkpoint was kept "
+                            "(check the data or lower the learning rate)")
+
+
+def iter_batches_progress(iterable, total: int, description: str, enabled: bool = True) -> Iterator:
+    """Wrap ``iterable`` in a rich progress bar (shown on the main rank only)."""
+    if not enabled:
+        yield from iterable
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TimeRemainingColumn(), transient=False) as prog:
+        task = prog.add_task(description, total=total)
+        for item in iterable:
+            yield item
+            prog.advance(task)
