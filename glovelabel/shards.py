@@ -1,0 +1,737 @@
+"""HDF5 segmentation shards: writer, lazy reader and validator (schema ``glovelabel.seg`` v1).
+
+One shard holds one recording segment: per frame depth (uint16 in ``depth_unit_m`` steps,
+0 = invalid), labels (uint8: 0 background, 1 left, 2 right), the colour image (JPEG bytes or
+raw RGB), review status, source frame index and timestamp. Every per-frame dataset is chunked
+one frame per chunk, so reading frame k decompresses only frame k. The layout is documented
+in ``docs/formats/seg-shard.md``.
+
+A shard is written to ``<path>.partial`` with root attribute ``complete = 0``; only
+:meth:`ShardWriter.close` sets ``complete = 1`` and renames it to ``<path>``. A killed writer
+therefore leaves at most a ``*.partial`` file that readers refuse.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from dataclasses import dataclass, field, fields
+from datetime import datetime, timezone
+from enum import IntEnum
+from pathlib import Path
+from typing import Iterable
+
+import h5py
+import numpy as np
+
+from glovelabel import __version__
+from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M, Intrinsics
+from glovelabel.errors import ShardError
+
+SCHEMA = "glovelabel.seg"
+SCHEMA_VERSION = 1
+PARTIAL_SUFFIX = ".partial"
+#: Lossless filter for depth and labels. lzf beats gzip-1 on write speed by ~2x at 640x480
+#: for a modest size cost (see tools/bench/bench_shards.py and docs/adr/0002-shard-format.md).
+DEFAULT_COMPRESSION = "lzf"
+COMPRESSIONS = ("lzf", "gzip-1", "gzip-4", "gzip-6", "gzip-9", "none")
+COLOR_FORMATS = ("jpeg", "raw", "none")
+DEFAULT_JPEG_QUALITY = 95
+LABEL_VALUES = (0, 1, 2)
+CLASS_NAMES = ("background", "left", "right")
+# Capacity grows geometrically so appends do not resize every dataset on every frame.
+_GROW_MIN = 64
+
+
+class Status(IntEnum):
+    """Review status of a frame (stored as uint8; lower-case names in the CLI and JSON)."""
+
+    UNREVIEWED = 0
+    ACCEPTED = 1
+    REJECTED = 2
+    EDITED = 3
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+    @classmethod
+    def parse(cls, text: str | int | "Status") -> "Status":
+        """A status from its lower/upper-case name or integer code; ValueError otherwise."""
+        if isinstance(text, Status):
+            return text
+        if isinstance(text, (int, np.integer)):
+            return cls(int(text))
+        try:
+            return cls[str(text).strip().upper()]
+        except KeyError:
+            names = ", ".join(s.label for s in cls)
+            raise ValueError(f"unknown status {text!r} (choose from {names})") from None
+
+    @classmethod
+    def parse_list(cls, text: str) -> list["Status"]:
+        """Comma-separated names (``"accepted,edited"``) to statuses, order kept, no duplicates."""
+        out: list[Status] = []
+        for part in text.split(","):
+            if part.strip():
+                s = cls.parse(part)
+                if s not in out:
+                    out.append(s)
+        if not out:
+            raise ValueError("empty status list")
+        return out
+
+
+@dataclass(frozen=True)
+class ShardMeta:
+    """Per-shard metadata, stored as root attributes.
+
+    ``intrinsics`` are pixels at ``width`` x ``height`` (the stored frame size);
+    ``depth_unit_m`` is metres per uint16 depth step; ``depth_range_m`` the valid range R_D in
+    metres; ``source_frame_range`` the half-open range [first, last+1) of source frame indices.
+    """
+
+    recording_id: str
+    subject_id: str
+    source_file: str
+    source_sha256: str
+    intrinsics: Intrinsics
+    depth_unit_m: float = 0.001
+    depth_range_m: tuple[float, float] = (DEPTH_MIN_M, DEPTH_MAX_M)
+    colour_model: dict = field(default_factory=dict)
+    params: dict = field(default_factory=dict)
+    tool_version: str = __version__
+    created: str = ""
+    height: int = 0
+    width: int = 0
+    segment_index: int = 0
+    source_frame_range: tuple[int, int] = (0, 0)
+
+    def __post_init__(self) -> None:
+        # Size defaults to the intrinsics' resolution so callers need not repeat it.
+        if not self.height:
+            object.__setattr__(self, "height", int(self.intrinsics.height))
+        if not self.width:
+            object.__setattr__(self, "width", int(self.intrinsics.width))
+        if not self.created:
+            object.__setattr__(self, "created", datetime.now(timezone.utc).isoformat(timespec="seconds"))
+        object.__setattr__(self, "depth_range_m", tuple(float(v) for v in self.depth_range_m))
+        object.__setattr__(self, "source_frame_range", tuple(int(v) for v in self.source_frame_range))
+
+    def to_attrs(self) -> dict:
+        """Root attributes: strings and numbers as-is, dicts and intrinsics as JSON strings."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, Intrinsics):
+                v = json.dumps(v.to_dict())
+            elif isinstance(v, dict):
+                v = json.dumps(v, sort_keys=True, default=_json_default)
+            elif isinstance(v, tuple):
+                v = np.asarray(v)
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_attrs(cls, attrs) -> "ShardMeta":
+        """Inverse of :meth:`to_attrs`; KeyError/ValueError on a missing or malformed field."""
+        def s(name):
+            v = attrs[name]
+            return v.decode() if isinstance(v, bytes) else str(v)
+
+        return cls(
+            recording_id=s("recording_id"),
+            subject_id=s("subject_id"),
+            source_file=s("source_file"),
+            source_sha256=s("source_sha256"),
+            intrinsics=Intrinsics.from_dict(json.loads(s("intrinsics"))),
+            depth_unit_m=float(attrs["depth_unit_m"]),
+            depth_range_m=tuple(float(v) for v in np.asarray(attrs["depth_range_m"]).ravel()),
+            colour_model=json.loads(s("colour_model")),
+            params=json.loads(s("params")),
+            tool_version=s("tool_version"),
+            created=s("created"),
+            height=int(attrs["height"]),
+            width=int(attrs["width"]),
+            segment_index=int(attrs["segment_index"]),
+            source_frame_range=tuple(int(v) for v in np.asarray(attrs["source_frame_range"]).ravel()),
+        )
+
+    def to_dict(self) -> dict:
+        """JSON-friendly dict (intrinsics as a dict, tuples as lists)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["intrinsics"] = self.intrinsics.to_dict()
+        d["depth_range_m"] = list(self.depth_range_m)
+        d["source_frame_range"] = list(self.source_frame_range)
+        return d
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def shard_name(recording_id: str, segment_index: int) -> str:
+    """File name of segment ``segment_index`` of a recording: ``<rec>-<idx:05d>.h5``."""
+    return f"{recording_id}-{segment_index:05d}.h5"
+
+
+def partial_path(path: str | os.PathLike) -> Path:
+    """Temporary name a shard has while it is being written (``<path>.partial``)."""
+    p = Path(path)
+    return p.with_name(p.name + PARTIAL_SUFFIX)
+
+
+def _filter_kwargs(compression: str) -> dict:
+    if compression == "none":
+        return {}
+    if compression == "lzf":
+        return {"compression": "lzf", "shuffle": True}
+    if compression.startswith("gzip-"):
+        return {"compression": "gzip", "compression_opts": int(compression[5:]), "shuffle": True}
+    raise ValueError(f"unknown compression {compression!r} (choose from {', '.join(COMPRESSIONS)})")
+
+
+def encode_jpeg(color_rgb: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> np.ndarray:
+    """HxWx3 uint8 RGB to JPEG bytes (as a 1-D uint8 array)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(color_rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.reshape(-1)
+
+
+def decode_jpeg(data: np.ndarray) -> np.ndarray:
+    """JPEG bytes (1-D uint8) to HxWx3 uint8 RGB; ValueError if undecodable."""
+    import cv2
+
+    bgr = cv2.imdecode(np.asarray(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError("undecodable JPEG")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+class ShardWriter:
+    """Append frames to a new shard; a context manager.
+
+    Writes ``<path>.partial`` and, on :meth:`close`, marks it complete and renames it to
+    ``<path>``. An exception inside ``with`` discards the partial file and leaves ``<path>``
+    untouched. An existing ``<path>`` is refused unless ``overwrite=True``.
+
+    ``color_format``: ``"jpeg"`` (default; JPEG bytes at ``jpeg_quality``), ``"raw"``
+    (lossless HxWx3) or ``"none"`` (no colour; such shards cannot be reviewed).
+    ``compression``: one of :data:`COMPRESSIONS` for depth, labels and raw colour.
+    """
+
+    def __init__(self, path: str | os.PathLike, meta: ShardMeta, *, color_format: str = "jpeg",
+                 compression: str = DEFAULT_COMPRESSION, jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+                 overwrite: bool = False):
+        self.path = Path(path)
+        self.meta = meta
+        if color_format not in COLOR_FORMATS:
+            raise ValueError(f"unknown color_format {color_format!r} (choose from {', '.join(COLOR_FORMATS)})")
+        self.color_format = color_format
+        self.compression = compression
+        self.jpeg_quality = int(jpeg_quality)
+        filt = _filter_kwargs(compression)
+        if self.path.exists() and not overwrite:
+            raise ShardError(self.path, "shard already exists (pass --force to overwrite)")
+        if meta.height <= 0 or meta.width <= 0:
+            raise ShardError(self.path, f"invalid frame size {meta.width}x{meta.height}")
+        if not meta.depth_unit_m > 0:
+            raise ShardError(self.path, f"depth_unit_m must be positive, got {meta.depth_unit_m}")
+        self.tmp_path = partial_path(self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        # A stale .partial is the remains of a killed writer: it is never valid, so replace it.
+        self.tmp_path.unlink(missing_ok=True)
+        self.n_frames = 0
+        self._cap = 0
+        self._closed = False
+        h, w = meta.height, meta.width
+        f = h5py.File(self.tmp_path, "w", libver=("v110", "latest"))
+        self._f = f
+        try:
+            f.attrs["schema"] = SCHEMA
+            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["complete"] = 0
+            f.attrs["color_format"] = color_format
+            f.attrs["compression"] = compression
+            for k, v in meta.to_attrs().items():
+                f.attrs[k] = v
+            self._depth = f.create_dataset("depth", (0, h, w), np.uint16, maxshape=(None, h, w),
+                                           chunks=(1, h, w), **filt)
+            self._depth.attrs["depth_unit_m"] = float(meta.depth_unit_m)
+            self._labels = f.create_dataset("labels", (0, h, w), np.uint8, maxshape=(None, h, w),
+                                            chunks=(1, h, w), **filt)
+            self._labels.attrs["classes"] = json.dumps(list(CLASS_NAMES))
+            self._color = None
+            if color_format == "jpeg":
+                self._color = f.create_dataset("color", (0,), h5py.vlen_dtype(np.uint8), maxshape=(None,),
+                                               chunks=(1,))
+                self._color.attrs["jpeg_quality"] = self.jpeg_quality
+            elif color_format == "raw":
+                self._color = f.create_dataset("color", (0, h, w, 3), np.uint8, maxshape=(None, h, w, 3),
+                                               chunks=(1, h, w, 3), **filt)
+            if self._color is not None:
+                self._color.attrs["format"] = color_format
+                self._color.attrs["channels"] = "RGB"
+            self._status = f.create_dataset("status", (0,), np.uint8, maxshape=(None,), chunks=(4096,))
+            self._status.attrs["codes"] = json.dumps({s.label: int(s) for s in Status})
+            self._source_index = f.create_dataset("source_index", (0,), np.int64, maxshape=(None,),
+                                                  chunks=(4096,))
+            self._timestamp = f.create_dataset("timestamp", (0,), np.float64, maxshape=(None,),
+                                               chunks=(4096,))
+            self._timestamp.attrs["unit"] = "s"
+        except BaseException:
+            self._discard()
+            raise
+
+    def __enter__(self) -> "ShardWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self._discard()
+
+    def _grow(self, n: int) -> None:
+        cap = max(_GROW_MIN, self._cap * 2, n)
+        for d in (self._depth, self._labels, self._color, self._status, self._source_index, self._timestamp):
+            if d is not None:
+                d.resize(cap, axis=0)
+        self._cap = cap
+
+    def append(self, depth_m: np.ndarray, labels: np.ndarray, color: np.ndarray | None,
+               source_index: int, timestamp: float, status: Status | int = Status.UNREVIEWED) -> None:
+        """Append one frame.
+
+        ``depth_m``: HxW float32 metres, NaN invalid (or uint16 already in ``depth_unit_m``
+        steps, 0 invalid, stored as-is); ``labels``: HxW uint8 in {0,1,2}; ``color``: HxWx3 uint8
+        RGB (ignored, may be None, when ``color_format="none"``); ``source_index``: frame index
+        in the source recording; ``timestamp``: seconds.
+        """
+        if self._closed:
+            raise ShardError(self.path, "append after close")
+        h, w = self.meta.height, self.meta.width
+        i = self.n_frames
+        depth_m = np.asarray(depth_m)
+        labels = np.asarray(labels)
+        if depth_m.shape != (h, w):
+            raise ShardError(self.path, f"frame {source_index}: depth shape {depth_m.shape} != {(h, w)}")
+        if labels.shape != (h, w):
+            raise ShardError(self.path, f"frame {source_index}: labels shape {labels.shape} != {(h, w)}")
+        if labels.dtype != np.uint8:
+            raise ShardError(self.path, f"frame {source_index}: labels dtype {labels.dtype}, expected uint8")
+        if labels.max(initial=0) > 2:
+            raise ShardError(self.path, f"frame {source_index}: label values must be 0, 1 or 2")
+        if depth_m.dtype == np.uint16:
+            raw = depth_m
+        else:
+            raw = _depth_to_raw(depth_m, self.meta.depth_unit_m)
+        if i >= self._cap:
+            self._grow(i + 1)
+        self._depth[i] = raw
+        self._labels[i] = labels
+        if self._color is not None:
+            color = np.asarray(color) if color is not None else None
+            if color is None or color.shape != (h, w, 3) or color.dtype != np.uint8:
+                got = None if color is None else f"{color.shape} {color.dtype}"
+                raise ShardError(self.path, f"frame {source_index}: colour must be {(h, w, 3)} uint8, got {got}")
+            if self.color_format == "jpeg":
+                self._color[i] = encode_jpeg(color, self.jpeg_quality)
+            else:
+                self._color[i] = color
+        self._status[i] = int(Status.parse(status))
+        self._source_index[i] = int(source_index)
+        self._timestamp[i] = float(timestamp)
+        self.n_frames = i + 1
+
+    def close(self) -> Path:
+        """Trim, mark complete, fsync and rename to the final path; returns that path."""
+        if self._closed:
+            return self.path
+        try:
+            n = self.n_frames
+            for d in (self._depth, self._labels, self._color, self._status, self._source_index, self._timestamp):
+                if d is not None:
+                    d.resize(n, axis=0)
+            if n:
+                si = self._source_index[:]
+                self._f.attrs["source_frame_range"] = np.array([int(si.min()), int(si.max()) + 1])
+            self._f.attrs["n_frames"] = n
+            self._f.attrs["complete"] = 1
+            self._f.flush()
+            self._f.close()
+            with open(self.tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(self.tmp_path, self.path)
+        except BaseException:
+            self._discard()
+            raise
+        self._closed = True
+        return self.path
+
+    def _discard(self) -> None:
+        """Close and delete the partial file (never touches the final path)."""
+        self._closed = True
+        with contextlib.suppress(Exception):
+            self._f.close()
+        self.tmp_path.unlink(missing_ok=True)
+
+
+def _depth_to_raw(depth_m: np.ndarray, unit_m: float) -> np.ndarray:
+    # NaN, non-positive and out-of-uint16 values all become 0 = invalid.
+    with np.errstate(invalid="ignore"):
+        d = np.asarray(depth_m, dtype=np.float32) * np.float32(1.0 / unit_m)
+        d = np.rint(d)
+        d[~((d > 0) & (d <= 65535))] = 0
+    return d.astype(np.uint16)
+
+
+def _depth_from_raw(raw: np.ndarray, unit_m: float) -> np.ndarray:
+    d = raw.astype(np.float32) * np.float32(unit_m)
+    d[raw == 0] = np.nan
+    return d
+
+
+class Shard:
+    """Read access to one complete shard (``open_shard``); ``mode="r+"`` allows review edits.
+
+    The HDF5 file is opened lazily on first access and reopened in a new process, so a Shard
+    can be pickled into DataLoader workers (it travels as its path).
+    """
+
+    def __init__(self, path: str | os.PathLike, mode: str = "r"):
+        if mode not in ("r", "r+"):
+            raise ValueError(f"mode must be 'r' or 'r+', got {mode!r}")
+        self.path = Path(path)
+        self.mode = mode
+        self._f: h5py.File | None = None
+        self._pid = None
+        self._status_cache: np.ndarray | None = None
+        f = self._file()
+        try:
+            self.meta = ShardMeta.from_attrs(f.attrs)
+        except (KeyError, ValueError, TypeError) as e:
+            self.close()
+            raise ShardError(self.path, f"malformed shard metadata ({type(e).__name__}: {e})") from None
+        self.n_frames = int(f["depth"].shape[0])
+        self.height, self.width = (int(v) for v in f["depth"].shape[1:])
+        self.depth_unit_m = float(f["depth"].attrs.get("depth_unit_m", self.meta.depth_unit_m))
+        self.color_format = _str(f.attrs.get("color_format", "jpeg"))
+        self._source_index = f["source_index"][:]
+        self._timestamps = f["timestamp"][:]
+        if mode == "r":
+            # Lazy: many shards may be listed at once; data access reopens the file.
+            self.close()
+
+    # -- file handle ---------------------------------------------------------------------------
+    def _file(self) -> h5py.File:
+        if self._f is None or self._pid != os.getpid():
+            self._f = _open_checked(self.path, self.mode)
+            self._pid = os.getpid()
+        return self._f
+
+    def close(self) -> None:
+        """Close the HDF5 handle (it reopens on the next access)."""
+        if self._f is not None and self._pid == os.getpid():
+            with contextlib.suppress(Exception):
+                self._f.close()
+        self._f = None
+
+    def __enter__(self) -> "Shard":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_f"] = None
+        state["_pid"] = None
+        return state
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __repr__(self) -> str:
+        return f"Shard({str(self.path)!r}, n_frames={self.n_frames}, {self.width}x{self.height})"
+
+    def _check(self, i: int) -> int:
+        i = int(i)
+        if not -self.n_frames <= i < self.n_frames:
+            raise IndexError(f"{self.path}: frame {i} out of range (n_frames={self.n_frames})")
+        return i % self.n_frames
+
+    # -- per-frame data ------------------------------------------------------------------------
+    def depth_raw(self, i: int) -> np.ndarray:
+        """Frame ``i`` depth as stored: HxW uint16 in ``depth_unit_m`` steps, 0 invalid."""
+        return self._file()["depth"][self._check(i)]
+
+    def depth(self, i: int) -> np.ndarray:
+        """Frame ``i`` depth: HxW float32 metres, NaN invalid."""
+        return _depth_from_raw(self.depth_raw(i), self.depth_unit_m)
+
+    def labels(self, i: int) -> np.ndarray:
+        """Frame ``i`` labels: HxW uint8 (0 background, 1 left, 2 right)."""
+        return self._file()["labels"][self._check(i)]
+
+    def color(self, i: int) -> np.ndarray:
+        """Frame ``i`` colour: HxWx3 uint8 RGB."""
+        f = self._file()
+        if "color" not in f:
+            raise ShardError(self.path, "shard has no colour images (written with color_format=none)")
+        data = f["color"][self._check(i)]
+        if self.color_format == "jpeg":
+            try:
+                return decode_jpeg(data)
+            except ValueError:
+                raise ShardError(self.path, f"frame {i}: colour JPEG is corrupt") from None
+        return data
+
+    @property
+    def has_color(self) -> bool:
+        return self.color_format != "none"
+
+    @property
+    def status(self) -> np.ndarray:
+        """(n,) uint8 review status codes (see :class:`Status`); a copy."""
+        if self._status_cache is None:
+            self._status_cache = self._file()["status"][:]
+        return self._status_cache.copy()
+
+    @property
+    def source_index(self) -> np.ndarray:
+        """(n,) int64 frame indices in the source recording."""
+        return self._source_index.copy()
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        """(n,) float64 frame timestamps, seconds."""
+        return self._timestamps.copy()
+
+    def status_counts(self) -> dict[str, int]:
+        """Frames per status name, all four names present."""
+        counts = np.bincount(self.status, minlength=len(Status))
+        return {s.label: int(counts[int(s)]) for s in Status}
+
+    def frames_with_status(self, statuses: Iterable[Status | int | str] | Status | int | str) -> np.ndarray:
+        """Indices (int64, ascending) of frames whose status is one of ``statuses``."""
+        if isinstance(statuses, (str, int, Status)):
+            statuses = [statuses]
+        codes = [int(Status.parse(s)) for s in statuses]
+        return np.flatnonzero(np.isin(self.status, codes)).astype(np.int64)
+
+    # -- review edits (persist immediately) ----------------------------------------------------
+    def _writable(self) -> h5py.File:
+        if self.mode != "r+":
+            raise ShardError(self.path, "shard opened read-only; open with mode='r+' to edit")
+        return self._file()
+
+    def set_status(self, i: int, status: Status | int | str) -> None:
+        """Set frame ``i``'s review status and flush to disk."""
+        f = self._writable()
+        i = self._check(i)
+        code = int(Status.parse(status))
+        f["status"][i] = code
+        f.flush()
+        if self._status_cache is not None:
+            self._status_cache[i] = code
+
+    def set_labels(self, i: int, labels: np.ndarray) -> None:
+        """Replace frame ``i``'s labels (HxW uint8 in {0,1,2}), mark it EDITED, flush to disk."""
+        f = self._writable()
+        i = self._check(i)
+        labels = np.asarray(labels)
+        if labels.shape != (self.height, self.width) or labels.dtype != np.uint8:
+            raise ShardError(self.path, f"frame {i}: labels must be {(self.height, self.width)} uint8, "
+                                        f"got {labels.shape} {labels.dtype}")
+        if labels.max(initial=0) > 2:
+            raise ShardError(self.path, f"frame {i}: label values must be 0, 1 or 2")
+        f["labels"][i] = labels
+        f["status"][i] = int(Status.EDITED)
+        f.flush()
+        if self._status_cache is not None:
+            self._status_cache[i] = int(Status.EDITED)
+
+    def label_counts(self) -> np.ndarray:
+        """(n, 3) int64 pixel counts of background/left/right per frame (one chunk at a time)."""
+        ds = self._file()["labels"]
+        out = np.zeros((self.n_frames, 3), dtype=np.int64)
+        buf = np.empty((self.height, self.width), dtype=np.uint8)
+        for i in range(self.n_frames):
+            ds.read_direct(buf, np.s_[i])
+            out[i] = np.bincount(buf.ravel(), minlength=3)[:3]
+        return out
+
+
+def _str(v) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _open_h5(path: Path, mode: str) -> h5py.File:
+    if not path.exists():
+        raise ShardError(path, "no such shard file")
+    try:
+        return h5py.File(path, mode)
+    except OSError as e:
+        raise ShardError(path, f"not a readable HDF5 file ({' '.join(str(e).split())[:120]})") from None
+
+
+def _header_problems(f: h5py.File) -> list[str]:
+    a = f.attrs
+    schema = _str(a.get("schema", ""))
+    if schema != SCHEMA:
+        return [f"wrong schema {schema!r} (expected {SCHEMA!r})" if schema else "no 'schema' attribute: "
+                "not a glovelabel segmentation shard"]
+    version = a.get("schema_version")
+    if version is None or int(version) != SCHEMA_VERSION:
+        return [f"unsupported schema_version {version} (this tool reads {SCHEMA_VERSION})"]
+    if int(a.get("complete", 0)) != 1:
+        return ["incomplete shard (writer did not finish; 'complete' attribute is not 1)"]
+    return []
+
+
+def _open_checked(path: Path, mode: str) -> h5py.File:
+    f = _open_h5(path, mode)
+    problems = _header_problems(f)
+    if not problems:
+        missing = [d for d in ("depth", "labels", "status", "source_index", "timestamp") if d not in f]
+        if missing:
+            problems = [f"missing dataset(s) {', '.join(missing)}"]
+    if problems:
+        f.close()
+        raise ShardError(path, problems[0])
+    return f
+
+
+def open_shard(path: str | os.PathLike, mode: str = "r") -> Shard:
+    """Open a complete shard for reading (``"r"``) or review edits (``"r+"``).
+
+    Raises :class:`ShardError` naming the file if it is missing, not HDF5, of another schema or
+    version, or incomplete.
+    """
+    return Shard(path, mode)
+
+
+def validate_shard(path: str | os.PathLike, *, check_labels: bool = True) -> list[str]:
+    """Problems found in a shard ([] = valid).
+
+    Checks schema name and version, the completeness marker, metadata, dataset presence,
+    shapes, dtypes and one-frame chunking, label values in {0,1,2} (reads every label chunk
+    unless ``check_labels=False``), status codes, and JPEG headers.
+    """
+    path = Path(path)
+    try:
+        f = _open_h5(path, "r")
+    except ShardError as e:
+        return [e.message]
+    with f:
+        problems = _header_problems(f)
+        if problems:
+            return problems
+        try:
+            meta = ShardMeta.from_attrs(f.attrs)
+        except (KeyError, ValueError, TypeError) as e:
+            return [f"malformed metadata ({type(e).__name__}: {e})"]
+        h, w = meta.height, meta.width
+        if (meta.intrinsics.width, meta.intrinsics.height) != (w, h):
+            problems.append(f"intrinsics are for {meta.intrinsics.width}x{meta.intrinsics.height} "
+                            f"but frames are {w}x{h}")
+        if not meta.depth_unit_m > 0:
+            problems.append(f"depth_unit_m must be positive, got {meta.depth_unit_m}")
+        lo, hi = meta.depth_range_m
+        if not 0 <= lo < hi:
+            problems.append(f"depth_range_m {meta.depth_range_m} is not an increasing range")
+        n = None
+        expect = {"depth": (np.uint16, (h, w)), "labels": (np.uint8, (h, w))}
+        for name, (dtype, shape) in expect.items():
+            if name not in f:
+                problems.append(f"missing dataset '{name}'")
+                continue
+            d = f[name]
+            if not isinstance(d, h5py.Dataset):
+                problems.append(f"'{name}' is not a dataset")
+                continue
+            if d.dtype != dtype:
+                problems.append(f"'{name}' has dtype {d.dtype}, expected {np.dtype(dtype)}")
+            if d.ndim != 3 or d.shape[1:] != shape:
+                problems.append(f"'{name}' has shape {d.shape}, expected (N, {h}, {w})")
+            elif d.chunks != (1, h, w):
+                problems.append(f"'{name}' chunks {d.chunks}, expected one frame per chunk (1, {h}, {w})")
+            n = d.shape[0] if n is None else n
+            if d.shape[0] != n:
+                problems.append(f"'{name}' has {d.shape[0]} frames, 'depth' has {n}")
+        if n is None:
+            return problems
+        if "depth" in f and "depth_unit_m" not in f["depth"].attrs:
+            problems.append("'depth' lacks the depth_unit_m attribute")
+        n_attr = f.attrs.get("n_frames")
+        if n_attr is not None and int(n_attr) != n:
+            problems.append(f"n_frames attribute {int(n_attr)} != {n} stored frames")
+        for name, dtype in (("status", np.uint8), ("source_index", np.int64), ("timestamp", np.float64)):
+            if name not in f:
+                problems.append(f"missing dataset '{name}'")
+                continue
+            d = f[name]
+            if d.dtype != dtype or d.shape != (n,):
+                problems.append(f"'{name}' is {d.shape} {d.dtype}, expected ({n},) {np.dtype(dtype)}")
+        if "status" in f and f["status"].shape == (n,):
+            st = f["status"][:]
+            bad = np.flatnonzero(st > max(Status))
+            if bad.size:
+                problems.append(f"{bad.size} frame(s) have unknown status codes (first: frame {bad[0]} "
+                                f"code {st[bad[0]]})")
+        problems += _color_problems(f, n, h, w)
+        if check_labels and "labels" in f and f["labels"].shape == (n, h, w):
+            ds = f["labels"]
+            buf = np.empty((h, w), dtype=np.uint8)
+            bad_frames = []
+            for i in range(n):
+                ds.read_direct(buf, np.s_[i])
+                if buf.max(initial=0) > 2:
+                    bad_frames.append(i)
+            if bad_frames:
+                problems.append(f"{len(bad_frames)} frame(s) have label values outside {{0,1,2}} "
+                                f"(first: frame {bad_frames[0]})")
+    return problems
+
+
+def _color_problems(f: h5py.File, n: int, h: int, w: int) -> list[str]:
+    fmt = _str(f.attrs.get("color_format", ""))
+    if fmt not in COLOR_FORMATS:
+        return [f"unknown color_format attribute {fmt!r}"]
+    if fmt == "none":
+        return ["'color' dataset present but color_format is none"] if "color" in f else []
+    if "color" not in f:
+        return [f"missing dataset 'color' (color_format {fmt})"]
+    d = f["color"]
+    if fmt == "raw":
+        if d.dtype != np.uint8 or d.shape != (n, h, w, 3):
+            return [f"'color' is {d.shape} {d.dtype}, expected ({n}, {h}, {w}, 3) uint8"]
+        if d.chunks != (1, h, w, 3):
+            return [f"'color' chunks {d.chunks}, expected one frame per chunk (1, {h}, {w}, 3)"]
+        return []
+    base = h5py.check_vlen_dtype(d.dtype)
+    if base is None or np.dtype(base) != np.uint8 or d.shape != (n,):
+        return [f"'color' is {d.shape} {d.dtype}, expected ({n},) variable-length uint8 JPEG bytes"]
+    if d.chunks != (1,):
+        return [f"'color' chunks {d.chunks}, expected one frame per chunk (1,)"]
+    bad = [i for i in range(n) if not _is_jpeg(d[i])]
+    if bad:
+        return [f"{len(bad)} colour image(s) are not JPEG data (first: frame {bad[0]})"]
+    return []
+
+
+def _is_jpeg(b: np.ndarray) -> bool:
+    # SOI marker at the start, EOI at the end: catches empty and truncated entries cheaply.
+    return b.size >= 4 and b[0] == 0xFF and b[1] == 0xD8 and b[-2] == 0xFF and b[-1] == 0xD9

@@ -1,0 +1,296 @@
+"""Shard codec: round trips, chunking, completeness marker, schema checks, review edits."""
+
+from __future__ import annotations
+
+import pickle
+
+import h5py
+import numpy as np
+import pytest
+
+from glovelabel.camera import Intrinsics
+from glovelabel.errors import ShardError
+from glovelabel.shards import (
+    SCHEMA,
+    SCHEMA_VERSION,
+    ShardMeta,
+    ShardWriter,
+    Status,
+    open_shard,
+    partial_path,
+    shard_name,
+    validate_shard,
+)
+
+H, W = 48, 64
+
+
+def _meta(rec="rec01", subj="alice", seg=0) -> ShardMeta:
+    return ShardMeta(recording_id=rec, subject_id=subj, source_file="/data/rec01.mkv", source_sha256="ab" * 32,
+                     intrinsics=Intrinsics(60.0, 61.0, 31.5, 23.5, W, H), depth_unit_m=0.001,
+                     depth_range_m=(0.15, 1.5), colour_model={"left": {"h": [100, 130]}, "right": {"h": [170, 10]}},
+                     params={"median": 5}, segment_index=seg, source_frame_range=(10, 15))
+
+
+def _frames(n, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        depth = rng.uniform(0.2, 1.4, (H, W)).astype(np.float32)
+        depth[rng.random((H, W)) < 0.1] = np.nan
+        labels = rng.integers(0, 3, (H, W), dtype=np.uint8)
+        # Smooth colour so JPEG error stays small and the tolerance below is meaningful.
+        yy, xx = np.mgrid[:H, :W]
+        base = rng.integers(40, 200, 3)
+        color = np.clip(base + np.stack([xx, yy, xx + yy], -1), 0, 255).astype(np.uint8)
+        out.append((depth, labels, color))
+    return out
+
+
+def _write(path, frames, color_format="jpeg", compression="lzf", statuses=None):
+    with ShardWriter(path, _meta(), color_format=color_format, compression=compression) as w:
+        for k, (d, lab, c) in enumerate(frames):
+            w.append(d, lab, c, source_index=10 + k, timestamp=0.5 + k / 30,
+                     status=statuses[k] if statuses else Status.UNREVIEWED)
+    return path
+
+
+@pytest.mark.parametrize("color_format,compression", [("jpeg", "lzf"), ("raw", "gzip-1"), ("raw", "none")])
+def test_round_trip_every_field(tmp_path, color_format, compression):
+    frames = _frames(5)
+    statuses = [Status.UNREVIEWED, Status.ACCEPTED, Status.REJECTED, Status.EDITED, Status.ACCEPTED]
+    p = _write(tmp_path / "s.h5", frames, color_format, compression, statuses)
+    s = open_shard(p)
+    assert (s.n_frames, s.height, s.width) == (5, H, W)
+    for k, (d, lab, c) in enumerate(frames):
+        got = s.depth(k)
+        assert got.dtype == np.float32 and got.shape == (H, W)
+        assert np.array_equal(np.isnan(got), np.isnan(d))
+        valid = ~np.isnan(d)
+        assert np.max(np.abs(got[valid] - d[valid])) <= 0.0005 + 1e-6  # half a 1 mm step
+        raw = s.depth_raw(k)
+        assert raw.dtype == np.uint16 and np.all(raw[~valid] == 0) and np.all(raw[valid] > 0)
+        assert np.array_equal(s.labels(k), lab)
+        col = s.color(k)
+        assert col.dtype == np.uint8 and col.shape == (H, W, 3)
+        if color_format == "raw":
+            assert np.array_equal(col, c)
+        else:
+            assert np.abs(col.astype(int) - c).mean() < 3.0
+    assert s.status.tolist() == [int(v) for v in statuses]
+    assert s.source_index.tolist() == [10, 11, 12, 13, 14]
+    assert np.allclose(s.timestamps, 0.5 + np.arange(5) / 30)
+    assert s.status_counts() == {"unreviewed": 1, "accepted": 2, "rejected": 1, "edited": 1}
+    assert s.frames_with_status(["accepted", Status.EDITED]).tolist() == [1, 3, 4]
+    assert validate_shard(p) == []
+
+
+def test_meta_round_trip(tmp_path):
+    p = _write(tmp_path / "s.h5", _frames(2))
+    m = open_shard(p).meta
+    want = _meta()
+    # close() records the actual source frame range, [10, 12) for two frames from index 10.
+    assert m.source_frame_range == (10, 12)
+    for name in ("recording_id", "subject_id", "source_file", "source_sha256", "intrinsics", "depth_unit_m",
+                 "depth_range_m", "colour_model", "params", "tool_version", "created", "height", "width",
+                 "segment_index"):
+        assert getattr(m, name) == getattr(want, name), name
+    with h5py.File(p) as f:
+        assert f.attrs["schema"] == SCHEMA and int(f.attrs["schema_version"]) == SCHEMA_VERSION
+        assert int(f.attrs["complete"]) == 1
+
+
+def test_one_frame_per_chunk_and_random_access(tmp_path):
+    p = _write(tmp_path / "s.h5", _frames(6), color_format="raw")
+    with h5py.File(p) as f:
+        assert f["depth"].chunks == (1, H, W)
+        assert f["labels"].chunks == (1, H, W)
+        assert f["color"].chunks == (1, H, W, 3)
+        assert f["depth"].compression == "lzf"
+        # Each frame lives in its own chunk: frame k's storage is exactly chunk k.
+        for k in range(6):
+            info = f["depth"].id.get_chunk_info_by_coord((k, 0, 0))
+            assert info.chunk_offset == (k, 0, 0) and info.size > 0
+        assert f["depth"].id.get_num_chunks() == 6
+
+
+def test_jpeg_colour_chunked_per_frame(tmp_path):
+    p = _write(tmp_path / "s.h5", _frames(3))
+    with h5py.File(p) as f:
+        assert f["color"].chunks == (1,)
+        assert f.attrs["color_format"] == "jpeg"
+
+
+def test_exception_inside_with_discards_and_keeps_old_file(tmp_path):
+    p = tmp_path / "s.h5"
+    _write(p, _frames(2))
+    before = p.read_bytes()
+    with pytest.raises(RuntimeError):
+        with ShardWriter(p, _meta(), overwrite=True) as w:
+            d, lab, c = _frames(1)[0]
+            w.append(d, lab, c, 0, 0.0)
+            raise RuntimeError("killed")
+    assert p.read_bytes() == before
+    assert not partial_path(p).exists()
+
+
+def test_refuses_to_overwrite_without_flag(tmp_path):
+    p = _write(tmp_path / "s.h5", _frames(1))
+    with pytest.raises(ShardError, match="already exists"):
+        ShardWriter(p, _meta())
+
+
+def test_partial_file_left_by_killed_writer_is_incomplete(tmp_path):
+    p = tmp_path / "s.h5"
+    w = ShardWriter(p, _meta())
+    d, lab, c = _frames(1)[0]
+    w.append(d, lab, c, 0, 0.0)
+    w._f.flush()  # simulate a kill: the partial file is on disk, close() never runs
+    tmp = partial_path(p)
+    assert tmp.exists() and not p.exists()
+    problems = validate_shard(tmp)
+    assert len(problems) == 1 and "incomplete" in problems[0]
+    with pytest.raises(ShardError, match="incomplete") as ei:
+        open_shard(tmp)
+    assert str(tmp) in str(ei.value)
+    w._discard()
+
+
+def test_wrong_schema_and_non_hdf5_rejected(tmp_path):
+    p = tmp_path / "other.h5"
+    with h5py.File(p, "w") as f:
+        f.attrs["schema"] = "someone.else"
+        f.attrs["schema_version"] = 1
+    with pytest.raises(ShardError, match="wrong schema") as ei:
+        open_shard(p)
+    assert str(p) in str(ei.value)
+    assert "wrong schema" in validate_shard(p)[0]
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5 at all")
+    with pytest.raises(ShardError, match="not a readable HDF5"):
+        open_shard(junk)
+    with pytest.raises(ShardError, match="no such shard"):
+        open_shard(tmp_path / "missing.h5")
+
+
+def test_future_schema_version_rejected(tmp_path):
+    p = _write(tmp_path / "s.h5", _frames(1))
+    with h5py.File(p, "r+") as f:
+        f.attrs["schema_version"] = SCHEMA_VERSION + 1
+    with pytest.raises(ShardError, match="schema_version"):
+        open_shard(p)
+
+
+def test_validator_finds_bad_labels_and_status(tmp_path):
+    p = _write(tmp_path / "s.h5", _frames(3))
+    with h5py.File(p, "r+") as f:
+        lab = f["labels"][1]
+        lab[0, 0] = 7
+        f["labels"][1] = lab
+        f["status"][2] = 9
+    problems = validate_shard(p)
+    assert any("label values outside" in q and "frame 1" in q for q in problems)
+    assert any("unknown status" in q and "frame 2" in q for q in problems)
+
+
+def test_validator_finds_wrong_chunking(tmp_path):
+    p = _write(tmp_path / "s.h5", _frames(2))
+    with h5py.File(p, "r+") as f:
+        data = f["labels"][:]
+        del f["labels"]
+        f.create_dataset("labels", data=data, chunks=(2, H, W))
+    assert any("one frame per chunk" in q for q in validate_shard(p))
+
+
+def test_set_status_and_labels_persist_after_reopen(tmp_path):
+    frames = _frames(3)
+    p = _write(tmp_path / "s.h5", frames)
+    s = open_shard(p, "r+")
+    s.set_status(0, "accepted")
+    s.set_status(2, Status.REJECTED)
+    new = np.zeros((H, W), np.uint8)
+    new[5:10, 5:10] = 2
+    s.set_labels(1, new)
+    assert s.status.tolist() == [1, 3, 2]
+    s.close()
+    r = open_shard(p)
+    assert r.status.tolist() == [int(Status.ACCEPTED), int(Status.EDITED), int(Status.REJECTED)]
+    assert np.array_equal(r.labels(1), new)
+    assert np.array_equal(r.labels(0), frames[0][1])
+    with pytest.raises(ShardError, match="read-only"):
+        r.set_status(0, Status.REJECTED)
+    r.close()
+    with pytest.raises(ShardError, match="label values"):
+        open_shard(p, "r+").set_labels(0, np.full((H, W), 3, np.uint8))
+
+
+def test_append_rejects_bad_frames(tmp_path):
+    d, lab, c = _frames(1)[0]
+    with ShardWriter(tmp_path / "s.h5", _meta()) as w:
+        with pytest.raises(ShardError, match="depth shape"):
+            w.append(d[:10], lab, c, 0, 0.0)
+        with pytest.raises(ShardError, match="label values"):
+            w.append(d, lab + 3, c, 0, 0.0)
+        with pytest.raises(ShardError, match="colour"):
+            w.append(d, lab, c[..., :2], 0, 0.0)
+        w.append(d, lab, c, 0, 0.0)
+    assert open_shard(tmp_path / "s.h5").n_frames == 1
+
+
+def test_uint16_depth_passthrough_and_empty_shard(tmp_path):
+    d, lab, c = _frames(1)[0]
+    raw = np.arange(H * W, dtype=np.uint16).reshape(H, W)
+    with ShardWriter(tmp_path / "a.h5", _meta(), color_format="none") as w:
+        w.append(raw, lab, None, 3, 0.1)
+    s = open_shard(tmp_path / "a.h5")
+    assert np.array_equal(s.depth_raw(0), raw) and not s.has_color
+    assert np.isnan(s.depth(0)[0, 0]) and s.depth(0)[0, 1] == pytest.approx(0.001)
+    with pytest.raises(ShardError, match="no colour"):
+        s.color(0)
+    with ShardWriter(tmp_path / "empty.h5", _meta()):
+        pass
+    assert open_shard(tmp_path / "empty.h5").n_frames == 0
+    assert validate_shard(tmp_path / "empty.h5") == []
+
+
+def test_pickle_reopens_lazily(tmp_path):
+    frames = _frames(2)
+    s = open_shard(_write(tmp_path / "s.h5", frames))
+    s.labels(0)
+    t = pickle.loads(pickle.dumps(s))
+    assert t._f is None
+    assert np.array_equal(t.labels(1), frames[1][1])
+
+
+def test_status_parsing_and_shard_name():
+    assert Status.parse_list("accepted, edited,accepted") == [Status.ACCEPTED, Status.EDITED]
+    with pytest.raises(ValueError, match="unknown status"):
+        Status.parse("maybe")
+    assert shard_name("rec01", 7) == "rec01-00007.h5"
+
+
+def test_manifest_and_load_shards(tmp_path):
+    from glovelabel.manifest import MANIFEST_NAME, build_manifest, expand_shard_paths, load_shards, write_manifest
+
+    ds = tmp_path / "ds"
+    (ds / "sub").mkdir(parents=True)
+    _write(ds / "b.h5", _frames(2), statuses=[Status.ACCEPTED, Status.REJECTED])
+    _write(ds / "sub" / "a.h5", _frames(3))
+    partial_path(ds / "c.h5").write_bytes(b"left by a killed ingest")
+    shards = load_shards(ds)
+    assert [s.path.name for s in shards] == ["b.h5", "a.h5"]  # sorted by path: ds/b.h5 < ds/sub/a.h5
+    m = build_manifest([s.path for s in shards], root=ds, sha256=True)
+    assert [e["file"] for e in m["shards"]] == ["b.h5", "sub/a.h5"]
+    assert m["totals"]["frames"] == 5 and m["totals"]["status"]["accepted"] == 1
+    assert m["shards"][0]["subject_id"] == "alice" and len(m["shards"][0]["sha256"]) == 64
+    out = write_manifest(ds)
+    assert out == ds / MANIFEST_NAME
+    # A directory with a manifest yields exactly its listed shards, also via the manifest file.
+    _write(ds / "extra.h5", _frames(1))
+    assert [p.name for p in expand_shard_paths([ds])] == ["b.h5", "a.h5"]
+    assert [p.name for p in expand_shard_paths([out, ds / "extra.h5", ds / "b.h5"])] == ["b.h5", "extra.h5", "a.h5"]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ShardError, match="no shards"):
+        load_shards(tmp_path / "empty")
+    with pytest.raises(ShardError, match="no such"):
+        load_shards([tmp_path / "nope"])
