@@ -1,0 +1,413 @@
+"""Scene primitives for the synthetic renderer, with their ray intersections.
+
+All geometry is in camera space, metres (x right, y down, z forward). Colours are RGB in
+0..255. ``label`` is what the primitive writes into the label image (0 for everything that
+is not a hand, DESIGN §2).
+
+Rays are those of the pinhole camera through pixel centres at integer (column, row):
+direction ``d = ((u - cx) / fx, (v - cy) / fy, 1)``, *not* normalised, so that the ray
+parameter ``t`` of ``p = t d`` is the z-depth directly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from glovelabel.synth.hand import sd_round_box, sd_round_cone
+
+_MISS = np.inf
+
+
+def _vec(v, n: int, name: str) -> tuple[float, ...]:
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {n} finite numbers, got {v!r}")
+    return tuple(float(x) for x in a)
+
+
+def _rot(v, name: str) -> tuple[tuple[float, ...], ...]:
+    R = np.asarray(v, dtype=np.float64)
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise ValueError(f"{name} must be a 3x3 rotation matrix, got {v!r}")
+    return tuple(tuple(float(x) for x in row) for row in R)
+
+
+def euler_rotation(ax_deg: float = 0.0, ay_deg: float = 0.0, az_deg: float = 0.0) -> np.ndarray:
+    """3x3 rotation ``Rz @ Ry @ Rx`` from angles in degrees about the camera axes."""
+    a, b, c = np.deg2rad([ax_deg, ay_deg, az_deg])
+    rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+    rz = np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class Material:
+    """Blinn-Phong surface: ``diffuse`` albedo factor, ``specular`` weight (0..1), ``shininess`` exponent."""
+
+    diffuse: float = 1.0
+    specular: float = 0.05
+    shininess: float = 16.0
+
+
+#: Knitted glove: matte.
+GLOVE = Material(diffuse=1.0, specular=0.03, shininess=8.0)
+SKIN = Material(diffuse=1.0, specular=0.12, shininess=20.0)
+MATTE = Material(diffuse=1.0, specular=0.0, shininess=1.0)
+PLASTIC = Material(diffuse=1.0, specular=0.35, shininess=40.0)
+
+
+def _common(obj, color, label) -> None:
+    object.__setattr__(obj, "color", _vec(color, 3, "color"))
+    if not 0 <= int(label) <= 255:
+        raise ValueError(f"label must be in 0..255, got {label}")
+    object.__setattr__(obj, "label", int(label))
+
+
+class _Primitive:
+    """Interface: ``intersect(dx, dy)`` -> (z (N,), normals (N, 3)); ``bounds()``."""
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(centres (M, 3), radii (M,)) of spheres enclosing the primitive; None = unbounded."""
+        raise NotImplementedError
+
+    def intersect(self, dx: np.ndarray, dy: np.ndarray, z_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest hit z-depth (inf = miss or farther than ``z_max``) and unit normals facing the camera."""
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Plane(_Primitive):
+    """Infinite plane through ``point`` with ``normal`` (a wall or a table top)."""
+
+    point: tuple = (0.0, 0.0, 1.2)
+    normal: tuple = (0.0, 0.0, -1.0)
+    color: tuple = (180.0, 180.0, 180.0)
+    label: int = 0
+    material: Material = MATTE
+
+    def __post_init__(self):
+        object.__setattr__(self, "point", _vec(self.point, 3, "Plane.point"))
+        n = np.asarray(_vec(self.normal, 3, "Plane.normal"))
+        if np.linalg.norm(n) == 0:
+            raise ValueError("Plane.normal must be non-zero")
+        object.__setattr__(self, "normal", _vec(n / np.linalg.norm(n), 3, "Plane.normal"))
+        _common(self, self.color, self.label)
+
+    def bounds(self):
+        return None
+
+    def intersect(self, dx, dy, z_max):
+        n = np.asarray(self.normal)
+        den = n[0] * dx + n[1] * dy + n[2]
+        num = float(n @ np.asarray(self.point))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = num / den
+        z = np.where((z > 0) & np.isfinite(z) & (z < z_max), z, _MISS)
+        # Face the camera: the viewer sees the side the ray arrives from.
+        sgn = np.where(den > 0, -1.0, 1.0)[:, None]
+        return z, sgn * n[None, :]
+
+
+@dataclass(frozen=True)
+class Sphere(_Primitive):
+    """Sphere of ``radius`` metres at ``center``."""
+
+    center: tuple = (0.0, 0.0, 1.0)
+    radius: float = 0.1
+    color: tuple = (200.0, 200.0, 200.0)
+    label: int = 0
+    material: Material = MATTE
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", _vec(self.center, 3, "Sphere.center"))
+        if not self.radius > 0:
+            raise ValueError(f"Sphere.radius must be positive, got {self.radius}")
+        object.__setattr__(self, "radius", float(self.radius))
+        _common(self, self.color, self.label)
+
+    def bounds(self):
+        return np.asarray([self.center]), np.asarray([self.radius])
+
+    def intersect(self, dx, dy, z_max):
+        return _ellipsoid_hit(dx, dy, z_max, np.asarray(self.center), np.full(3, self.radius), np.eye(3))
+
+
+@dataclass(frozen=True)
+class Ellipsoid(_Primitive):
+    """Ellipsoid with semi-axes ``radii`` (metres) along the columns of ``rotation`` (face, torso)."""
+
+    center: tuple = (0.0, 0.0, 1.0)
+    radii: tuple = (0.08, 0.11, 0.09)
+    rotation: tuple = IDENTITY
+    color: tuple = (200.0, 170.0, 150.0)
+    label: int = 0
+    material: Material = SKIN
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", _vec(self.center, 3, "Ellipsoid.center"))
+        r = _vec(self.radii, 3, "Ellipsoid.radii")
+        if min(r) <= 0:
+            raise ValueError(f"Ellipsoid.radii must be positive, got {r}")
+        object.__setattr__(self, "radii", r)
+        object.__setattr__(self, "rotation", _rot(self.rotation, "Ellipsoid.rotation"))
+        _common(self, self.color, self.label)
+
+    def bounds(self):
+        return np.asarray([self.center]), np.asarray([max(self.radii)])
+
+    def intersect(self, dx, dy, z_max):
+        return _ellipsoid_hit(dx, dy, z_max, np.asarray(self.center), np.asarray(self.radii),
+                              np.asarray(self.rotation))
+
+
+@dataclass(frozen=True)
+class Capsule(_Primitive):
+    """Segment ``a``-``b`` swept by a sphere of ``radius`` metres (a forearm, a bottle)."""
+
+    a: tuple = (0.0, 0.1, 0.6)
+    b: tuple = (0.0, 0.3, 0.65)
+    radius: float = 0.03
+    color: tuple = (200.0, 160.0, 140.0)
+    label: int = 0
+    material: Material = SKIN
+
+    def __post_init__(self):
+        object.__setattr__(self, "a", _vec(self.a, 3, "Capsule.a"))
+        object.__setattr__(self, "b", _vec(self.b, 3, "Capsule.b"))
+        if not self.radius > 0:
+            raise ValueError(f"Capsule.radius must be positive, got {self.radius}")
+        object.__setattr__(self, "radius", float(self.radius))
+        _common(self, self.color, self.label)
+
+    def bounds(self):
+        a, b = np.asarray(self.a), np.asarray(self.b)
+        return np.asarray([(a + b) / 2]), np.asarray([np.linalg.norm(b - a) / 2 + self.radius])
+
+    def intersect(self, dx, dy, z_max):
+        a, b = np.asarray(self.a), np.asarray(self.b)
+        z = capsule_entry(dx, dy, a, b, self.radius)
+        z = np.where(z < z_max, z, _MISS)
+        p = np.stack([dx * z, dy * z, z], axis=1)
+        ba = b - a
+        with np.errstate(invalid="ignore"):
+            h = np.clip(((p - a) @ ba) / (ba @ ba), 0.0, 1.0)
+            n = p - (a[None, :] + h[:, None] * ba[None, :])
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+        return z, n
+
+
+@dataclass(frozen=True)
+class RoundedCone(_Primitive):
+    """Rounded cone between ``a`` (radius ``ra``) and ``b`` (radius ``rb``), metres: a tapering forearm."""
+
+    a: tuple = (0.0, 0.1, 0.6)
+    b: tuple = (0.0, 0.3, 0.65)
+    ra: float = 0.03
+    rb: float = 0.04
+    color: tuple = (200.0, 160.0, 140.0)
+    label: int = 0
+    material: Material = SKIN
+
+    def __post_init__(self):
+        object.__setattr__(self, "a", _vec(self.a, 3, "RoundedCone.a"))
+        object.__setattr__(self, "b", _vec(self.b, 3, "RoundedCone.b"))
+        ra, rb = float(self.ra), float(self.rb)
+        if ra <= 0 or rb <= 0:
+            raise ValueError(f"RoundedCone radii must be positive, got {ra}, {rb}")
+        if abs(ra - rb) >= np.linalg.norm(np.subtract(self.b, self.a)):
+            raise ValueError("RoundedCone: |ra - rb| must be smaller than the axis length")
+        object.__setattr__(self, "ra", ra)
+        object.__setattr__(self, "rb", rb)
+        _common(self, self.color, self.label)
+
+    def bounds(self):
+        a, b = np.asarray(self.a), np.asarray(self.b)
+        return np.asarray([(a + b) / 2]), np.asarray([np.linalg.norm(b - a) / 2 + max(self.ra, self.rb)])
+
+    def sdf(self, p: np.ndarray) -> np.ndarray:
+        """Exact SDF (N,) metres at (N, 3) points."""
+        return sd_round_cone(p, np.asarray([self.a]), np.asarray([self.b]), [self.ra], [self.rb])[0]
+
+    def intersect(self, dx, dy, z_max):
+        a, b = np.asarray(self.a), np.asarray(self.b)
+        z0 = capsule_entry(dx, dy, a, b, max(self.ra, self.rb))
+        return traced_hit(self.sdf, dx, dy, z0, z_max, z_far=_far_z(self.bounds()))
+
+
+@dataclass(frozen=True)
+class Box(_Primitive):
+    """Box with outer half extents ``half_size`` (metres), edges rounded by ``rounding`` (clutter)."""
+
+    center: tuple = (0.0, 0.0, 1.0)
+    half_size: tuple = (0.05, 0.05, 0.05)
+    rotation: tuple = IDENTITY
+    rounding: float = 0.005
+    color: tuple = (120.0, 120.0, 200.0)
+    label: int = 0
+    material: Material = PLASTIC
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", _vec(self.center, 3, "Box.center"))
+        h = _vec(self.half_size, 3, "Box.half_size")
+        if min(h) <= 0:
+            raise ValueError(f"Box.half_size must be positive, got {h}")
+        object.__setattr__(self, "half_size", h)
+        object.__setattr__(self, "rotation", _rot(self.rotation, "Box.rotation"))
+        r = float(self.rounding)
+        if not 0 <= r <= min(h):
+            raise ValueError(f"Box.rounding must be in [0, min(half_size)], got {r}")
+        object.__setattr__(self, "rounding", r)
+        _common(self, self.color, self.label)
+
+    def bounds(self):
+        return np.asarray([self.center]), np.asarray([float(np.linalg.norm(self.half_size))])
+
+    def sdf(self, p: np.ndarray) -> np.ndarray:
+        """Exact rounded-box SDF (N,) metres at (N, 3) camera points."""
+        q = (p - np.asarray(self.center)) @ np.asarray(self.rotation)
+        return sd_round_box(q, np.asarray(self.half_size), self.rounding)
+
+    def intersect(self, dx, dy, z_max):
+        z0, _ = obb_interval(dx, dy, np.asarray(self.center), np.asarray(self.half_size),
+                             np.asarray(self.rotation))
+        if self.rounding == 0:
+            # Sharp box: the slab entry is exact; the normal is the face whose slab was entered last.
+            z = np.where(z0 < z_max, z0, _MISS)
+            p = np.stack([dx * z, dy * z, z], axis=1)
+            R = np.asarray(self.rotation)
+            with np.errstate(invalid="ignore"):
+                q = ((p - np.asarray(self.center)) @ R) / np.asarray(self.half_size)
+            k = np.argmax(np.abs(np.nan_to_num(q)), axis=1)
+            nl = np.zeros_like(q)
+            nl[np.arange(len(q)), k] = np.sign(np.nan_to_num(q)[np.arange(len(q)), k])
+            return z, nl @ R.T
+        return traced_hit(self.sdf, dx, dy, z0, z_max, z_far=_far_z(self.bounds()))
+
+
+PRIMITIVE_TYPES = (Plane, Sphere, Ellipsoid, Capsule, RoundedCone, Box)
+
+
+# ----------------------------------------------------------------------------- ray helpers
+
+def _far_z(bounds) -> float:
+    c, r = bounds
+    return float(np.max(c[:, 2] + r))
+
+
+def _ellipsoid_hit(dx, dy, z_max, c, radii, R):
+    """Analytic ray-ellipsoid (camera at the origin): z and outward unit normals."""
+    d = np.stack([dx, dy, np.ones_like(dx)], axis=1) @ R / radii
+    o = (-c @ R) / radii
+    A = np.einsum("ij,ij->i", d, d)
+    B = d @ o
+    C = float(o @ o) - 1.0
+    disc = B * B - A * C
+    with np.errstate(invalid="ignore"):
+        z = (-B - np.sqrt(disc)) / A
+    z = np.where((disc >= 0) & (z > 0) & (z < z_max), z, _MISS)
+    with np.errstate(invalid="ignore"):
+        p = np.stack([dx * z, dy * z, z], axis=1)
+        q = (p - c) @ R
+        n = (q / radii ** 2) @ R.T
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return z, n
+
+
+def capsule_entry(dx, dy, a, b, r) -> np.ndarray:
+    """Entry z-depth (inf = miss) of camera rays into the capsule a-b of radius ``r`` (IQ's capIntersect)."""
+    inv = 1.0 / np.sqrt(dx * dx + dy * dy + 1.0)
+    rdx, rdy, rdz = dx * inv, dy * inv, inv
+    ba = b - a
+    oa = -a
+    baba = float(ba @ ba)
+    bard = ba[0] * rdx + ba[1] * rdy + ba[2] * rdz
+    baoa = float(ba @ oa)
+    rdoa = oa[0] * rdx + oa[1] * rdy + oa[2] * rdz
+    oaoa = float(oa @ oa)
+    A = np.maximum(baba - bard * bard, 1e-18)
+    B = baba * rdoa - baoa * bard
+    C = baba * oaoa - baoa * baoa - r * r * baba
+    h = B * B - A * C
+    with np.errstate(invalid="ignore"):
+        t = (-B - np.sqrt(h)) / A
+    y = baoa + t * bard
+    body = (h >= 0) & (y > 0) & (y < baba)
+    # Caps: the sphere at a where the cylinder hit is before a, else the sphere at b.
+    use_a = y <= 0
+    ocx = np.where(use_a, oa[0], -b[0])
+    ocy = np.where(use_a, oa[1], -b[1])
+    ocz = np.where(use_a, oa[2], -b[2])
+    bb = rdx * ocx + rdy * ocy + rdz * ocz
+    cc = ocx * ocx + ocy * ocy + ocz * ocz - r * r
+    hh = bb * bb - cc
+    with np.errstate(invalid="ignore"):
+        tc = -bb - np.sqrt(hh)
+    t_all = np.where(body, t, np.where((h >= 0) & (hh > 0), tc, np.inf))
+    t_all = np.where(t_all > 0, t_all, np.inf)
+    return t_all * rdz  # distance along the unit ray -> z-depth
+
+
+def obb_interval(dx, dy, c, half, R) -> tuple[np.ndarray, np.ndarray]:
+    """(entry z, exit z) of camera rays through an oriented box (inf, inf = miss)."""
+    d = np.stack([dx, dy, np.ones_like(dx)], axis=1) @ R
+    o = -c @ R
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        t1 = (-half - o) * inv
+        t2 = (half - o) * inv
+    tn = np.nanmax(np.minimum(t1, t2), axis=1)
+    tf = np.nanmin(np.maximum(t1, t2), axis=1)
+    hit = (tn <= tf) & (tf > 0)
+    tn = np.where(hit, np.maximum(tn, 0.0), np.inf)
+    tf = np.where(hit, tf, np.inf)
+    return tn, tf
+
+
+def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=2e-4, max_iter=64):
+    """March camera rays from z-depth ``z0`` on ``sdf`` (metres) until ``|sdf| < eps``.
+
+    ``z0`` must lie in front of the surface (inf = no hit); rays stop as misses past
+    ``z_max``. Rays that run out of iterations count as hits only if ``|sdf| < accept``
+    (grazing rays at the silhouette converge slowly). Returns z (inf = miss).
+    """
+    n = len(dx)
+    z = np.where(np.isfinite(z0), z0, np.inf)
+    zmax = np.broadcast_to(np.asarray(z_max, dtype=np.float64), (n,))
+    inv = 1.0 / np.sqrt(dx * dx + dy * dy + 1.0)  # z-depth per metre along the ray
+    hit = np.zeros(n, dtype=bool)
+    active = np.flatnonzero(np.isfinite(z) & (z < zmax))
+    last = np.full(n, np.inf)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        za = z[active]
+        p = np.stack([dx[active] * za, dy[active] * za, za], axis=1)
+        s = sdf(p)
+        za = za + s * inv[active]
+        z[active] = za
+        last[active] = s
+        conv = np.abs(s) < eps
+        hit[active[conv]] = True
+        active = active[~conv & (za < zmax[active])]
+    hit[active] |= np.abs(last[active]) < accept
+    return np.where(hit & (z < zmax) & (z > 0), z, np.inf)
+
+
+def traced_hit(sdf, dx, dy, z0, z_max, z_far: float, normal_eps: float = 1e-4):
+    """Sphere-trace ``sdf`` from the proxy entry ``z0``; returns (z, unit normals by eq. 5)."""
+    from glovelabel.synth.hand import sdf_normals_fn
+
+    zlim = np.minimum(np.asarray(z_max, dtype=np.float64), z_far)
+    z = sphere_trace(sdf, dx, dy, z0, np.broadcast_to(zlim, dx.shape))
+    n = np.full((len(dx), 3), np.nan)
+    ok = np.flatnonzero(np.isfinite(z))
+    if ok.size:
+        p = np.stack([dx[ok] * z[ok], dy[ok] * z[ok], z[ok]], axis=1)
+        n[ok] = sdf_normals_fn(sdf, p, normal_eps)
+    return z, n

@@ -1,0 +1,271 @@
+"""Clean RGBD + label renderer for scenes of SDF hands and analytic primitives.
+
+Method (see docs/adr/0001): every object is intersected only inside the image rectangle
+its bounding spheres project to. Spheres, ellipsoids, capsules and planes use exact
+analytic ray intersections; rounded boxes and rounded cones start at the entry of a
+conservative proxy (box slab / capsule) and are sphere-traced on their exact SDF. Hands
+start at the nearest entry into a union of proxies that contains the smooth-min hand (a
+capsule of the larger radius per phalanx and a box around the palm, each grown by the
+smooth-min bulge k/4) and are then sphere-traced on the TRUE hand SDF, so their depth lies
+on that surface to ~1e-6 m. A z-buffer keeps the nearest surface per pixel; a pixel's label,
+colour and normal come from that surface. Shading is Blinn-Phong from the surface normals
+(hands: central differences of the SDF, thesis eq. 5).
+
+Output depth is z-depth in metres (float32, NaN = no surface); pixel (row i, column j) is the
+ray through (u = j, v = i), the convention of ``Intrinsics.backproject``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from glovelabel.camera import Intrinsics
+from glovelabel.synth.hand import HandGeometry, HandShape, hand_geometry, hand_sdf_geometry, sdf_normals_fn
+from glovelabel.synth.primitives import GLOVE, PRIMITIVE_TYPES, Material, _vec, capsule_entry, obb_interval
+from glovelabel.synth.primitives import sphere_trace
+
+#: Nearest depth the camera renders, metres: surfaces closer than this are clipped.
+Z_NEAR = 0.05
+
+
+@dataclass(frozen=True)
+class HandInstance:
+    """One hand in a scene: 26 parameters ``theta`` (see ``synth.hand``), shape, side,
+    glove colour (RGB 0..255) and the label it writes (1 left, 2 right)."""
+
+    theta: tuple
+    shape: HandShape = field(default_factory=HandShape.default)
+    side: str = "left"
+    glove_rgb: tuple = (40.0, 200.0, 60.0)
+    label: int | None = None
+    material: Material = GLOVE
+
+    def __post_init__(self):
+        object.__setattr__(self, "theta", _vec(self.theta, 26, "HandInstance.theta"))
+        if self.side not in ("left", "right"):
+            raise ValueError(f"HandInstance.side must be 'left' or 'right', got {self.side!r}")
+        object.__setattr__(self, "glove_rgb", _vec(self.glove_rgb, 3, "HandInstance.glove_rgb"))
+        label = (1 if self.side == "left" else 2) if self.label is None else int(self.label)
+        if not 0 <= label <= 255:
+            raise ValueError(f"HandInstance.label must be in 0..255, got {label}")
+        object.__setattr__(self, "label", label)
+
+    @property
+    def color(self) -> tuple:
+        return self.glove_rgb
+
+    def geometry(self) -> HandGeometry:
+        """The posed hand (joints, SDF pieces), camera space, metres."""
+        return hand_geometry(np.asarray(self.theta), self.shape, self.side)
+
+
+@dataclass(frozen=True)
+class Light:
+    """Directional light. ``direction`` points FROM the surface TOWARDS the light, camera space.
+
+    Shading: ``albedo * (ambient + diffuse_intensity * max(n.l, 0)) + 255 * specular_intensity
+    * material.specular * max(n.h, 0) ^ shininess`` (Blinn-Phong, h = half vector to the viewer).
+    """
+
+    direction: tuple = (0.35, -0.5, -1.0)
+    ambient: float = 0.35
+    diffuse_intensity: float = 0.7
+    specular_intensity: float = 1.0
+
+    def __post_init__(self):
+        d = np.asarray(_vec(self.direction, 3, "Light.direction"))
+        if np.linalg.norm(d) == 0:
+            raise ValueError("Light.direction must be non-zero")
+        object.__setattr__(self, "direction", _vec(d / np.linalg.norm(d), 3, "Light.direction"))
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Hands (tuple of HandInstance), other primitives (Plane, Sphere, ...) and one light."""
+
+    hands: tuple = ()
+    primitives: tuple = ()
+    light: Light = field(default_factory=Light)
+
+    def __post_init__(self):
+        object.__setattr__(self, "hands", tuple(self.hands))
+        object.__setattr__(self, "primitives", tuple(self.primitives))
+        for h in self.hands:
+            if not isinstance(h, HandInstance):
+                raise TypeError(f"Scene.hands must hold HandInstance, got {type(h).__name__}")
+        for p in self.primitives:
+            if not isinstance(p, PRIMITIVE_TYPES):
+                raise TypeError(f"Scene.primitives: unsupported primitive {type(p).__name__}")
+        sides = [h.side for h in self.hands]
+        if len(set(sides)) != len(sides):
+            raise ValueError(f"Scene: at most one hand per side, got {sides}")
+
+
+@dataclass(frozen=True, eq=False)
+class RenderResult:
+    """Clean rendering at the intrinsics' resolution H x W.
+
+    - ``depth`` float32 (H, W) z-depth metres, NaN where no surface.
+    - ``labels`` uint8 (H, W): label of the visible surface (0 background, 1 left, 2 right).
+    - ``color`` uint8 (H, W, 3) RGB, or None when rendered with ``want_color=False``.
+    - ``normals`` float32 (H, W, 3) unit camera-space normals facing the camera (NaN where no
+      surface), or None when neither colour nor normals were asked for.
+    - ``object_ids`` int16 (H, W): -1 none, i < len(primitives) primitive i, else
+      len(primitives) + hand index.
+    - ``joints`` side -> (21, 3) float64 metres; ``joints_uv`` side -> (21, 2) pixels (u, v).
+    """
+
+    depth: np.ndarray
+    labels: np.ndarray
+    color: np.ndarray | None
+    normals: np.ndarray | None
+    object_ids: np.ndarray
+    joints: dict
+    joints_uv: dict
+    intrinsics: Intrinsics
+
+
+def _project_bbox(intr: Intrinsics, centres: np.ndarray, radii: np.ndarray):
+    """Pixel rectangle (i0, i1, j0, j1), end-exclusive, covering spheres; None if off-image or behind."""
+    c = np.asarray(centres, dtype=np.float64)
+    r = np.asarray(radii, dtype=np.float64)
+    keep = c[:, 2] + r > Z_NEAR
+    if not np.any(keep):
+        return None
+    c, r = c[keep], r[keep]
+    if np.any(c[:, 2] - r <= Z_NEAR):
+        return 0, intr.height, 0, intr.width  # straddles the near plane: no tight bound
+    # The 8 corners of each sphere's axis-aligned cube; their projections bound the sphere's.
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    corners = (c[:, None, :] + signs[None] * r[:, None, None]).reshape(-1, 3)
+    uv = intr.project(corners)
+    j0 = max(int(np.floor(uv[:, 0].min())), 0)
+    j1 = min(int(np.ceil(uv[:, 0].max())) + 1, intr.width)
+    i0 = max(int(np.floor(uv[:, 1].min())), 0)
+    i1 = min(int(np.ceil(uv[:, 1].max())) + 1, intr.height)
+    if j0 >= j1 or i0 >= i1:
+        return None
+    return i0, i1, j0, j1
+
+
+def _hand_hit(geom: HandGeometry, dx, dy, z_max):
+    """Sphere-traced hits of camera rays on the hand SDF: (z inf = miss, unit normals)."""
+    s = geom.shape
+    grow = 0.25 * s.blend_k + 1e-4  # smooth-min bulge plus a margin
+    z0 = np.full(len(dx), np.inf)
+    # Palm proxy: oriented box around the rounded palm box in camera space.
+    from glovelabel.synth.hand import _palm_box
+
+    pc, ph = _palm_box(s)
+    to_cam = geom.to_camera
+    # A mirrored frame is still an orthonormal basis: the box interval only needs its axes.
+    R = to_cam if np.linalg.det(to_cam) > 0 else to_cam @ np.diag([-1.0, 1.0, 1.0])
+    centre = geom.origin + to_cam @ pc
+    z0 = np.minimum(z0, obb_interval(dx, dy, centre, ph + grow, R)[0])
+    for a, b, ra, rb in zip(geom.cone_a, geom.cone_b, geom.cone_ra, geom.cone_rb, strict=True):
+        z0 = np.minimum(z0, capsule_entry(dx, dy, a, b, max(ra, rb) + grow))
+    cen, rad = geom.bounding_spheres()
+    z_far = float(np.max(cen[:, 2] + rad))
+    z0 = np.where(z0 < np.minimum(z_max, z_far), z0, np.inf)
+    z0 = np.maximum(z0, Z_NEAR)
+
+    def sdf(p):
+        return hand_sdf_geometry(p, geom)
+
+    z = sphere_trace(sdf, dx, dy, z0, np.minimum(z_max, z_far))
+    n = np.full((len(dx), 3), np.nan)
+    ok = np.flatnonzero(np.isfinite(z))
+    if ok.size:
+        p = np.stack([dx[ok] * z[ok], dy[ok] * z[ok], z[ok]], axis=1)
+        n[ok] = sdf_normals_fn(sdf, p)
+    return z, n
+
+
+def render(scene: Scene, intr: Intrinsics, *, want_color: bool = True, want_normals: bool = False) -> RenderResult:
+    """Render ``scene`` through pinhole ``intr`` into clean depth (m), labels, colour and normals.
+
+    Deterministic: the same inputs give bit-identical outputs.
+    """
+    H, W = intr.height, intr.width
+    need_n = want_color or want_normals
+    zbuf = np.full((H, W), np.inf)
+    ids = np.full((H, W), -1, dtype=np.int16)
+    nbuf = np.full((H, W, 3), np.nan) if need_n else None
+    objects = list(scene.primitives) + list(scene.hands)
+    n_prim = len(scene.primitives)
+    geoms = [h.geometry() for h in scene.hands]
+
+    for k, obj in enumerate(objects):
+        if k < n_prim:
+            b = obj.bounds()
+            box = (0, H, 0, W) if b is None else _project_bbox(intr, *b)
+        else:
+            box = _project_bbox(intr, *geoms[k - n_prim].bounding_spheres())
+        if box is None:
+            continue
+        i0, i1, j0, j1 = box
+        jj, ii = np.meshgrid(np.arange(j0, j1, dtype=np.float64), np.arange(i0, i1, dtype=np.float64))
+        dx = ((jj - intr.cx) / intr.fx).ravel()
+        dy = ((ii - intr.cy) / intr.fy).ravel()
+        zcur = zbuf[i0:i1, j0:j1].ravel()
+        if k < n_prim:
+            z, n = obj.intersect(dx, dy, zcur)
+        else:
+            z, n = _hand_hit(geoms[k - n_prim], dx, dy, zcur)
+        z = np.where(z >= Z_NEAR, z, np.inf)
+        win = z < zcur
+        if not np.any(win):
+            continue
+        sub_z = zbuf[i0:i1, j0:j1]
+        sub_id = ids[i0:i1, j0:j1]
+        w2 = win.reshape(sub_z.shape)
+        sub_z[w2] = z[win]
+        sub_id[w2] = k
+        if need_n:
+            nbuf[i0:i1, j0:j1][w2] = n[win]
+
+    valid = np.isfinite(zbuf)
+    depth = np.where(valid, zbuf, np.nan).astype(np.float32)
+    lab_of = np.array([o.label for o in objects] + [0], dtype=np.uint8)
+    labels = lab_of[ids]  # id -1 indexes the trailing 0
+    color = None
+    if want_color:
+        color = _shade(scene, objects, ids, nbuf, intr)
+    joints = {h.side: g.joints.copy() for h, g in zip(scene.hands, geoms, strict=True)}
+    joints_uv = {s: intr.project(j) for s, j in joints.items()}
+    return RenderResult(
+        depth=depth, labels=labels, color=color,
+        normals=nbuf.astype(np.float32) if (want_normals or want_color) else None,
+        object_ids=ids, joints=joints, joints_uv=joints_uv, intrinsics=intr,
+    )
+
+
+def _shade(scene: Scene, objects, ids, nbuf, intr: Intrinsics) -> np.ndarray:
+    """Blinn-Phong colour (uint8 RGB) per pixel from the visible object's colour and normal."""
+    H, W = ids.shape
+    out = np.zeros((H, W, 3), dtype=np.uint8)
+    m = ids >= 0
+    if not np.any(m):
+        return out
+    L = np.asarray(scene.light.direction)
+    lt = scene.light
+    albedo = np.array([np.asarray(o.color) * o.material.diffuse for o in objects])
+    spec = np.array([o.material.specular for o in objects])
+    shin = np.array([o.material.shininess for o in objects])
+    idx = ids[m].astype(np.intp)
+    n = nbuf[m]
+    ii, jj = np.nonzero(m)
+    v = -np.stack([(jj - intr.cx) / intr.fx, (ii - intr.cy) / intr.fy, np.ones(len(ii))], axis=1)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    h = v + L
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    ndl = np.clip(n @ L, 0.0, 1.0)
+    ndh = np.clip(np.einsum("ij,ij->i", n, h), 0.0, 1.0)
+    lit = albedo[idx] * (lt.ambient + lt.diffuse_intensity * ndl)[:, None]
+    highlight = 255.0 * lt.specular_intensity * spec[idx] * ndh ** shin[idx] * (ndl > 0)
+    rgb = np.clip(np.rint(lit + highlight[:, None]), 0, 255)
+    rgb = np.nan_to_num(rgb, nan=0.0)
+    out[m] = rgb.astype(np.uint8)
+    return out
