@@ -1,0 +1,398 @@
+"""Glove colour model (§3.2): one HSV range per glove, seeded by GrabCut or proposed automatically.
+
+All HSV values are in OpenCV's 8-bit units: H 0..179 (degrees / 2, wrapping at red),
+S and V 0..255. A range with ``h_lo > h_hi`` wraps through red (e.g. 170..8).
+Images are uint8 HxWx3 **RGB**; depth is float32 HxW metres with NaN invalid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from glovelabel import __version__
+from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
+from glovelabel.errors import ConfigError, InputError
+
+#: Schema name / version of the colour-model JSON.
+MODEL_SCHEMA = "glovelabel.colour_model"
+MODEL_SCHEMA_VERSION = 1
+
+Rect = tuple[int, int, int, int]  # x (column), y (row), width, height in pixels of the colour image
+
+
+@dataclass(frozen=True)
+class HSVRange:
+    """An axis-aligned box in OpenCV HSV (H 0..179, S/V 0..255); ``h_lo > h_hi`` wraps at red."""
+
+    h_lo: int
+    h_hi: int
+    s_lo: int
+    s_hi: int
+    v_lo: int
+    v_hi: int
+
+    def __post_init__(self) -> None:
+        for name, top in (("h_lo", 179), ("h_hi", 179), ("s_lo", 255), ("s_hi", 255), ("v_lo", 255), ("v_hi", 255)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or not 0 <= int(v) <= top:
+                raise ConfigError(f"HSV range: {name} must be an integer in 0..{top}, got {v!r}")
+        if self.s_lo > self.s_hi or self.v_lo > self.v_hi:
+            raise ConfigError(f"HSV range: S/V lower bound above upper bound in {self}")
+
+    @property
+    def wraps(self) -> bool:
+        """True when the hue interval passes through red (179 -> 0)."""
+        return self.h_lo > self.h_hi
+
+    @property
+    def hue_centre(self) -> float:
+        """Centre of the hue interval in OpenCV hue units (0..180), wrap-aware."""
+        width = (self.h_hi - self.h_lo) % 180
+        return (self.h_lo + width / 2.0) % 180
+
+    def mask_u8(self, hsv: np.ndarray) -> np.ndarray:
+        """HxW uint8 mask (255 inside the range) of an HxWx3 uint8 HSV image."""
+        if not self.wraps:
+            return cv2.inRange(hsv, (self.h_lo, self.s_lo, self.v_lo), (self.h_hi, self.s_hi, self.v_hi))
+        a = cv2.inRange(hsv, (self.h_lo, self.s_lo, self.v_lo), (179, self.s_hi, self.v_hi))
+        b = cv2.inRange(hsv, (0, self.s_lo, self.v_lo), (self.h_hi, self.s_hi, self.v_hi))
+        return cv2.bitwise_or(a, b)
+
+    def mask(self, hsv: np.ndarray) -> np.ndarray:
+        """HxW bool mask of the pixels of an HxWx3 uint8 HSV image inside the range."""
+        return self.mask_u8(hsv) > 0
+
+    def with_sv(self, s_lo: int, s_hi: int, v_lo: int, v_hi: int) -> "HSVRange":
+        """Same hue interval, new S/V bounds (clipped to 0..255)."""
+        c = lambda x: int(np.clip(round(x), 0, 255))  # noqa: E731
+        return HSVRange(self.h_lo, self.h_hi, c(s_lo), c(s_hi), c(v_lo), c(v_hi))
+
+    def to_dict(self) -> dict:
+        return {k: int(getattr(self, k)) for k in ("h_lo", "h_hi", "s_lo", "s_hi", "v_lo", "v_hi")}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "HSVRange":
+        return cls(*(int(d[k]) for k in ("h_lo", "h_hi", "s_lo", "s_hi", "v_lo", "v_hi")))
+
+    @classmethod
+    def from_pixels(cls, hsv_pixels: np.ndarray, lo_pct: float = 1.0, hi_pct: float = 99.0,
+                    hue_margin: int = 3, sv_margin: int = 10) -> "HSVRange":
+        """Robust range of Nx3 uint8 HSV pixels: hue by circular statistics, S/V by percentiles.
+
+        Hue offsets are taken from the circular mean, so a red glove whose pixels straddle
+        179/0 gives a wrapped range instead of the whole circle. Margins are in HSV units.
+        """
+        px = np.asarray(hsv_pixels).reshape(-1, 3)
+        if len(px) < 20:
+            raise ConfigError(f"too few glove pixels to estimate a colour range ({len(px)} < 20)")
+        h = px[:, 0].astype(np.float64)
+        mean_h = circular_mean_hue(h)
+        off = (h - mean_h + 90.0) % 180.0 - 90.0
+        o_lo, o_hi = np.percentile(off, [lo_pct, hi_pct])
+        o_lo, o_hi = o_lo - hue_margin, o_hi + hue_margin
+        if o_hi - o_lo >= 179:
+            h_lo, h_hi = 0, 179
+        else:
+            h_lo = int(np.floor(mean_h + o_lo)) % 180
+            h_hi = int(np.ceil(mean_h + o_hi)) % 180
+        s_lo, s_hi = np.percentile(px[:, 1], [lo_pct, hi_pct])
+        v_lo, v_hi = np.percentile(px[:, 2], [lo_pct, hi_pct])
+        return cls(h_lo, h_hi, 0, 0, 0, 0).with_sv(s_lo - sv_margin, s_hi + sv_margin,
+                                                   v_lo - sv_margin, v_hi + sv_margin)
+
+
+def circular_mean_hue(h: np.ndarray) -> float:
+    """Circular mean of OpenCV hues (0..179, period 180), in the same units, in [0, 180)."""
+    a = np.asarray(h, dtype=np.float64) * (np.pi / 90.0)
+    return float(np.degrees(np.arctan2(np.sin(a).mean(), np.cos(a).mean())) / 2.0) % 180.0
+
+
+def hue_distance(a: float, b: float) -> float:
+    """Distance between two OpenCV hues on the 180-unit circle."""
+    d = abs(float(a) - float(b)) % 180.0
+    return min(d, 180.0 - d)
+
+
+@dataclass(frozen=True)
+class ColourModel:
+    """HSV ranges of the LEFT (label 1) and RIGHT (label 2) glove plus how they were obtained.
+
+    ``provenance`` records tool version, recording, seed frames, rectangles and method
+    (``"grabcut-rect"``, ``"auto"`` or ``"manual"``).
+    """
+
+    left: HSVRange
+    right: HSVRange
+    provenance: dict = field(default_factory=dict, compare=False)
+
+    def swapped(self) -> "ColourModel":
+        """The same model with the two gloves exchanged (records it in the provenance)."""
+        prov = dict(self.provenance)
+        prov["swapped"] = not prov.get("swapped", False)
+        return ColourModel(self.right, self.left, prov)
+
+    def to_dict(self) -> dict:
+        return {"schema": MODEL_SCHEMA, "schema_version": MODEL_SCHEMA_VERSION,
+                "left": self.left.to_dict(), "right": self.right.to_dict(),
+                "provenance": self.provenance}
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str | os.PathLike | None = None) -> "ColourModel":
+        """Parse :meth:`to_dict` output; a malformed dict raises :class:`InputError` naming ``source``."""
+        try:
+            if d.get("schema") != MODEL_SCHEMA:
+                raise ValueError(f"not a colour model (schema {d.get('schema')!r}, expected {MODEL_SCHEMA!r})")
+            if int(d.get("schema_version", 0)) > MODEL_SCHEMA_VERSION:
+                raise ValueError(f"schema_version {d['schema_version']} is newer than this tool "
+                                 f"({MODEL_SCHEMA_VERSION})")
+            return cls(HSVRange.from_dict(d["left"]), HSVRange.from_dict(d["right"]),
+                       dict(d.get("provenance", {})))
+        except (KeyError, TypeError, ValueError, ConfigError, AttributeError) as e:
+            msg = str(e) if not isinstance(e, KeyError) else f"missing key {e}"
+            raise InputError(source, f"bad colour model: {msg}") from None
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2) + "\n"
+
+    @classmethod
+    def from_json(cls, text: str, source: str | os.PathLike | None = None) -> "ColourModel":
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise InputError(source, f"colour model is not valid JSON ({e.msg} at line {e.lineno})") from None
+        if not isinstance(d, dict):
+            raise InputError(source, "colour model must be a JSON object")
+        return cls.from_dict(d, source)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the model atomically as JSON."""
+        from glovelabel.atomic import write_text
+
+        write_text(path, self.to_json())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ColourModel":
+        p = Path(path)
+        if not p.is_file():
+            raise InputError(p, "colour model file not found")
+        return cls.from_json(p.read_text(encoding="utf-8"), p)
+
+
+def parse_rect(text: str, option: str = "--left") -> Rect:
+    """Parse ``"X,Y,W,H"`` (pixels of the colour image; X column, Y row)."""
+    try:
+        x, y, w, h = (int(round(float(v))) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{option} must be X,Y,W,H (four integers), got {text!r}") from None
+    if w < 4 or h < 4 or x < 0 or y < 0:
+        raise ConfigError(f"{option}: rectangle must have x,y >= 0 and width,height >= 4, got {text!r}")
+    return x, y, w, h
+
+
+def valid_depth(depth: np.ndarray | None, shape: tuple[int, int],
+                depth_min_m: float = DEPTH_MIN_M, depth_max_m: float = DEPTH_MAX_M) -> np.ndarray:
+    """HxW bool: depth (metres) finite and inside [depth_min_m, depth_max_m]; all True if depth is None."""
+    if depth is None:
+        return np.ones(shape, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        return (depth >= depth_min_m) & (depth <= depth_max_m)
+
+
+def grabcut_rect(rgb: np.ndarray, rect: Rect, iterations: int = 5) -> np.ndarray:
+    """Foreground of ``cv2.grabCut`` (GC_INIT_WITH_RECT) inside ``rect`` as an HxW bool mask.
+
+    ``rect`` is clipped to the image; GrabCut needs some background outside it, so a rectangle
+    covering the whole image is shrunk by one pixel. Deterministic: OpenCV's RNG is reseeded.
+    """
+    h, w = rgb.shape[:2]
+    x, y, rw, rh = rect
+    x0, y0 = max(0, min(x, w - 2)), max(0, min(y, h - 2))
+    x1, y1 = max(x0 + 2, min(x + rw, w)), max(y0 + 2, min(y + rh, h))
+    if x0 == 0 and y0 == 0 and x1 == w and y1 == h:
+        x0, y0, x1, y1 = 1, 1, w - 1, h - 1
+    mask = np.zeros((h, w), np.uint8)
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(0)  # GrabCut's GMM init uses k-means with OpenCV's global RNG
+    cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), mask, (x0, y0, x1 - x0, y1 - y0), bgd, fgd,
+                iterations, cv2.GC_INIT_WITH_RECT)
+    return (mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)
+
+
+def seed_from_rectangles(images: Sequence[np.ndarray], left_rects: Sequence[Rect], right_rects: Sequence[Rect],
+                         depths: Sequence[np.ndarray | None] | None = None, *,
+                         lo_pct: float = 1.0, hi_pct: float = 99.0, iterations: int = 5,
+                         depth_min_m: float = DEPTH_MIN_M, depth_max_m: float = DEPTH_MAX_M,
+                         provenance: dict | None = None) -> ColourModel:
+    """§3.2 seeding: GrabCut each glove's rectangle on each seed image, pool pixels, fit HSV ranges.
+
+    ``images`` are RGB uint8; one rectangle per image and glove (pixels of that image). Pixels
+    with depth (metres) outside [depth_min_m, depth_max_m] are left out when depths are given.
+    """
+    if not (len(images) == len(left_rects) == len(right_rects)) or not images:
+        raise ConfigError("seeding needs one left and one right rectangle per seed image")
+    depths = list(depths) if depths is not None else [None] * len(images)
+    pools: dict[str, list[np.ndarray]] = {"left": [], "right": []}
+    for img, dep, lr, rr in zip(images, depths, left_rects, right_rects, strict=True):
+        hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+        ok = valid_depth(dep, img.shape[:2], depth_min_m, depth_max_m)
+        for side, rect in (("left", lr), ("right", rr)):
+            fg = grabcut_rect(img, rect, iterations) & ok
+            pools[side].append(hsv[fg])
+    ranges = {}
+    for side, parts in pools.items():
+        px = np.concatenate(parts)
+        if len(px) < 20:
+            raise ConfigError(f"GrabCut found almost no {side}-glove pixels ({len(px)}) in the given "
+                              f"rectangles: check --{side} X,Y,W,H covers the glove")
+        ranges[side] = HSVRange.from_pixels(px, lo_pct, hi_pct)
+    prov = {"method": "grabcut-rect", "tool_version": __version__,
+            "rectangles": {"left": [list(map(int, r)) for r in left_rects],
+                           "right": [list(map(int, r)) for r in right_rects]},
+            "percentiles": [lo_pct, hi_pct], "grabcut_iterations": iterations}
+    prov.update(provenance or {})
+    return ColourModel(ranges["left"], ranges["right"], prov)
+
+
+@dataclass(frozen=True)
+class ProposalParams:
+    """Knobs of the automatic glove-colour proposal (HSV units, pixels of the colour image)."""
+
+    s_min: int = 90  #: minimum saturation of candidate glove pixels (0..255)
+    v_min: int = 50  #: minimum value (brightness) of candidate pixels (0..255)
+    min_separation: float = 20.0  #: minimum hue distance of the two gloves (OpenCV units, 20 = 40 deg)
+    peak_halfwidth: int = 8  #: hue half-width of the window around a peak for component search
+    min_area_frac: float = 0.002  #: smallest glove blob as a fraction of the image area
+    max_peaks: int = 6  #: hue peaks examined
+    frames: int = 5  #: frames used (the first N given)
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    hue: float
+    area: int  # largest component's area summed over the frames, pixels
+    centroid_x: float  # mean column of the largest component on the first frame with it, pixels
+    rects: tuple  # per frame: (x, y, w, h) of the largest component or None
+
+
+def _hue_histogram(hsvs: Sequence[np.ndarray], oks: Sequence[np.ndarray], p: ProposalParams) -> np.ndarray:
+    hist = np.zeros(180, np.float64)
+    for hsv, ok in zip(hsvs, oks, strict=True):
+        sel = ok & (hsv[..., 1] >= p.s_min) & (hsv[..., 2] >= p.v_min)
+        hist += np.bincount(hsv[..., 0][sel], minlength=180)[:180]
+    # circular smoothing, so a red glove straddling 179/0 forms one peak
+    k = np.exp(-0.5 * (np.arange(-6, 7) / 2.0) ** 2)
+    padded = np.concatenate([hist[-6:], hist, hist[:6]])
+    return np.convolve(padded, k / k.sum(), mode="valid")
+
+
+def _largest_component(mask_u8: np.ndarray, ksize: int = 5) -> tuple[int, tuple | None, float]:
+    m = cv2.medianBlur(mask_u8, ksize)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return 0, None, 0.0
+    i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    x, y, w, h, a = (int(v) for v in stats[i])
+    return a, (x, y, w, h), float(cents[i][0])
+
+
+def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | None] | None = None, *,
+                  params: ProposalParams = ProposalParams(), left_hue: float | None = None,
+                  swap: bool = False, source: str | os.PathLike | None = None,
+                  depth_min_m: float = DEPTH_MIN_M, depth_max_m: float = DEPTH_MAX_M,
+                  grabcut: bool = True) -> ColourModel:
+    """Find the two glove colours without user input (see docs/adr/0003-auto-labelling.md).
+
+    1. Hue histogram of saturated, bright pixels with valid depth on the first frames.
+    2. Each hue peak is scored by the area of its largest connected blob (so scattered
+       saturated clutter loses to a compact glove); the two best peaks at least
+       ``min_separation`` apart are the gloves.
+    3. GrabCut on the padded blob rectangles refines the pixels; ranges as for seeding.
+    4. LEFT vs RIGHT: the camera faces the person, so the person's LEFT hand appears on the
+       image's RIGHT: the blob with the larger mean column is LEFT (label 1). ``left_hue``
+       (OpenCV hue) picks the glove nearest to it as LEFT instead; ``swap`` exchanges them.
+
+    Raises :class:`InputError` naming ``source`` when two distinct gloves are not found.
+    """
+    imgs = list(images)[: params.frames]
+    if not imgs:
+        raise InputError(source, "no frames to propose glove colours from")
+    deps = list(depths)[: params.frames] if depths is not None else [None] * len(imgs)
+    hsvs = [cv2.cvtColor(im, cv2.COLOR_RGB2HSV) for im in imgs]
+    oks = [valid_depth(d, im.shape[:2], depth_min_m, depth_max_m) for im, d in zip(imgs, deps, strict=True)]
+    hist = _hue_histogram(hsvs, oks, params)
+    area_img = imgs[0].shape[0] * imgs[0].shape[1]
+    min_area = params.min_area_frac * area_img
+
+    # local maxima of the circular histogram, highest first
+    peaks = [i for i in range(180) if hist[i] > 0 and hist[i] >= hist[i - 1] and hist[i] >= hist[(i + 1) % 180]]
+    peaks.sort(key=lambda i: -hist[i])
+    cands: list[_Candidate] = []
+    for pk in peaks:
+        if len(cands) >= params.max_peaks:
+            break
+        if any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands):
+            continue
+        rng = HSVRange((pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180,
+                       params.s_min, 255, params.v_min, 255)
+        total, rects, cx = 0, [], None
+        for hsv, ok in zip(hsvs, oks, strict=True):
+            m = rng.mask_u8(hsv)
+            m[~ok] = 0
+            a, r, c = _largest_component(m)
+            total += a
+            rects.append(r if a >= min_area else None)
+            if cx is None and a >= min_area:
+                cx = c
+        if cx is not None:
+            cands.append(_Candidate(float(pk), total, cx, tuple(rects)))
+    cands.sort(key=lambda c: -c.area)
+    chosen: list[_Candidate] = []
+    for c in cands:
+        if all(hue_distance(c.hue, o.hue) >= params.min_separation for o in chosen):
+            chosen.append(c)
+        if len(chosen) == 2:
+            break
+    if len(chosen) < 2:
+        found = ", ".join(f"hue {c.hue:.0f}" for c in chosen) or "none"
+        raise InputError(source, f"cannot find two distinct glove colours in the first {len(imgs)} frame(s) "
+                                 f"(saturated blobs of at least {int(min_area)} px found: {found}); "
+                                 "give --left/--right rectangles or --model")
+    if left_hue is not None:
+        chosen.sort(key=lambda c: hue_distance(c.hue, left_hue))
+        rule = f"glove hue nearest --left-hue {left_hue:g} is LEFT"
+    else:
+        chosen.sort(key=lambda c: -c.centroid_x)
+        rule = "right-most blob in the image is the person's LEFT hand (camera faces the person)"
+    if swap:
+        chosen.reverse()
+        rule += "; swapped by --swap"
+
+    ranges = []
+    for c in chosen:
+        px = []
+        for img, hsv, ok, r in zip(imgs, hsvs, oks, c.rects, strict=True):
+            if r is None:
+                continue
+            near = HSVRange((round(c.hue) - 25) % 180, (round(c.hue) + 25) % 180, 0, 255, 0, 255).mask(hsv)
+            if grabcut:
+                x, y, w, h = r
+                pad = max(4, int(0.15 * max(w, h)))
+                fg = grabcut_rect(img, (x - pad, y - pad, w + 2 * pad, h + 2 * pad))
+            else:
+                fg = np.ones(ok.shape, bool)
+            sel = fg & ok & near & (hsv[..., 1] >= params.s_min // 2)
+            px.append(hsv[sel])
+        ranges.append(HSVRange.from_pixels(np.concatenate(px)))
+    prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),
+            "hues": {"left": chosen[0].hue, "right": chosen[1].hue},
+            "blob_rects_first_frame": {"left": chosen[0].rects[0], "right": chosen[1].rects[0]},
+            "left_right_rule": rule, "grabcut": grabcut, "swap": swap,
+            "left_hue_option": left_hue}
+    return ColourModel(ranges[0], ranges[1], prov)

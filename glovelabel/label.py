@@ -1,0 +1,214 @@
+"""§3.2 auto-labelling of one RGBD frame, plus optional refinements measured by
+``tools/bench/bench_ingest_f1.py``.
+
+Labels (DESIGN §2): 0 background, 1 left hand, 2 right hand. Colour images are uint8 HxWx3
+RGB; depth is float32 HxW metres (NaN invalid) on the same pixel grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import cv2
+import numpy as np
+
+from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
+from glovelabel.colour import ColourModel, HSVRange
+from glovelabel.errors import ConfigError
+
+BACKGROUND, LEFT, RIGHT = 0, 1, 2
+REFINE_CHOICES = ("none", "depth", "grabcut")
+
+
+@dataclass(frozen=True)
+class LabelParams:
+    """Every labelling parameter. Defaults: §3.2, plus the refinements the F1 bench shows help.
+
+    The thesis does not state the median kernel; 5 px (at 640x480) is the common choice.
+    """
+
+    median_ksize: int = 5  #: median blur kernel (odd, pixels); 1 disables the blur
+    depth_min_m: float = DEPTH_MIN_M  #: R_D lower bound, metres
+    depth_max_m: float = DEPTH_MAX_M  #: R_D upper bound, metres
+    refine: str = "none"  #: "none", "depth" (drop pixels far from the blob's depth) or "grabcut"
+    depth_tol_m: float = 0.10  #: "depth" refinement: max |d - blob median depth|, metres
+    temporal: bool = False  #: keep the component overlapping the previous frame's mask
+    adapt: bool = False  #: re-estimate S/V bounds from each frame's mask for the next frame
+    adapt_rate: float = 0.3  #: adaptation step (0 = frozen, 1 = replace), per frame
+    min_area_px: int = 0  #: a blob smaller than this (pixels) is dropped (0 keeps any)
+
+    def __post_init__(self) -> None:
+        if self.median_ksize < 1 or self.median_ksize % 2 == 0:
+            raise ConfigError(f"--median must be an odd number of pixels >= 1, got {self.median_ksize}")
+        if not 0 <= self.depth_min_m < self.depth_max_m:
+            raise ConfigError(f"depth range must satisfy 0 <= min < max, got [{self.depth_min_m}, {self.depth_max_m}] m")
+        if self.refine not in REFINE_CHOICES:
+            raise ConfigError(f"--refine must be one of {', '.join(REFINE_CHOICES)}, got {self.refine!r}")
+        if self.depth_tol_m <= 0:
+            raise ConfigError(f"--depth-tol must be positive (metres), got {self.depth_tol_m}")
+        if not 0 <= self.adapt_rate <= 1:
+            raise ConfigError(f"--adapt-rate must be in [0, 1], got {self.adapt_rate}")
+        if self.min_area_px < 0:
+            raise ConfigError(f"--min-area must be >= 0 pixels, got {self.min_area_px}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LabelParams":
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int) -> np.ndarray:
+    """uint8 0/1 mask of the largest 8-connected component (or the one overlapping ``prev`` most)."""
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask_u8, connectivity=8, ltype=cv2.CV_32S)
+    if n <= 1:
+        return np.zeros(mask_u8.shape, np.uint8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    best = 1 + int(np.argmax(areas))
+    if prev is not None and n > 2:
+        # temporal consistency: a brighter distractor blob must not steal the label from the
+        # hand tracked in the previous frame; overlap counts are one bincount, no Python loop
+        ov = np.bincount(lab[prev], minlength=n)[1:]
+        if ov.max() > 0:
+            best = 1 + int(np.argmax(ov))
+    if stats[best, cv2.CC_STAT_AREA] < min_area:
+        return np.zeros(mask_u8.shape, np.uint8)
+    return (lab == best).view(np.uint8)  # bool -> 0/1 uint8 without a copy
+
+
+def _depth_snap(comp: np.ndarray, depth: np.ndarray, ok: np.ndarray, tol_m: float) -> np.ndarray:
+    sel = comp.astype(bool) & ok
+    if not sel.any():
+        return comp
+    med = float(np.median(depth[sel]))
+    with np.errstate(invalid="ignore"):
+        keep = np.abs(depth - med) <= tol_m
+    return (comp.astype(bool) & keep).astype(np.uint8)
+
+
+def _grabcut_refine(rgb: np.ndarray, comp: np.ndarray, iterations: int = 2) -> np.ndarray:
+    """GrabCut (GC_INIT_WITH_MASK) in the blob's padded bounding box, seeded from the blob."""
+    ys, xs = np.nonzero(comp)
+    if len(ys) < 30:
+        return comp
+    h, w = comp.shape
+    pad = 12
+    y0, y1 = max(0, ys.min() - pad), min(h, ys.max() + pad + 1)
+    x0, x1 = max(0, xs.min() - pad), min(w, xs.max() + pad + 1)
+    c = comp[y0:y1, x0:x1]
+    k = np.ones((5, 5), np.uint8)
+    sure = cv2.erode(c, k, iterations=2)
+    maybe = cv2.dilate(c, k, iterations=1)
+    gc = np.full(c.shape, cv2.GC_BGD, np.uint8)
+    gc[maybe > 0] = cv2.GC_PR_BGD
+    gc[c > 0] = cv2.GC_PR_FGD
+    gc[sure > 0] = cv2.GC_FGD
+    if not (gc == cv2.GC_BGD).any() or not (gc == cv2.GC_FGD).any():
+        return comp
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(0)
+    cv2.grabCut(np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1]), gc, None, bgd, fgd, iterations,
+                cv2.GC_INIT_WITH_MASK)
+    out = np.zeros_like(comp)
+    out[y0:y1, x0:x1] = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
+    return out
+
+
+class Labeller:
+    """Labels a sequence of frames; holds the state of the temporal and adaptive options.
+
+    ``label(rgb, depth)`` returns HxW uint8 labels (0/1/2). Feed frames in order; call
+    :meth:`reset` at a discontinuity (a new segment after a seek).
+    """
+
+    def __init__(self, model: ColourModel, params: LabelParams = LabelParams()):
+        self.model = model
+        self.params = params
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous frame (temporal state) and the adapted colour ranges."""
+        self._prev: dict[int, np.ndarray | None] = {LEFT: None, RIGHT: None}
+        self._ranges: dict[int, HSVRange] = {LEFT: self.model.left, RIGHT: self.model.right}
+        self._sv: dict[int, np.ndarray] = {k: np.array([r.s_lo, r.s_hi, r.v_lo, r.v_hi], np.float64)
+                                           for k, r in self._ranges.items()}
+
+    @property
+    def current_ranges(self) -> tuple[HSVRange, HSVRange]:
+        """The (left, right) HSV ranges used for the next frame (differ from the model if adapting)."""
+        return self._ranges[LEFT], self._ranges[RIGHT]
+
+    def label(self, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """HxW uint8 labels of one frame: RGB uint8 HxWx3, depth float32 HxW metres (NaN invalid)."""
+        p = self.params
+        if rgb.shape[:2] != depth.shape:
+            raise ConfigError(f"colour {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} "
+                              "are not on the same pixel grid")
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        with np.errstate(invalid="ignore"):
+            ok = (depth >= p.depth_min_m) & (depth <= p.depth_max_m)  # NaN compares False
+        comps = {}
+        for side in (LEFT, RIGHT):
+            m = self._ranges[side].mask_u8(hsv)
+            if p.median_ksize > 1:
+                m = cv2.medianBlur(m, p.median_ksize)
+            prev = self._prev[side] if p.temporal else None
+            c = _pick_component(m, prev, p.min_area_px)
+            if p.refine == "depth":
+                c = _depth_snap(c, depth, ok, p.depth_tol_m)
+            elif p.refine == "grabcut":
+                c = _grabcut_refine(rgb, c)
+            comps[side] = c
+        left, right = comps[LEFT], comps[RIGHT]
+        # §3.2: overlap -> background, depth outside R_D or NaN -> background
+        out = left + 2 * right
+        out[out == 3] = BACKGROUND
+        out[~ok] = BACKGROUND
+        if p.temporal:
+            for side in (LEFT, RIGHT):
+                self._prev[side] = out == side
+        if p.adapt:
+            self._adapt(hsv, out)
+        return out
+
+    def _adapt(self, hsv: np.ndarray, labels: np.ndarray) -> None:
+        """Move each glove's S/V bounds towards the 1-99 % percentiles of this frame's labelled pixels.
+
+        Bounds move by ``adapt_rate`` per frame and never further than 60 units from the
+        seeded model, so a run of bad frames cannot drag the model onto the background.
+        """
+        p = self.params
+        for side, base in ((LEFT, self.model.left), (RIGHT, self.model.right)):
+            px = hsv[labels == side]
+            if len(px) < 200:
+                continue
+            s_lo, s_hi = np.percentile(px[:, 1], [1, 99])
+            v_lo, v_hi = np.percentile(px[:, 2], [1, 99])
+            target = np.array([s_lo - 15, s_hi + 15, v_lo - 15, v_hi + 15])
+            sv = (1 - p.adapt_rate) * self._sv[side] + p.adapt_rate * target
+            b = np.array([base.s_lo, base.s_hi, base.v_lo, base.v_hi], np.float64)
+            sv = np.clip(sv, b - 60, b + 60)
+            self._sv[side] = sv
+            self._ranges[side] = base.with_sv(*sv)
+
+
+def label_frame(rgb: np.ndarray, depth: np.ndarray, model: ColourModel,
+                params: LabelParams = LabelParams()) -> np.ndarray:
+    """Label one frame on its own (no temporal state): HxW uint8, 0 bg / 1 left / 2 right."""
+    return Labeller(model, params).label(rgb, depth)
+
+
+def confusion(pred: np.ndarray, truth: np.ndarray, n_classes: int = 3) -> np.ndarray:
+    """n_classes x n_classes pixel confusion matrix, rows = truth, columns = prediction."""
+    idx = truth.astype(np.int64).ravel() * n_classes + pred.astype(np.int64).ravel()
+    return np.bincount(idx, minlength=n_classes * n_classes).reshape(n_classes, n_classes)
+
+
+def f1_scores(conf: np.ndarray) -> np.ndarray:
+    """Per-class F1 from a (global) confusion matrix (rows truth); NaN where a class never occurs."""
+    tp = np.diag(conf).astype(np.float64)
+    denom = conf.sum(0) + conf.sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(denom > 0, 2 * tp / denom, np.nan)

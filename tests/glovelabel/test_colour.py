@@ -1,0 +1,142 @@
+import importlib.util
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from glovelabel.colour import (ColourModel, HSVRange, circular_mean_hue, grabcut_rect, parse_rect, propose_model,
+                               seed_from_rectangles)
+from glovelabel.errors import ConfigError, InputError
+
+_spec = importlib.util.spec_from_file_location("c2_blobs", Path(__file__).parent / "ingest" / "blobs.py")
+blobs = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(blobs)
+
+cv2.setNumThreads(1)
+
+
+def _hsv_image(hues, s=200, v=150):
+    hsv = np.zeros((1, len(hues), 3), np.uint8)
+    hsv[0, :, 0] = hues
+    hsv[0, :, 1] = s
+    hsv[0, :, 2] = v
+    return hsv
+
+
+def test_wrapped_range_masks_through_red():
+    r = HSVRange(170, 8, 100, 255, 50, 255)
+    assert r.wraps
+    m = r.mask(_hsv_image([169, 170, 179, 0, 8, 9, 90]))
+    assert m.tolist() == [[False, True, True, True, True, False, False]]
+    assert r.hue_centre == pytest.approx(179.0)
+
+
+def test_plain_range_and_sv_bounds():
+    r = HSVRange(50, 70, 100, 220, 50, 200)
+    hsv = np.array([[[60, 200, 150], [60, 90, 150], [60, 200, 210], [71, 200, 150]]], np.uint8)
+    assert r.mask(hsv).tolist() == [[True, False, False, False]]
+
+
+def test_range_rejects_bad_values():
+    with pytest.raises(ConfigError):
+        HSVRange(0, 180, 0, 255, 0, 255)
+    with pytest.raises(ConfigError):
+        HSVRange(0, 10, 200, 100, 0, 255)
+
+
+def test_circular_statistics_give_wrapped_range_for_red_pixels():
+    rng = np.random.default_rng(0)
+    hues = rng.choice([176, 177, 178, 179, 0, 1, 2, 3, 4], 2000)
+    px = np.stack([hues, np.full(2000, 200), np.full(2000, 150)], 1).astype(np.uint8)
+    mean = circular_mean_hue(px[:, 0])
+    assert min(mean, 180 - mean) < 1.0, mean
+    r = HSVRange.from_pixels(px, hue_margin=2)
+    assert r.wraps, r
+    # the range spans ~ 174..6, not the whole circle
+    assert (r.h_hi - r.h_lo) % 180 < 20
+    assert r.mask(_hsv_image([176, 0, 4])).all()
+    assert not r.mask(_hsv_image([90, 150])).any()
+
+
+def test_colour_model_json_round_trip(tmp_path):
+    m = ColourModel(HSVRange(55, 65, 150, 255, 80, 255), HSVRange(172, 6, 120, 255, 60, 255),
+                    {"method": "grabcut-rect", "seed_frames": [0, 5], "rectangles": {"left": [[1, 2, 30, 40]]}})
+    p = tmp_path / "m.json"
+    m.save(p)
+    back = ColourModel.load(p)
+    assert back == m
+    assert back.provenance == m.provenance
+    assert back.right.wraps
+    sw = back.swapped()
+    assert sw.left == m.right and sw.right == m.left and sw.provenance["swapped"] is True
+
+
+def test_colour_model_bad_files(tmp_path):
+    p = tmp_path / "bad.json"
+    p.write_text("{not json")
+    with pytest.raises(InputError, match="bad.json: colour model is not valid JSON"):
+        ColourModel.load(p)
+    p.write_text('{"schema": "glovelabel.colour_model", "schema_version": 1, "left": {"h_lo": 1}}')
+    with pytest.raises(InputError, match="bad colour model"):
+        ColourModel.load(p)
+    with pytest.raises(InputError, match="not found"):
+        ColourModel.load(tmp_path / "missing.json")
+
+
+def test_parse_rect():
+    assert parse_rect("10,20,30,40") == (10, 20, 30, 40)
+    with pytest.raises(ConfigError, match="--left"):
+        parse_rect("10,20,30", "--left")
+    with pytest.raises(ConfigError):
+        parse_rect("10,20,2,40")
+
+
+def test_grabcut_recovers_blob():
+    rgb, depth, labels = blobs.scene()
+    fg = grabcut_rect(rgb, blobs.rect_of(labels, 1, pad=15))
+    truth = labels == 1
+    iou = (fg & truth).sum() / (fg | truth).sum()
+    assert iou > 0.9, iou
+
+
+def test_seeding_recovers_glove_colours():
+    rgb, depth, labels = blobs.scene()
+    m = seed_from_rectangles([rgb], [blobs.rect_of(labels, 1, 15)], [blobs.rect_of(labels, 2, 15)], [depth],
+                             provenance={"recording": "x"})
+    assert m.left.h_lo <= 60 <= m.left.h_hi and not m.left.wraps
+    assert m.right.wraps  # red glove straddles 179/0
+    assert m.right.mask(_hsv_image([0, 178], s=210, v=180)).all()
+    assert m.provenance["method"] == "grabcut-rect" and m.provenance["recording"] == "x"
+    # the ranges exclude the grey background and each other's glove
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    assert (m.left.mask(hsv) & (labels == 1)).sum() > 0.95 * (labels == 1).sum()
+    assert (m.left.mask(hsv) & (labels != 1)).sum() < 0.01 * (labels == 1).sum()
+
+
+def test_auto_proposal_finds_two_gloves_left_on_image_right():
+    frames = [blobs.scene(seed=s, shift=2 * s) for s in range(3)]
+    m = propose_model([f[0] for f in frames], [f[1] for f in frames])
+    assert m.provenance["method"] == "auto"
+    assert abs(m.provenance["hues"]["left"] - 60) < 4  # green blob is on the image's right
+    hsv = cv2.cvtColor(frames[0][0], cv2.COLOR_RGB2HSV)
+    lab = frames[0][2]
+    assert (m.left.mask(hsv) & (lab == 1)).sum() > 0.95 * (lab == 1).sum()
+    assert (m.right.mask(hsv) & (lab == 2)).sum() > 0.95 * (lab == 2).sum()
+    swapped = propose_model([f[0] for f in frames], [f[1] for f in frames], swap=True)
+    assert swapped.left == m.right
+    by_hue = propose_model([f[0] for f in frames], [f[1] for f in frames], left_hue=175)
+    assert by_hue.left == m.right
+
+
+def test_auto_proposal_fails_clearly_on_one_colour_scene():
+    rgb, depth, _ = blobs.scene(right_hsv=blobs.GREEN)
+    with pytest.raises(InputError, match=r"rec.mov: cannot find two distinct glove colours.*hue 60"):
+        propose_model([rgb], [depth], source="rec.mov")
+
+
+def test_auto_proposal_ignores_gloves_without_valid_depth():
+    rgb, depth, labels = blobs.scene()
+    depth[labels == 2] = np.nan
+    with pytest.raises(InputError, match="two distinct"):
+        propose_model([rgb], [depth])

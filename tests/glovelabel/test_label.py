@@ -1,0 +1,136 @@
+import importlib.util
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from glovelabel.colour import ColourModel, HSVRange
+from glovelabel.errors import ConfigError
+from glovelabel.label import Labeller, LabelParams, confusion, f1_scores, label_frame
+
+_spec = importlib.util.spec_from_file_location("c2_blobs", Path(__file__).parent / "ingest" / "blobs.py")
+blobs = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(blobs)
+
+cv2.setNumThreads(1)
+MODEL = ColourModel(HSVRange(52, 68, 120, 255, 100, 255), HSVRange(174, 7, 120, 255, 100, 255))
+
+
+def _f1(pred, truth):
+    return f1_scores(confusion(pred, truth))
+
+
+def test_blob_scene_is_labelled_per_section_3_2():
+    rgb, depth, truth = blobs.scene()
+    lab = label_frame(rgb, depth, MODEL)
+    assert lab.dtype == np.uint8 and lab.shape == truth.shape
+    assert set(np.unique(lab)) == {0, 1, 2}
+    f1 = _f1(lab, truth)
+    assert f1[1] > 0.97 and f1[2] > 0.97, f1
+
+
+def test_only_largest_component_is_kept():
+    rgb, depth, truth = blobs.scene()
+    # a small second green blob (a distractor) must not be labelled
+    cv2.circle(rgb, (20, 20), 8, blobs.hsv_to_rgb(blobs.GREEN), -1)
+    depth[10:31, 10:31] = 0.6
+    lab = label_frame(rgb, depth, MODEL)
+    assert (lab[12:29, 12:29] == 0).all()
+    assert _f1(lab, truth)[1] > 0.97
+
+
+def test_overlap_is_background():
+    rgb, depth, truth = blobs.scene()
+    both = ColourModel(MODEL.left, MODEL.left)  # the same range for both gloves: every pixel overlaps
+    lab = label_frame(rgb, depth, both)
+    assert (lab == 0).all()
+
+
+def test_depth_outside_range_or_nan_is_background():
+    rgb, depth, truth = blobs.scene()
+    depth[:, : depth.shape[1] // 2] = np.nan  # right glove (image left) has no depth
+    depth[: depth.shape[0] // 2, depth.shape[1] // 2:] = 2.0  # upper half of left glove beyond 1.5 m
+    lab = label_frame(rgb, depth, MODEL)
+    assert not (lab == 2).any()
+    assert not (lab[: depth.shape[0] // 2] == 1).any()
+    assert (lab[depth.shape[0] // 2:] == 1).sum() > 0.9 * (truth[depth.shape[0] // 2:] == 1).sum()
+    near = LabelParams(depth_min_m=0.7)
+    assert not label_frame(rgb, blobs.scene()[1], MODEL, near)[truth > 0].any()  # gloves at 0.6 m < 0.7 m
+
+
+def test_median_blur_fills_pepper_holes():
+    rgb, depth, truth = blobs.scene()
+    rng = np.random.default_rng(1)
+    pepper = (rng.random(truth.shape) < 0.08) & (truth == 1)  # specular / dark pixels inside the glove
+    rgb[pepper] = (120, 120, 120)
+    raw = label_frame(rgb, depth, MODEL, LabelParams(median_ksize=1))
+    blurred = label_frame(rgb, depth, MODEL)
+    assert (raw[pepper] == 1).sum() == 0
+    assert (blurred[pepper] == 1).sum() > 0.95 * pepper.sum()
+    assert _f1(blurred, truth)[1] > _f1(raw, truth)[1] > 0.9
+
+
+def test_depth_refinement_drops_colour_bleeding_onto_wall():
+    rgb, depth, truth = blobs.scene()
+    # a green fringe around the left glove whose depth is the wall's (1.2 m): colour bleeding
+    ring = cv2.dilate((truth == 1).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    fringe = ring & (truth == 0)
+    rgb[fringe] = blobs.hsv_to_rgb(blobs.GREEN)
+    plain = label_frame(rgb, depth, MODEL)
+    snapped = label_frame(rgb, depth, MODEL, LabelParams(refine="depth", depth_tol_m=0.1))
+    assert (plain[fringe] == 1).sum() > 0.5 * fringe.sum()
+    assert (snapped[fringe] == 1).sum() == 0
+    assert _f1(snapped, truth)[1] > _f1(plain, truth)[1]
+
+
+def test_grabcut_refinement_keeps_the_glove():
+    rgb, depth, truth = blobs.scene()
+    lab = label_frame(rgb, depth, MODEL, LabelParams(refine="grabcut"))
+    f1 = _f1(lab, truth)
+    assert f1[1] > 0.9 and f1[2] > 0.9, f1
+
+
+def test_temporal_option_follows_the_tracked_blob():
+    rgb, depth, truth = blobs.scene()
+    lb = Labeller(MODEL, LabelParams(temporal=True))
+    lb.label(rgb, depth)
+    # next frame: a bigger green distractor appears far from the hand
+    rgb2, depth2 = rgb.copy(), depth.copy()
+    cv2.rectangle(rgb2, (0, 0), (60, 239), blobs.hsv_to_rgb(blobs.GREEN), -1)
+    depth2[:, :61] = 0.6
+    tracked = lb.label(rgb2, depth2)
+    largest = label_frame(rgb2, depth2, MODEL)
+    assert _f1(tracked, truth)[1] > 0.97
+    assert _f1(largest, truth)[1] < 0.5
+
+
+def test_adaptation_follows_a_darkening_glove():
+    frames = []
+    lb = Labeller(MODEL, LabelParams(adapt=True, adapt_rate=0.5))
+    for i, v in enumerate(range(190, 80, -10)):  # the glove darkens by 10 V per frame
+        rgb, depth, truth = blobs.scene(left_hsv=(60, 200, v), seed=i)
+        frames.append(lb.label(rgb, depth))
+    fixed = label_frame(rgb, depth, MODEL)
+    assert _f1(frames[-1], truth)[1] > 0.95
+    assert _f1(fixed, truth)[1] < 0.5  # V 80 is below the seeded v_lo 100
+    assert lb.current_ranges[0].v_lo < MODEL.left.v_lo
+
+
+def test_bad_params_and_shapes():
+    with pytest.raises(ConfigError, match="odd"):
+        LabelParams(median_ksize=4)
+    with pytest.raises(ConfigError, match="refine"):
+        LabelParams(refine="magic")
+    rgb, depth, _ = blobs.scene()
+    with pytest.raises(ConfigError, match="same pixel grid"):
+        label_frame(rgb, depth[:100], MODEL)
+
+
+def test_f1_from_global_confusion():
+    truth = np.array([[0, 1, 1, 2]])
+    pred = np.array([[0, 1, 0, 2]])
+    c = confusion(pred, truth)
+    assert c.tolist() == [[1, 0, 0], [1, 1, 0], [0, 0, 1]]
+    f1 = f1_scores(c)
+    assert f1[1] == pytest.approx(2 / 3) and f1[2] == 1.0
