@@ -1,0 +1,529 @@
+"""The ingest pipeline: recording -> colour model -> §3.2 labels -> HDF5 shards (+ model JSON, manifest).
+
+Three stages overlap on separate threads, joined by bounded queues: decoding (PyAV / cv2 /
+LZFSE, which release the GIL while they decode), labelling (cv2, releases the GIL) and
+writing (JPEG + lzf + HDF5, on the calling thread). See docs/ingest.md for the measured
+choice of threads over processes.
+
+Segments: the selected source frames ``range(start, end, every)`` are cut into segments of
+``shard_frames`` *selected positions*; segment ``s`` covers source indices
+``[start + s*shard_frames*every, start + (s+1)*shard_frames*every)``. Because the cut depends
+only on source indices (not on how many packets decoded), a rerun after a kill reproduces
+the same shards and can resume from the first missing one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import queue
+import re
+import sys
+import threading
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from glovelabel import __version__
+from glovelabel.colour import ColourModel, ProposalParams, Rect, propose_model, seed_from_rectangles
+from glovelabel.errors import ConfigError, InputError, RecordingError, ShardError
+from glovelabel.label import Labeller, LabelParams
+
+PARAMS_SCHEMA = "glovelabel.ingest_params"
+_QUEUE_DEPTH = 8  # frames in flight per stage: enough to absorb jitter, ~2 MB each at 640x480
+
+
+@dataclass(frozen=True)
+class SeedSpec:
+    """How to obtain the colour model: a file, GrabCut rectangles, or automatic proposal."""
+
+    model_file: str | None = None
+    left_rect: Rect | None = None  #: X,Y,W,H pixels of the colour image, applied on every seed frame
+    right_rect: Rect | None = None
+    seed_frames: tuple[int, ...] = (0,)  #: source frame indices
+    swap: bool = False  #: exchange left and right (any method)
+    left_hue: float | None = None  #: auto: the glove nearest this OpenCV hue (0..179) is LEFT
+    proposal: ProposalParams = ProposalParams()
+
+    def __post_init__(self) -> None:
+        if (self.left_rect is None) != (self.right_rect is None):
+            raise ConfigError("give both --left and --right rectangles, or neither")
+        if self.model_file and self.left_rect is not None:
+            raise ConfigError("--model and --left/--right are alternatives: give one of them")
+        if not self.seed_frames or min(self.seed_frames) < 0:
+            raise ConfigError("--seed-frames must be non-negative frame indices")
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    """Everything that shapes the shards (all of it is recorded in each shard's ``params``)."""
+
+    out_dir: str | None = None  #: default: ./<recording-id>.shards in the current directory
+    start: int = 0  #: first source frame index
+    end: int | None = None  #: one past the last source frame index (None = to the end)
+    every: int = 1  #: keep every N-th source frame
+    shard_frames: int = 1000  #: frames per shard (selected frames, not source frames)
+    subject_id: str = "unknown"
+    recording_id: str | None = None  #: default: the recording's file stem, sanitised
+    force: bool = False  #: overwrite shards of another source/parameters
+    intrinsics: str | None = None  #: "fx,fy,cx,cy" override (pixels of the colour image)
+    depth_scale: float | None = None  #: raw depth units per metre override (e.g. 1000 for mm)
+    intrinsics_file: str | None = None
+    color_format: str = "jpeg"  #: colour stored for review: jpeg, raw or none
+    compression: str = "lzf"  #: lossless filter of depth/labels (see glovelabel.shards)
+    depth_unit_m: float = 0.001  #: metres per stored uint16 depth step
+    label: LabelParams = field(default_factory=LabelParams)
+    threads: bool = True  #: overlap decode / label / write on threads (False: one thread, for tests)
+
+    def __post_init__(self) -> None:
+        if self.start < 0:
+            raise ConfigError(f"--start must be >= 0, got {self.start}")
+        if self.end is not None and self.end <= self.start:
+            raise ConfigError(f"--end ({self.end}) must be greater than --start ({self.start})")
+        if self.every < 1:
+            raise ConfigError(f"--every must be >= 1, got {self.every}")
+        if self.shard_frames < 1:
+            raise ConfigError(f"--shard-frames must be >= 1, got {self.shard_frames}")
+        if not re.fullmatch(r"[A-Za-z0-9_.\-]+", self.subject_id):
+            raise ConfigError(f"--subject must use letters, digits, '_', '.', '-', got {self.subject_id!r}")
+        if self.recording_id is not None and not re.fullmatch(r"[A-Za-z0-9_.\-]+", self.recording_id):
+            raise ConfigError(f"--recording-id must use letters, digits, '_', '.', '-', got {self.recording_id!r}")
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    """What an ingest run produced (paths, counts, speed in frames per second)."""
+
+    out_dir: Path
+    recording_id: str
+    shards: tuple[Path, ...]
+    n_frames: int  #: frames in all shards (kept + written)
+    n_written: int  #: frames labelled and written by this run
+    n_skipped: int  #: undecodable source packets skipped by the reader (this run)
+    n_resumed_shards: int  #: complete shards kept from an earlier, interrupted run
+    seconds: float
+    model: ColourModel
+    model_path: Path
+    already_complete: bool = False
+
+    @property
+    def fps(self) -> float:
+        return self.n_written / self.seconds if self.seconds > 0 else 0.0
+
+
+def sanitise_id(text: str) -> str:
+    """A recording id from a file stem: anything but letters, digits, '_', '.', '-' becomes '_'."""
+    s = re.sub(r"[^A-Za-z0-9_.\-]+", "_", text).strip("._") or "recording"
+    return s
+
+
+def source_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a recording file, or of a frame folder (relative names + contents, sorted)."""
+    p = Path(path)
+    h = hashlib.sha256()
+    files = [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file())
+    for q in files:
+        if q is not p:
+            h.update(str(q.relative_to(p)).encode() + b"\0")
+        with open(q, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def open_recording_for(path: str | os.PathLike, opts: IngestOptions):
+    """Open ``path`` with the readers of ``glovelabel.readers`` and the intrinsics/depth overrides."""
+    from glovelabel.readers import open_recording
+
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(p, "no such file or directory")
+    if p.is_file() and p.stat().st_size == 0:
+        raise RecordingError(p, "empty file, not a recording")
+    return open_recording(p, intrinsics=opts.intrinsics, depth_scale=opts.depth_scale,
+                          intrinsics_file=opts.intrinsics_file)
+
+
+def _check_frame(path: Path, fr, params: LabelParams) -> None:
+    if fr.color.ndim != 3 or fr.color.shape[2] != 3 or fr.color.shape[:2] != fr.depth.shape:
+        raise RecordingError(path, f"frame {fr.index}: colour {fr.color.shape} and depth {fr.depth.shape} "
+                                   "are not on the same pixel grid")
+
+
+def read_frames(rec, indices: Sequence[int]) -> list:
+    """The frames with the given source indices (decoding forward from the smallest)."""
+    want = sorted(set(int(i) for i in indices))
+    got = {}
+    for fr in rec.frames(start=want[0], end=want[-1] + 1):
+        if fr.index in want:
+            got[fr.index] = fr
+        if len(got) == len(want):
+            break
+    return [got[i] for i in want if i in got]
+
+
+def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Callable[[str], None]) -> ColourModel:
+    """Colour model from --model, from GrabCut rectangles on the seed frames, or proposed."""
+    if seed.model_file:
+        model = ColourModel.load(seed.model_file)
+        return model.swapped() if seed.swap else model
+    frames_idx = seed.seed_frames if seed.left_rect is not None else tuple(range(seed.proposal.frames))
+    frames = read_frames(rec, frames_idx)
+    if not frames:
+        raise RecordingError(path, f"no frames decoded at seed frame indices {list(frames_idx)}")
+    for fr in frames:
+        _check_frame(path, fr, params)
+    valid = [np.count_nonzero((fr.depth >= params.depth_min_m) & (fr.depth <= params.depth_max_m))
+             for fr in frames]
+    if max(valid) == 0:
+        raise RecordingError(path, f"no valid depth in R_D=[{params.depth_min_m}, {params.depth_max_m}] m in "
+                                   f"frames {[fr.index for fr in frames]} (depth all invalid, or wrong --depth-scale?)")
+    prov = {"recording": path.name, "seed_frames": [fr.index for fr in frames]}
+    if seed.left_rect is not None:
+        h, w = frames[0].color.shape[:2]
+        for name, (x, y, _rw, _rh) in (("--left", seed.left_rect), ("--right", seed.right_rect)):
+            if x >= w or y >= h:
+                raise ConfigError(f"{name} rectangle starts outside the {w}x{h} colour image")
+        n = len(frames)
+        model = seed_from_rectangles([f.color for f in frames], [seed.left_rect] * n, [seed.right_rect] * n,
+                                     [f.depth for f in frames], depth_min_m=params.depth_min_m,
+                                     depth_max_m=params.depth_max_m, provenance=prov)
+        model = model.swapped() if seed.swap else model
+    else:
+        model = propose_model([f.color for f in frames], [f.depth for f in frames], params=seed.proposal,
+                              left_hue=seed.left_hue, swap=seed.swap, source=path,
+                              depth_min_m=params.depth_min_m, depth_max_m=params.depth_max_m)
+        model = ColourModel(model.left, model.right, {**model.provenance, **prov})
+        log(f"auto colour model: LEFT hue {model.provenance['hues']['left']:.0f}, RIGHT hue "
+            f"{model.provenance['hues']['right']:.0f} ({model.provenance['left_right_rule']})")
+    return model
+
+
+def describe_model(model: ColourModel) -> str:
+    """One line per glove: the HSV box in OpenCV units."""
+    def r(x):
+        return f"H {x.h_lo}..{x.h_hi}{' (wraps)' if x.wraps else ''}  S {x.s_lo}..{x.s_hi}  V {x.v_lo}..{x.v_hi}"
+    return f"LEFT  (label 1): {r(model.left)}\nRIGHT (label 2): {r(model.right)}"
+
+
+def shard_params(opts: IngestOptions, model: ColourModel) -> dict:
+    """The JSON-normalised parameters stored in every shard and compared on resume."""
+    d = {"schema": PARAMS_SCHEMA, "start": opts.start, "end": opts.end, "every": opts.every,
+         "shard_frames": opts.shard_frames, "label": opts.label.to_dict(),
+         "colour_ranges": {"left": model.left.to_dict(), "right": model.right.to_dict()},
+         "color_format": opts.color_format, "compression": opts.compression,
+         "depth_unit_m": opts.depth_unit_m, "intrinsics_override": opts.intrinsics,
+         "depth_scale_override": opts.depth_scale}
+    return json.loads(json.dumps(d, sort_keys=True))
+
+
+class _Stop(Exception):
+    pass
+
+
+def _put(q: queue.Queue, item, stop: threading.Event) -> None:
+    while True:
+        if stop.is_set():
+            raise _Stop
+        try:
+            q.put(item, timeout=0.1)
+            return
+        except queue.Full:
+            continue
+
+
+_END = object()
+
+
+def _threaded(source: Iterator, fn: Callable, stop: threading.Event) -> Iterator:
+    """Yield ``fn(x)`` for x in ``source``, with ``source`` and ``fn`` on two threads.
+
+    An exception in either thread is re-raised in the consumer; ``stop`` ends both threads.
+    """
+    q1: queue.Queue = queue.Queue(_QUEUE_DEPTH)
+    q2: queue.Queue = queue.Queue(_QUEUE_DEPTH)
+
+    def produce():
+        try:
+            for x in source:
+                _put(q1, x, stop)
+            _put(q1, _END, stop)
+        except _Stop:
+            pass
+        except BaseException as e:  # handed to the consumer, which re-raises it
+            _put_quiet(q1, e, stop)
+
+    def work():
+        try:
+            while True:
+                x = q1.get()
+                if x is _END or isinstance(x, BaseException):
+                    _put(q2, x, stop)
+                    return
+                _put(q2, fn(x), stop)
+        except _Stop:
+            pass
+        except BaseException as e:
+            _put_quiet(q2, e, stop)
+
+    threads = [threading.Thread(target=produce, name="ingest-decode", daemon=True),
+               threading.Thread(target=work, name="ingest-label", daemon=True)]
+    for t in threads:
+        t.start()
+    try:
+        while True:
+            item = q2.get()
+            if item is _END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        # drain so a blocked producer sees the stop flag
+        for q in (q1, q2):
+            while True:
+                try:
+                    q.get_nowait()
+                except queue.Empty:
+                    break
+        for t in threads:
+            t.join(timeout=5)
+
+
+def _put_quiet(q: queue.Queue, item, stop: threading.Event) -> None:
+    try:
+        _put(q, item, stop)
+    except _Stop:
+        pass
+
+
+def _existing_shards(out_dir: Path, rid: str) -> dict[int, Path]:
+    pat = re.compile(re.escape(rid) + r"-(\d{5,})\.h5$")
+    out = {}
+    for p in out_dir.glob(f"{rid}-*.h5"):
+        m = pat.match(p.name)
+        if m:
+            out[int(m.group(1))] = p
+    return out
+
+
+def _run_record_path(out_dir: Path, rid: str) -> Path:
+    return out_dir / f"{rid}.ingest.json"
+
+
+def model_path_for(out_dir: Path, rid: str) -> Path:
+    """Where ingest saves the colour model it used: ``DIR/<rec>.colour.json``."""
+    return out_dir / f"{rid}.colour.json"
+
+
+def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed: SeedSpec = SeedSpec(), *,
+           progress: bool = True, log: Callable[[str], None] | None = None,
+           on_frame: Callable[[int, int], None] | None = None) -> IngestResult:
+    """Ingest one recording into ``opts.out_dir`` (see the module docstring and docs/ingest.md).
+
+    ``on_frame(n_written, source_index)`` is called after each frame is appended (tests use it
+    to interrupt a run). Raises :class:`GloveLabelError` subclasses for user-caused problems;
+    on any exception the shard being written is discarded and completed shards stay valid.
+    """
+    from glovelabel.camera import Intrinsics
+    from glovelabel.shards import ShardMeta, ShardWriter, open_shard, shard_name
+
+    log = log or (lambda s: None)
+    path = Path(path)
+    t0 = time.perf_counter()
+    params = opts.label
+    with open_recording_for(path, opts) as rec:
+        rid = opts.recording_id or sanitise_id(path.stem if path.is_file() else path.name)
+        out_dir = Path(opts.out_dir) if opts.out_dir else Path.cwd() / f"{rid}.shards"
+        if out_dir.exists() and not out_dir.is_dir():
+            raise InputError(out_dir, "output path exists and is not a directory")
+        model = build_model(path, rec, seed, params, log)
+        sha = source_sha256(path)
+        sparams = shard_params(opts, model)
+
+        # -- what is already there -----------------------------------------------------------
+        existing = _existing_shards(out_dir, rid) if out_dir.is_dir() else {}
+        keep: dict[int, Path] = {}
+        for s, p in sorted(existing.items()):
+            try:
+                with open_shard(p) as sh:
+                    meta = sh.meta
+            except ShardError:
+                continue  # unreadable: it is redone (and replaced) below
+            if meta.source_sha256 != sha or meta.params != sparams:
+                if not opts.force:
+                    what = "another source file" if meta.source_sha256 != sha else "other parameters"
+                    raise ConfigError(f"{p}: existing shard was made from {what}; pass --force to overwrite, "
+                                      "or choose another -o DIR")
+                continue
+            keep[s] = p
+        if opts.force:
+            # nothing is deleted up front: shards are replaced one by one (atomic rename) and
+            # leftovers of an older, longer run are removed only after this run succeeded
+            keep = {}
+        s0 = 0
+        while s0 in keep:
+            s0 += 1
+        record_p = _run_record_path(out_dir, rid)
+        mpath = model_path_for(out_dir, rid)
+        if record_p.is_file() and not opts.force:
+            try:
+                rec_prev = json.loads(record_p.read_text())
+            except (OSError, ValueError):
+                rec_prev = {}
+            n_prev = int(rec_prev.get("n_shards", -1))
+            if (rec_prev.get("complete") and rec_prev.get("source_sha256") == sha
+                    and rec_prev.get("params") == sparams and n_prev == s0):
+                shards = tuple(keep[s] for s in range(s0))
+                n = int(rec_prev.get("n_frames", 0))
+                return IngestResult(out_dir, rid, shards, n, 0, 0, s0, time.perf_counter() - t0, model, mpath,
+                                    already_complete=True)
+        if s0:
+            log(f"resuming: {s0} complete shard(s) kept, continuing at shard {s0}")
+
+        # -- write ------------------------------------------------------------------------------
+        out_dir.mkdir(parents=True, exist_ok=True)
+        model.save(mpath)
+        seg_src = opts.shard_frames * opts.every  # source frames per segment
+        first = opts.start + s0 * seg_src
+        n_total = rec.n_frames
+        end = opts.end
+        if n_total is not None:
+            end = n_total if end is None else min(end, n_total)
+        n_expected = None if end is None else max(0, len(range(first, end, opts.every)))
+        skipped0 = int(getattr(rec, "n_skipped", 0) or 0)
+        intr: Intrinsics = rec.intrinsics
+        labeller = Labeller(model, params)
+        seg_of = lambda idx: (idx - opts.start) // seg_src  # noqa: E731
+
+        label_seg = [None]
+
+        def label_one(fr):
+            # temporal/adaptive state restarts at each segment so a resumed segment is labelled
+            # exactly as in an uninterrupted run
+            if seg_of(fr.index) != label_seg[0]:
+                labeller.reset()
+                label_seg[0] = seg_of(fr.index)
+            return fr, labeller.label(fr.color, fr.depth)
+
+        frames = rec.frames(start=first, end=end, every=opts.every) if end is not None else \
+            rec.frames(start=first, every=opts.every)
+        stop = threading.Event()
+        written: list[Path] = [keep[s] for s in range(s0)]
+        n_written = 0
+        n_kept = 0
+        for s in range(s0):
+            with open_shard(keep[s]) as sh:
+                n_kept += len(sh)
+        stack = ExitStack()
+        writer = None
+        cur_seg = None
+        bar = _Progress(progress, n_expected, f"ingest {rid}")
+        try:
+            stream = _threaded(frames, label_one, stop) if opts.threads else map(label_one, frames)
+            with bar:
+                for fr, lab in stream:
+                    if n_written == 0:
+                        _check_frame(path, fr, params)
+                    s = seg_of(fr.index)
+                    if s != cur_seg:
+                        if writer is not None:
+                            stack.close()
+                            written.append(writer.path)
+                        lo = opts.start + s * seg_src
+                        hi = lo + seg_src if end is None else min(lo + seg_src, end)
+                        h, w = fr.depth.shape
+                        it = intr if (intr.width, intr.height) == (w, h) else intr.resized(w, h)
+                        meta = ShardMeta(recording_id=rid, subject_id=opts.subject_id, source_file=path.name,
+                                         source_sha256=sha, intrinsics=it, depth_unit_m=opts.depth_unit_m,
+                                         depth_range_m=(params.depth_min_m, params.depth_max_m),
+                                         colour_model=model.to_dict(), params=sparams, height=h, width=w,
+                                         segment_index=s, source_frame_range=(lo, hi))
+                        stack = ExitStack()
+                        writer = stack.enter_context(ShardWriter(out_dir / shard_name(rid, s), meta,
+                                                                 color_format=opts.color_format,
+                                                                 compression=opts.compression, overwrite=True))
+                        cur_seg = s
+                    writer.append(fr.depth, lab, fr.color, fr.index, fr.timestamp)
+                    n_written += 1
+                    bar.advance()
+                    if on_frame is not None:
+                        on_frame(n_written, fr.index)
+            if writer is not None:
+                stack.close()
+                written.append(writer.path)
+                writer = None
+        except BaseException:
+            stop.set()
+            stack.__exit__(*sys.exc_info())  # discards the partial shard
+            raise
+        if n_written == 0 and s0 == 0:
+            raise RecordingError(path, f"no frames decoded in the selected range (start {opts.start}, "
+                                       f"end {opts.end}, every {opts.every})")
+        n_skipped = int(getattr(rec, "n_skipped", 0) or 0) - skipped0
+        for p in existing.values():
+            if p not in written:
+                p.unlink(missing_ok=True)  # a segment beyond this run's end, left by an older run
+        seconds = time.perf_counter() - t0
+        result = IngestResult(out_dir, rid, tuple(written), n_kept + n_written, n_written, n_skipped, s0,
+                              seconds, model, mpath)
+        from glovelabel.atomic import write_json
+
+        write_json(record_p, {"schema": "glovelabel.ingest_record", "complete": True, "tool_version": __version__,
+                              "recording_id": rid, "source_file": str(path), "source_sha256": sha,
+                              "params": sparams, "n_shards": len(written), "n_frames": result.n_frames,
+                              "n_skipped_last_run": n_skipped, "subject_id": opts.subject_id,
+                              "shards": [p.name for p in written]})
+        _write_manifest(out_dir)
+        return result
+
+
+def _write_manifest(out_dir: Path) -> None:
+    try:
+        from glovelabel.manifest import write_manifest
+    except ImportError:  # manifest module not available: the shards are still self-describing
+        return
+    write_manifest(out_dir)
+
+
+class _Progress:
+    """A rich progress bar (frames and frames/s) on stderr, or nothing."""
+
+    def __init__(self, enabled: bool, total: int | None, title: str):
+        self.enabled = enabled
+        self.total = total
+        self.title = title
+        self._p = None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                       TimeRemainingColumn)
+
+            self._p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                               TextColumn("{task.fields[fps]:.0f} frames/s"), TimeElapsedColumn(),
+                               TimeRemainingColumn(), console=Console(stderr=True))
+            self._p.__enter__()
+            self._task = self._p.add_task(self.title, total=self.total, fps=0.0)
+            self._t0 = time.perf_counter()
+            self._n = 0
+        return self
+
+    def advance(self):
+        if self._p is not None:
+            self._n += 1
+            if self._n % 10 == 0 or self._n == self.total:
+                dt = time.perf_counter() - self._t0
+                self._p.update(self._task, completed=self._n, fps=self._n / dt if dt > 0 else 0.0)
+
+    def __exit__(self, *exc):
+        if self._p is not None:
+            self._p.update(self._task, completed=self._n)
+            self._p.__exit__(*exc)
