@@ -18,7 +18,7 @@ from typing import Iterable
 from glovelabel import __version__
 from glovelabel.atomic import write_json
 from glovelabel.errors import InputError, ShardError
-from glovelabel.shards import PARTIAL_SUFFIX, Shard, Status, open_shard
+from glovelabel.shards import CLASS_NAMES, PARTIAL_SUFFIX, Shard, Status, open_shard
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_SCHEMA = "glovelabel.seg.manifest"
@@ -154,3 +154,58 @@ def load_shards(paths_or_dirs: Iterable[str | os.PathLike] | str | os.PathLike, 
     if isinstance(paths_or_dirs, (str, os.PathLike)):
         paths_or_dirs = [paths_or_dirs]
     return [open_shard(p, mode) for p in expand_shard_paths(paths_or_dirs)]
+
+
+def shard_summary(shard: Shard) -> dict:
+    """JSON-friendly description of one shard: ids, size, statuses, class pixel counts/fractions.
+
+    Pixel counts are over all frames (one label chunk read at a time); fractions are of all
+    pixels, background + left + right = 1 (0 for an empty shard).
+    """
+    counts = shard.label_counts().sum(axis=0)
+    total = int(counts.sum())
+    m = shard.meta
+    return {
+        "path": str(shard.path),
+        "recording_id": m.recording_id,
+        "subject_id": m.subject_id,
+        "segment_index": m.segment_index,
+        "n_frames": shard.n_frames,
+        "height": shard.height,
+        "width": shard.width,
+        "status": shard.status_counts(),
+        "class_pixels": {name: int(c) for name, c in zip(CLASS_NAMES, counts, strict=True)},
+        "class_fractions": {name: (float(c) / total if total else 0.0) for name, c in zip(CLASS_NAMES, counts, strict=True)},
+        "color_format": shard.color_format,
+        "colour_model": m.colour_model,
+        "intrinsics": m.intrinsics.to_dict(),
+        "depth_unit_m": shard.depth_unit_m,
+        "depth_range_m": list(m.depth_range_m),
+        "source_file": m.source_file,
+        "source_sha256": m.source_sha256,
+        "source_frame_range": list(m.source_frame_range),
+        "tool_version": m.tool_version,
+        "created": m.created,
+        "params": m.params,
+    }
+
+
+def summary_totals(summaries: list[dict]) -> dict:
+    """Totals over :func:`shard_summary` dicts: shards, frames, statuses, class pixels/fractions."""
+    status = {s.label: 0 for s in Status}
+    pixels = {name: 0 for name in CLASS_NAMES}
+    for s in summaries:
+        for k, v in s["status"].items():
+            status[k] += v
+        for k, v in s["class_pixels"].items():
+            pixels[k] += v
+    total = sum(pixels.values())
+    return {
+        "shards": len(summaries),
+        "frames": sum(s["n_frames"] for s in summaries),
+        "status": status,
+        "class_pixels": pixels,
+        "class_fractions": {k: (v / total if total else 0.0) for k, v in pixels.items()},
+        "recordings": sorted({s["recording_id"] for s in summaries}),
+        "subjects": sorted({s["subject_id"] for s in summaries}),
+    }

@@ -256,7 +256,7 @@ class ShardWriter:
         self._cap = 0
         self._closed = False
         h, w = meta.height, meta.width
-        f = h5py.File(self.tmp_path, "w", libver=("v110", "latest"))
+        f = h5py.File(self.tmp_path, "w")
         self._f = f
         try:
             f.attrs["schema"] = SCHEMA
@@ -584,7 +584,12 @@ def _open_h5(path: Path, mode: str) -> h5py.File:
     try:
         return h5py.File(path, mode)
     except OSError as e:
-        raise ShardError(path, f"not a readable HDF5 file ({' '.join(str(e).split())[:120]})") from None
+        text = " ".join(str(e).split())
+        if "lock" in text:
+            raise ShardError(path, "locked: another process (a writer or reviewer) has it open") from None
+        if "already open" in text:
+            raise ShardError(path, "already open in this process in another mode; close it first") from None
+        raise ShardError(path, f"not a readable HDF5 file ({text[:120]})") from None
 
 
 def _header_problems(f: h5py.File) -> list[str]:

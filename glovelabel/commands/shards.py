@@ -1,7 +1,151 @@
-"""Command group (filled in by its owner). ``register(app)`` adds the commands to the CLI."""
+"""Shard commands: ``validate``, ``info``, ``export`` and ``manifest``.
+
+Heavy modules (h5py, cv2, numpy) are imported inside the commands so ``--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List
 
 import typer
 
+from glovelabel.cliutil import fail
+
+SHARDS_ARG = typer.Argument(..., help="Shard files (*.h5), directories of shards, or manifest.json files.",
+                            show_default=False)
+
 
 def register(app: typer.Typer) -> None:
-    pass
+    @app.command("validate")
+    def validate(
+        shards: List[Path] = typer.Argument(..., help="Shard files (*.h5, *.h5.partial) or directories of shards.",
+                                            show_default=False),
+        quick: bool = typer.Option(False, "--quick", help="Skip reading every label chunk (checks layout only)."),
+    ) -> None:
+        """Check shards against the glovelabel.seg schema: prints OK or one line per problem.
+
+        Exit code 0 if every shard is valid, 2 otherwise.
+        """
+        from glovelabel.manifest import expand_shard_paths
+        from glovelabel.shards import validate_shard
+
+        paths = []
+        for p in shards:
+            # A partial file given by name is validated (and reported incomplete), not skipped.
+            paths += [p] if p.is_file() else expand_shard_paths([p])
+        bad = 0
+        for p in paths:
+            problems = validate_shard(p, check_labels=not quick)
+            if problems:
+                bad += 1
+                for q in problems:
+                    typer.echo(f"{p}: {q}")
+            else:
+                typer.echo(f"{p}: OK")
+        if bad:
+            raise fail(f"{bad} of {len(paths)} shard(s) invalid")
+
+    @app.command("info")
+    def info(
+        shards: List[Path] = SHARDS_ARG,
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON document (per-shard list + totals)."),
+    ) -> None:
+        """Summarise shards: frames, review status, class pixel fractions, ids, intrinsics, source."""
+        import json
+
+        from glovelabel.manifest import load_shards, shard_summary, summary_totals
+
+        loaded = load_shards(shards)
+        summaries = [shard_summary(s) for s in loaded]
+        totals = summary_totals(summaries)
+        if as_json:
+            typer.echo(json.dumps({"shards": summaries, "totals": totals}, indent=2))
+            return
+        _print_table(summaries, totals)
+
+    @app.command("export")
+    def export(
+        shards: List[Path] = SHARDS_ARG,
+        to: Path = typer.Option(..., "--to", help="Output directory (must be empty or new unless --force).",
+                                show_default=False),
+        fmt: str = typer.Option("png", "--format",
+                                help="png: depth/ labels/ color/ index.csv; handseg: images/ masks/ with "
+                                     "HandSeg's labels (1 right, 2 left)."),
+        status: str = typer.Option("accepted,edited", "--status",
+                                   help="Comma-separated review statuses to export "
+                                        "(unreviewed, accepted, rejected, edited)."),
+        force: bool = typer.Option(False, "--force", help="Write into a non-empty directory, overwriting files."),
+    ) -> None:
+        """Export frames with the chosen review status as PNG images (depth in mm, labels, colour)."""
+        from glovelabel.errors import ConfigError
+        from glovelabel.export import FORMATS, export_shards
+        from glovelabel.manifest import load_shards
+        from glovelabel.shards import Status
+
+        if fmt not in FORMATS:
+            raise ConfigError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        try:
+            statuses = Status.parse_list(status)
+        except ValueError as e:
+            raise ConfigError(f"--status: {e}") from None
+        loaded = load_shards(shards)
+        res = export_shards(loaded, to, fmt, statuses, force=force)
+        counts = ", ".join(f"{v} {k}" for k, v in res.status_counts.items() if v)
+        typer.echo(f"exported {res.n_frames} frames ({counts}) as {fmt} to {res.out_dir}")
+
+    @app.command("manifest")
+    def manifest(
+        directory: Path = typer.Argument(..., help="Directory holding shards (searched recursively).",
+                                         show_default=False),
+        sha256: bool = typer.Option(False, "--sha256", help="Also record each shard file's SHA-256 (reads all data)."),
+    ) -> None:
+        """Write DIR/manifest.json listing the shards with recording/subject ids and status counts."""
+        from glovelabel.manifest import write_manifest
+
+        out = write_manifest(directory, sha256=sha256)
+        typer.echo(f"wrote {out}")
+
+
+def _print_table(summaries: list[dict], totals: dict) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(title="glovelabel shards", caption="u/a/r/e: unreviewed/accepted/rejected/edited frames; "
+              "bg/L/R: % of pixels background/left/right over all frames")
+    t.add_column("shard", overflow="fold")
+    t.add_column("recording", overflow="fold")
+    t.add_column("subject", overflow="fold")
+    t.add_column("frames", justify="right")
+    t.add_column("WxH", justify="right")
+    t.add_column("u/a/r/e", justify="right", no_wrap=True)
+    t.add_column("bg/L/R %", justify="right", no_wrap=True)
+    t.add_column("colour")
+
+    def row(name, rec, subj, frames, size, st, fr, colour, **kw):
+        t.add_row(name, rec, subj, str(frames), size,
+                  "/".join(str(st[k]) for k in ("unreviewed", "accepted", "rejected", "edited")),
+                  "/".join(f"{100 * fr[k]:.1f}" for k in ("background", "left", "right")), colour, **kw)
+
+    for s in summaries:
+        row(Path(s["path"]).name, s["recording_id"], s["subject_id"], s["n_frames"], f"{s['width']}x{s['height']}",
+            s["status"], s["class_fractions"], s["color_format"])
+    if len(summaries) > 1:
+        row("total", f"{len(totals['recordings'])} rec.", f"{len(totals['subjects'])} subj.", totals["frames"], "",
+            totals["status"], totals["class_fractions"], "", style="bold")
+    con = Console()
+    con.print(t)
+    for s in summaries:
+        k = s["intrinsics"]
+        con.print(f"[bold]{escape(Path(s['path']).name)}[/]: source {escape(s['source_file'])} (sha256 {s['source_sha256'][:12]}…), "
+                  f"frames {s['source_frame_range'][0]}..{s['source_frame_range'][1] - 1}, "
+                  f"intrinsics fx={k['fx']:.2f} fy={k['fy']:.2f} cx={k['cx']:.2f} cy={k['cy']:.2f} px "
+                  f"@ {k['width']}x{k['height']}, depth unit {s['depth_unit_m'] * 1000:g} mm, "
+                  f"R_D {s['depth_range_m'][0]:g}-{s['depth_range_m'][1]:g} m, tool {s['tool_version']}",
+                  highlight=False, markup=True)
+        if s["colour_model"]:
+            import json
+
+            con.print(f"  colour model: {json.dumps(s['colour_model'], sort_keys=True)}", highlight=False,
+                      markup=False)

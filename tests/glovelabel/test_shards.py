@@ -294,3 +294,18 @@ def test_manifest_and_load_shards(tmp_path):
         load_shards(tmp_path / "empty")
     with pytest.raises(ShardError, match="no such"):
         load_shards([tmp_path / "nope"])
+
+
+def test_review_edits_survive_a_killed_reviewer(tmp_path):
+    import subprocess
+    import sys
+
+    p = _write(tmp_path / "s.h5", _frames(3))
+    # The reviewer process dies (os._exit: no close, no atexit) right after its edits.
+    code = (f"import os, numpy as np; from glovelabel.shards import open_shard; s = open_shard({str(p)!r}, 'r+'); "
+            f"s.set_status(0, 'rejected'); s.set_labels(2, np.full(({H}, {W}), 1, np.uint8)); os._exit(9)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 9
+    assert validate_shard(p) == []
+    s = open_shard(p)
+    assert s.status.tolist() == [int(Status.REJECTED), int(Status.UNREVIEWED), int(Status.EDITED)]
+    assert np.all(s.labels(2) == 1)
