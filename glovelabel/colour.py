@@ -83,15 +83,20 @@ class HSVRange:
 
     @classmethod
     def from_pixels(cls, hsv_pixels: np.ndarray, lo_pct: float = 1.0, hi_pct: float = 99.0,
-                    hue_margin: int = 3, sv_margin: int = 10) -> "HSVRange":
+                    hue_margin: int = 3, sv_margin: int = 10, min_rel_sat: float = 0.4) -> "HSVRange":
         """Robust range of Nx3 uint8 HSV pixels: hue by circular statistics, S/V by percentiles.
 
         Hue offsets are taken from the circular mean, so a red glove whose pixels straddle
-        179/0 gives a wrapped range instead of the whole circle. Margins are in HSV units.
+        179/0 gives a wrapped range instead of the whole circle. Pixels far less saturated
+        than the median (S < ``min_rel_sat`` x median: background grey that GrabCut let in,
+        whose hue is noise) are left out first, then S/V come from the pixels inside the hue
+        interval. Margins are in HSV units.
         """
         px = np.asarray(hsv_pixels).reshape(-1, 3)
         if len(px) < 20:
             raise ConfigError(f"too few glove pixels to estimate a colour range ({len(px)} < 20)")
+        sat = px[:, 1].astype(np.float64)
+        px = px[sat >= min_rel_sat * np.median(sat)]
         h = px[:, 0].astype(np.float64)
         mean_h = circular_mean_hue(h)
         off = (h - mean_h + 90.0) % 180.0 - 90.0
@@ -102,6 +107,8 @@ class HSVRange:
         else:
             h_lo = int(np.floor(mean_h + o_lo)) % 180
             h_hi = int(np.ceil(mean_h + o_hi)) % 180
+        inside = px[cls(h_lo, h_hi, 0, 255, 0, 255).mask(px[None, :, :])[0]]
+        px = inside if len(inside) >= 20 else px
         s_lo, s_hi = np.percentile(px[:, 1], [lo_pct, hi_pct])
         v_lo, v_hi = np.percentile(px[:, 2], [lo_pct, hi_pct])
         return cls(h_lo, h_hi, 0, 0, 0, 0).with_sv(s_lo - sv_margin, s_hi + sv_margin,
@@ -205,11 +212,15 @@ def valid_depth(depth: np.ndarray | None, shape: tuple[int, int],
         return (depth >= depth_min_m) & (depth <= depth_max_m)
 
 
-def grabcut_rect(rgb: np.ndarray, rect: Rect, iterations: int = 5) -> np.ndarray:
+def grabcut_rect(rgb: np.ndarray, rect: Rect, iterations: int = 5, max_side: int = 200) -> np.ndarray:
     """Foreground of ``cv2.grabCut`` (GC_INIT_WITH_RECT) inside ``rect`` as an HxW bool mask.
 
     ``rect`` is clipped to the image; GrabCut needs some background outside it, so a rectangle
-    covering the whole image is shrunk by one pixel. Deterministic: OpenCV's RNG is reseeded.
+    covering the whole image is shrunk by one pixel. GrabCut runs on a crop of the rectangle
+    plus a margin of its size: the background model then describes the glove's
+    surroundings. The crop is downscaled so its longer side is at most ``max_side`` pixels
+    (GrabCut costs ~300 ms on a 300x400 crop, ~25 ms at 200 px) and the mask scaled back up;
+    colour statistics do not need full-resolution masks. Deterministic: OpenCV's RNG is reseeded.
     """
     h, w = rgb.shape[:2]
     x, y, rw, rh = rect
@@ -217,12 +228,28 @@ def grabcut_rect(rgb: np.ndarray, rect: Rect, iterations: int = 5) -> np.ndarray
     x1, y1 = max(x0 + 2, min(x + rw, w)), max(y0 + 2, min(y + rh, h))
     if x0 == 0 and y0 == 0 and x1 == w and y1 == h:
         x0, y0, x1, y1 = 1, 1, w - 1, h - 1
-    mask = np.zeros((h, w), np.uint8)
+    m = max(16, max(x1 - x0, y1 - y0))
+    cx0, cy0, cx1, cy1 = max(0, x0 - m), max(0, y0 - m), min(w, x1 + m), min(h, y1 + m)
+    crop = np.ascontiguousarray(rgb[cy0:cy1, cx0:cx1, ::-1])
+    ch, cw = crop.shape[:2]
+    f = min(1.0, max_side / max(ch, cw))
+    r = (x0 - cx0, y0 - cy0, x1 - x0, y1 - y0)
+    if f < 1.0:
+        crop = cv2.resize(crop, (max(4, round(cw * f)), max(4, round(ch * f))), interpolation=cv2.INTER_AREA)
+        r = tuple(max(1, int(round(v * f))) for v in r)
+    mask = np.zeros(crop.shape[:2], np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(0)  # GrabCut's GMM init uses k-means with OpenCV's global RNG
-    cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), mask, (x0, y0, x1 - x0, y1 - y0), bgd, fgd,
-                iterations, cv2.GC_INIT_WITH_RECT)
-    return (mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)
+    cv2.grabCut(crop, mask, r, bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT)
+    fg = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
+    if f < 1.0:
+        fg = cv2.resize(fg, (cw, ch), interpolation=cv2.INTER_NEAREST)
+        # the upscaled boundary is blocky and holds mixed glove/background pixels: drop it
+        k = 2 * int(np.ceil(1.0 / f)) + 1
+        fg = cv2.erode(fg, np.ones((k, k), np.uint8))
+    out = np.zeros((h, w), bool)
+    out[cy0:cy1, cx0:cx1] = fg > 0
+    return out
 
 
 def seed_from_rectangles(images: Sequence[np.ndarray], left_rects: Sequence[Rect], right_rects: Sequence[Rect],

@@ -53,7 +53,7 @@ def register(app: typer.Typer) -> None:
         right: Optional[str] = typer.Option(None, "--right", help="RIGHT glove rectangle X,Y,W,H (pixels)."),
         seed_frames: str = typer.Option("0", "--seed-frames", help="Source frame indices GrabCut runs on, e.g. 0,5,10."),
         output: Optional[Path] = typer.Option(None, "-o", "--output",
-                                              help="Colour model JSON to write [default: <rec-stem>.colour.json]."),
+                                              help="Colour model JSON to write (default: ./<rec-stem>.colour.json)."),
         swap: bool = typer.Option(False, "--swap", help="Exchange the LEFT and RIGHT gloves."),
         left_hue: Optional[float] = typer.Option(None, "--left-hue", help="Automatic proposal: the glove nearest "
                                                  "this OpenCV hue (0..179) is LEFT."),
@@ -86,7 +86,7 @@ def register(app: typer.Typer) -> None:
     def ingest_cmd(
         recording: Path = typer.Argument(..., help=REC_HELP),
         output: Optional[Path] = typer.Option(None, "-o", "--output",
-                                              help="Shard folder [default: ./<recording-id>.shards]."),
+                                              help="Shard folder (default: ./<recording-id>.shards in the current directory)."),
         model: Optional[Path] = typer.Option(None, "--model", help="Colour model JSON (from `glovelabel seed`)."),
         left: Optional[str] = typer.Option(None, "--left", help="LEFT glove rectangle X,Y,W,H (pixels) for GrabCut "
                                            "seeding. Without --left/--right/--model the colours are proposed."),
@@ -101,7 +101,7 @@ def register(app: typer.Typer) -> None:
         shard_frames: int = typer.Option(1000, "--shard-frames", help="Frames per shard."),
         subject: str = typer.Option("unknown", "--subject", help="Subject id (for leave-one-subject-out splits)."),
         recording_id: Optional[str] = typer.Option(None, "--recording-id",
-                                                   help="Recording id [default: file stem]."),
+                                                   help="Recording id (default: the file stem)."),
         force: bool = typer.Option(False, "--force", help="Overwrite shards made from another source or "
                                    "other parameters."),
         intrinsics: Optional[str] = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy override (pixels)."),

@@ -94,10 +94,13 @@ def test_parse_rect():
 
 def test_grabcut_recovers_blob():
     rgb, depth, labels = blobs.scene()
-    fg = grabcut_rect(rgb, blobs.rect_of(labels, 1, pad=15))
     truth = labels == 1
-    iou = (fg & truth).sum() / (fg | truth).sum()
-    assert iou > 0.9, iou
+    full = grabcut_rect(rgb, blobs.rect_of(labels, 1, pad=15), max_side=1000)
+    assert (full & truth).sum() / (full | truth).sum() > 0.97
+    # downscaled GrabCut drops the blocky boundary: nearly no background, most of the glove
+    fast = grabcut_rect(rgb, blobs.rect_of(labels, 1, pad=15), max_side=100)
+    assert (fast & truth).sum() > 0.99 * fast.sum()
+    assert (fast & truth).sum() > 0.75 * truth.sum()
 
 
 def test_seeding_recovers_glove_colours():
