@@ -113,7 +113,8 @@ class HandSeg(nn.Module):
         self.stride = 2 ** sum(s.kind == "down" for s in blocks)  # H and W must be multiples of this
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.shape[-1] % self.stride or x.shape[-2] % self.stride:
+        # Checked eagerly only: under tracing (TorchScript / ONNX export) the shape is fixed anyway.
+        if not torch.jit.is_tracing() and (x.shape[-1] % self.stride or x.shape[-2] % self.stride):
             raise ValueError(f"HandSeg input H, W must be multiples of {self.stride}, got {tuple(x.shape[-2:])}")
         saved: list[torch.Tensor] = []
         for spec, block in zip(self.specs, self.blocks, strict=True):

@@ -1,0 +1,122 @@
+"""Evaluate a HandSeg checkpoint on shards: one global confusion matrix over all test pixels,
+scores with and without largest-component post-processing, sample predictions for the report."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from glovelabel.errors import TrainingError
+from hpe_train import __version__, engine
+from hpe_train.seg.dataset import SegDataset, open_shards, select_frames
+from hpe_train.seg.metrics import SegConfusion, SegScores, keep_largest_components
+
+
+@dataclass(frozen=True)
+class Samples:
+    """A few evaluated frames for the picture grid: normalised depth input (N, H, W) float32,
+    ground truth, raw prediction and post-processed prediction (N, H, W) uint8, frame names."""
+
+    depth: np.ndarray
+    truth: np.ndarray
+    pred: np.ndarray
+    post: np.ndarray
+    names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    raw: SegScores
+    post: SegScores
+    info: dict
+    samples: Samples
+
+
+def load_model(checkpoint: str | Path, device: torch.device | str = "cpu"):
+    """Rebuild the model a checkpoint was trained as and load its weights; returns (model, payload)."""
+    from hpe_train.models.registry import create_model
+
+    payload = engine.load_checkpoint(checkpoint, map_location="cpu", restore_rng=False)
+    name = payload.get("config", {}).get("model")
+    if not name:
+        raise TrainingError(f"{checkpoint}: checkpoint config names no model")
+    model = create_model(name)
+    try:
+        model.load_state_dict(payload["model_state"])
+    except RuntimeError as e:
+        raise TrainingError(f"{checkpoint}: weights do not fit {name}: {' '.join(str(e).split())[:200]}") from None
+    return model.to(device).eval(), payload
+
+
+def evaluate(checkpoint: str | Path, data: list[str], *, include_unreviewed: bool = False, batch_size: int = 16,
+             workers: int = 0, device: str = "auto", n_samples: int = 6, median_ksize: int = 0,
+             progress: bool = True) -> EvalResult:
+    """Run the checkpoint's model over every accepted/edited (optionally unreviewed) frame of
+    the shards ``data``; frames are resized to the training size (320x240 by default)."""
+    ctx = engine.setup_distributed(device)
+    model, payload = load_model(checkpoint, ctx.device)
+    cfg = payload["config"]
+    shards = open_shards(data)
+    refs = select_frames(shards, include_unreviewed)
+    ds = SegDataset(shards, refs, tuple(cfg["size"]), None, 0, tuple(cfg["depth_range_m"]),
+                    cfg.get("depth_resize", "nearest"))
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=workers)
+    pick = set(np.linspace(0, len(ds) - 1, min(n_samples, len(ds))).round().astype(int).tolist())
+    raw, post = SegConfusion(), SegConfusion()
+    sample_rows: list[tuple] = []
+    k = 0
+    t_net = 0.0
+    with torch.inference_mode(), _progress(progress, len(loader)) as advance:
+        for x, y in loader:
+            t0 = time.perf_counter()
+            with engine.autocast(ctx):
+                pred = model(x.to(ctx.device)).argmax(1).cpu()
+            t_net += time.perf_counter() - t0
+            raw.update(pred, y)
+            pred_np = pred.numpy().astype(np.uint8)
+            post_np = np.stack([keep_largest_components(p, median_ksize=median_ksize) for p in pred_np])
+            post.update(torch.from_numpy(post_np), y)
+            for j in range(len(x)):
+                if k + j in pick:
+                    r = refs[k + j]
+                    name = f"{shards[r.shard].meta.recording_id}#{int(shards[r.shard].source_index[r.frame])}"
+                    sample_rows.append((x[j, 0].numpy(), y[j].numpy().astype(np.uint8), pred_np[j], post_np[j], name))
+            k += len(x)
+            advance()
+    train_recs = set((cfg.get("train_data") or {}).get("recordings", []))
+    test_recs = sorted({s.meta.recording_id for s in shards})
+    info = {
+        "checkpoint": str(checkpoint), "model": cfg["model"], "epoch": payload.get("epoch"),
+        "trained_tool_version": payload.get("tool_version"), "tool_version": __version__,
+        "data": [str(p) for p in data], "frames": len(ds), "shards": len(shards), "recordings": test_recs,
+        "include_unreviewed": include_unreviewed, "input_size": list(cfg["size"]),
+        "overlap_with_training": sorted(train_recs & set(test_recs)),
+        "postprocess": {"largest_component_per_hand": True, "median_ksize": median_ksize},
+        "net_ms_per_frame": 1000.0 * t_net / max(len(ds), 1), "device": str(ctx.device), "batch_size": batch_size,
+    }
+    samples = Samples(*(np.stack([r[i] for r in sample_rows]) for i in range(4)),
+                      names=tuple(r[4] for r in sample_rows))
+    return EvalResult(raw.compute(), post.compute(), info, samples)
+
+
+class _progress:
+    def __init__(self, enabled: bool, total: int):
+        self.enabled, self.total = enabled, total
+
+    def __enter__(self):
+        if not self.enabled:
+            return lambda: None
+        from rich.progress import Progress
+
+        self.p = Progress()
+        self.p.__enter__()
+        t = self.p.add_task("evaluate", total=self.total)
+        return lambda: self.p.advance(t)
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.p.__exit__(*exc)

@@ -1,0 +1,274 @@
+"""HandSeg training (thesis §3.3.1): Adam lr 2e-4, betas (0.5, 0.999), batch 32, per-pixel
+cross-entropy, paired augmentation, validation on held-out recordings every epoch.
+
+Run directory layout::
+
+    RUN/config.json     the resolved configuration (also inside every checkpoint)
+    RUN/last.pt         checkpoint after the latest completed epoch (resume from it)
+    RUN/best.pt         checkpoint with the best validation macro hand F1 (or last, without val)
+    RUN/metrics.csv     long format: step (= completed epochs), split, name, value
+    RUN/metrics.jsonl   one JSON object per (epoch, split)
+    RUN/summary.json    written when training finishes
+
+Single process on CUDA (with AMP) or CPU, or DistributedDataParallel under ``torchrun``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from glovelabel.atomic import write_json
+from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
+from glovelabel.errors import ConfigError, TrainingError
+from hpe_train import __version__, engine
+from hpe_train.seg.augment import AugmentParams
+from hpe_train.seg.dataset import DEFAULT_SIZE, SegDataset, open_shards, select_frames, split_by_recording
+from hpe_train.seg.metrics import SegConfusion
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a HandSeg training run depends on (stored in config.json and checkpoints)."""
+
+    data: tuple[str, ...]
+    out: str
+    model: str = "handseg-8"
+    epochs: int = 30
+    batch_size: int = 32
+    lr: float = 2e-4
+    betas: tuple[float, float] = (0.5, 0.999)
+    val_recordings: tuple[str, ...] = ()
+    val_fraction: float = 0.2
+    include_unreviewed: bool = False
+    augment: bool = True
+    workers: int = 2
+    seed: int = 0
+    device: str = "auto"
+    size: tuple[int, int] = DEFAULT_SIZE  # (width, height) pixels fed to the network
+    depth_range_m: tuple[float, float] = (DEPTH_MIN_M, DEPTH_MAX_M)
+    depth_resize: str = "nearest"
+    augment_params: AugmentParams = field(default_factory=AugmentParams)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["augment_params"] = self.augment_params.to_dict()
+        d = json.loads(json.dumps(d))  # tuples -> lists: JSON-like, loadable with weights_only
+        d["tool_version"] = __version__
+        return d
+
+
+def _check_config(cfg: TrainConfig) -> None:
+    if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.workers < 0:
+        raise ConfigError("--epochs and --batch-size must be >= 1 and --workers >= 0")
+    if not 0 <= cfg.val_fraction < 1:
+        raise ConfigError(f"--val-fraction must be in [0, 1), got {cfg.val_fraction}")
+    if not cfg.lr > 0:
+        raise ConfigError(f"--lr must be positive, got {cfg.lr}")
+    w, h = cfg.size
+    if w % 16 or h % 16:
+        raise ConfigError(f"network input size {w}x{h} must be a multiple of 16 in both directions")
+
+
+def _prepare_run_dir(cfg: TrainConfig, resume: bool, force: bool) -> Path:
+    out = Path(cfg.out)
+    last = out / "last.pt"
+    if resume:
+        if not last.is_file():
+            raise TrainingError(f"{last}: nothing to resume (no last.pt in the run directory)")
+    elif last.exists() and not force:
+        raise TrainingError(f"{out}: run directory already holds a checkpoint; pass --resume to continue it "
+                            "or --force to start over")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def build_datasets(cfg: TrainConfig):
+    """Open the shards, pick frames, split by recording; returns (shards, train_ds, val_ds|None, split)."""
+    shards = open_shards(cfg.data)
+    split = split_by_recording(shards, cfg.val_recordings, cfg.val_fraction, cfg.seed)
+    train_refs = select_frames(shards, cfg.include_unreviewed, split.train)
+    train_ds = SegDataset(shards, train_refs, cfg.size, cfg.augment_params if cfg.augment else None, cfg.seed,
+                          cfg.depth_range_m, cfg.depth_resize)
+    val_ds = None
+    if split.val:
+        val_refs = select_frames(shards, cfg.include_unreviewed, split.val)
+        val_ds = SegDataset(shards, val_refs, cfg.size, None, cfg.seed, cfg.depth_range_m, cfg.depth_resize)
+    return shards, train_ds, val_ds, split
+
+
+@torch.no_grad()
+def validate(model: nn.Module, ds: SegDataset, ctx: engine.DistContext, batch_size: int, workers: int):
+    """Global confusion matrix over ``ds`` (each rank takes every world_size-th frame, matrices
+    summed over ranks, so no frame is counted twice); returns SegScores."""
+    from torch.utils.data import DataLoader, Subset
+
+    part = Subset(ds, range(ctx.rank, len(ds), ctx.world_size))
+    loader = DataLoader(part, batch_size=batch_size, shuffle=False, num_workers=workers)
+    was = model.training
+    model.eval()
+    conf = SegConfusion()
+    for x, y in loader:
+        with engine.autocast(ctx):
+            logits = model(x.to(ctx.device, non_blocking=True))
+        conf.update(logits.argmax(1), y)
+    model.train(was)
+    m = conf.matrix.to(torch.float64)  # float64: Gloo reduces it on every build
+    engine.all_reduce_sum(m, ctx)
+    conf.matrix = m.round().to(torch.int64)
+    return conf.compute()
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progress: bool = True) -> dict:
+    """Train HandSeg per ``cfg``; returns the summary dict (also written to RUN/summary.json).
+
+    Raises TrainingError / InputError / ShardError / ConfigError for anything the user can fix;
+    a NaN loss stops training with last.pt and best.pt left as they were."""
+    from hpe_train.models.registry import create_model, get_entry
+
+    _check_config(cfg)
+    if get_entry(cfg.model).task != "seg":
+        raise ConfigError(f"model {cfg.model!r} is not a segmentation model")
+    ctx = engine.setup_distributed(cfg.device)
+    try:
+        return _train(cfg, ctx, resume, force, progress, create_model)
+    finally:
+        engine.cleanup_distributed(ctx)
+
+
+def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
+    out = _prepare_run_dir(cfg, resume, force) if ctx.is_main else Path(cfg.out)
+    engine.barrier(ctx)
+    shards, train_ds, val_ds, split = build_datasets(cfg)
+    engine.seed_everything(cfg.seed)
+    model = create_model(cfg.model)
+    model = engine.wrap_model(model, ctx)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas))
+    scaler = engine.make_scaler(ctx)
+    config = cfg.to_dict()
+    config["train_data"] = train_ds.describe()
+    config["val_data"] = val_ds.describe() if val_ds is not None else None
+    config["world_size"] = ctx.world_size
+    start, best = 0, None
+    if resume:
+        ck = engine.load_checkpoint(out / "last.pt", model=model, optimizer=opt, scaler=scaler,
+                                    map_location=ctx.device)
+        if ck["config"].get("model") != cfg.model:
+            raise TrainingError(f"{out / 'last.pt'}: run was trained as {ck['config'].get('model')!r}, "
+                                f"not {cfg.model!r}")
+        start, best = int(ck["epoch"]), ck.get("best")
+        if start >= cfg.epochs:
+            raise TrainingError(f"{out / 'last.pt'}: already trained {start} epochs; pass a larger --epochs")
+    if ctx.is_main:
+        write_json(out / "config.json", config)
+    log = engine.MetricLogger(out, enabled=ctx.is_main, resume_step=start if resume else None)
+    loader = engine.make_loader(train_ds, cfg.batch_size, shuffle=True, ctx=ctx, workers=cfg.workers,
+                                seed=cfg.seed, drop_last=len(train_ds) >= cfg.batch_size * ctx.world_size)
+    loss_fn = nn.CrossEntropyLoss()
+    show = progress and ctx.is_main
+    t_run = time.perf_counter()
+    bar = _Bar(show, cfg.epochs, start, len(loader))
+    with bar:
+        for epoch in range(start, cfg.epochs):
+            engine.set_epoch(loader, epoch)
+            model.train()
+            t0 = time.perf_counter()
+            total, n_seen = 0.0, 0
+            for step, (x, y) in enumerate(loader):
+                x = x.to(ctx.device, non_blocking=True)
+                y = y.to(ctx.device, non_blocking=True)
+                with engine.autocast(ctx):
+                    loss = loss_fn(model(x), y)
+                _check_all_finite(loss, ctx, f"epoch {epoch + 1} step {step + 1}")
+                opt.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                scaler.step(opt)
+                scaler.update()
+                total += loss.item() * len(x)
+                n_seen += len(x)
+                bar.step(epoch, loss.item())
+            dt = time.perf_counter() - t0
+            stats = torch.tensor([total, n_seen], dtype=torch.float64)
+            engine.all_reduce_sum(stats, ctx)
+            train_metrics = {"loss": stats[0].item() / max(stats[1].item(), 1), "seconds": dt,
+                             "samples_per_s": stats[1].item() / dt}
+            log.log(epoch + 1, "train", train_metrics)
+            val_metrics = {}
+            if val_ds is not None:
+                scores = validate(model, val_ds, ctx, cfg.batch_size, cfg.workers)
+                val_metrics = scores.flat()
+                log.log(epoch + 1, "val", val_metrics)
+            score = val_metrics.get("hand_f1", -train_metrics["loss"])
+            improved = best is None or score > best["score"]
+            if improved:
+                best = {"epoch": epoch + 1, "score": score,
+                        "criterion": "val hand_f1" if val_ds is not None else "-train loss", **val_metrics}
+            if ctx.is_main:
+                metrics = {"train": train_metrics, "val": val_metrics}
+                engine.save_checkpoint(out / "last.pt", model=model, optimizer=opt, scaler=scaler, epoch=epoch + 1,
+                                       config=config, metrics=metrics, best=best)
+                if improved:
+                    engine.save_checkpoint(out / "best.pt", model=model, optimizer=opt, scaler=scaler,
+                                           epoch=epoch + 1, config=config, metrics=metrics, best=best)
+            bar.epoch_done(epoch, train_metrics["loss"], val_metrics.get("hand_f1"))
+            engine.barrier(ctx)
+    summary = {"run_dir": str(out), "model": cfg.model, "epochs": cfg.epochs, "resumed_from": start if resume else None,
+               "wall_s": time.perf_counter() - t_run, "best": best, "train_data": config["train_data"],
+               "val_data": config["val_data"], "val_recordings": list(split.val_recordings),
+               "device": str(ctx.device), "world_size": ctx.world_size, "tool_version": __version__,
+               "is_main": ctx.is_main}
+    if ctx.is_main:
+        write_json(out / "summary.json", summary)
+        log.close()
+    return summary
+
+
+def _check_all_finite(loss: torch.Tensor, ctx: engine.DistContext, where: str) -> None:
+    # Under DDP every rank must stop together, or the others hang in the next gradient all-reduce.
+    if ctx.world_size > 1:
+        flag = torch.tensor([0.0 if math.isfinite(loss.item()) else 1.0], dtype=torch.float64)
+        engine.all_reduce_sum(flag, ctx)
+        if flag.item() > 0:
+            raise TrainingError(f"NaN loss at {where} (on at least one rank): training stopped and the last "
+                                "good checkpoint was kept (check the data or lower the learning rate)")
+    engine.check_finite(loss, where)
+
+
+class _Bar:
+    """A rich progress bar over all epochs' batches (main rank only)."""
+
+    def __init__(self, enabled: bool, epochs: int, start: int, steps: int):
+        self.enabled, self.epochs, self.start, self.steps = enabled, epochs, start, steps
+        self.prog = None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+                TimeRemainingColumn
+
+            self.prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"))
+            self.prog.__enter__()
+            self.task = self.prog.add_task("train", total=(self.epochs - self.start) * self.steps,
+                                           info="")
+        return self
+
+    def step(self, epoch: int, loss: float) -> None:
+        if self.prog:
+            self.prog.update(self.task, advance=1, description=f"epoch {epoch + 1}/{self.epochs}",
+                             info=f"loss {loss:.4f}")
+
+    def epoch_done(self, epoch: int, loss: float, f1: float | None) -> None:
+        if self.prog:
+            f1s = f"  val hand F1 {f1:.4f}" if f1 is not None else ""
+            self.prog.console.print(f"epoch {epoch + 1}/{self.epochs}: train loss {loss:.4f}{f1s}")
+
+    def __exit__(self, *exc):
+        if self.prog:
+            self.prog.__exit__(*exc)
