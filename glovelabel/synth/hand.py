@@ -134,7 +134,7 @@ class HandShape:
     #: Thumb rest direction: angle from the distal axis towards radial, degrees.
     thumb_angle_deg: float = 42.0
     #: Thumb rest lift out of the palm plane towards palmar, degrees.
-    thumb_lift_deg: float = 25.0
+    thumb_lift_deg: float = 12.0
     #: Palm width at the knuckles and at the wrist (x extent), metres.
     palm_width: float = 0.080
     palm_wrist_width: float = 0.062

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from glovelabel.synth.hand import sd_round_box, sd_round_cone
+from glovelabel.synth.hand import sd_round_box, sd_round_cone, sdf_normals_fn
 
 _MISS = np.inf
 
@@ -236,8 +236,8 @@ class RoundedCone(_Primitive):
 
     def intersect(self, dx, dy, z_max):
         a, b = np.asarray(self.a), np.asarray(self.b)
-        z0 = capsule_entry(dx, dy, a, b, max(self.ra, self.rb))
-        return traced_hit(self.sdf, dx, dy, z0, z_max, z_far=_far_z(self.bounds()))
+        z0, z1 = capsule_interval(dx, dy, a, b, max(self.ra, self.rb) + 1e-5)
+        return traced_hit(self.sdf, dx, dy, z0, np.minimum(z_max, z1))
 
 
 @dataclass(frozen=True)
@@ -274,8 +274,10 @@ class Box(_Primitive):
         return sd_round_box(q, np.asarray(self.half_size), self.rounding)
 
     def intersect(self, dx, dy, z_max):
-        z0, _ = obb_interval(dx, dy, np.asarray(self.center), np.asarray(self.half_size),
-                             np.asarray(self.rotation))
+        # A rounded box starts its trace on a slightly grown slab so the start is surely outside.
+        grow = 1e-5 if self.rounding > 0 else 0.0
+        z0, z1 = obb_interval(dx, dy, np.asarray(self.center), np.asarray(self.half_size) + grow,
+                              np.asarray(self.rotation))
         if self.rounding == 0:
             # Sharp box: the slab entry is exact; the normal is the face whose slab was entered last.
             z = np.where(z0 < z_max, z0, _MISS)
@@ -287,18 +289,13 @@ class Box(_Primitive):
             nl = np.zeros_like(q)
             nl[np.arange(len(q)), k] = np.sign(np.nan_to_num(q)[np.arange(len(q)), k])
             return z, nl @ R.T
-        return traced_hit(self.sdf, dx, dy, z0, z_max, z_far=_far_z(self.bounds()))
+        return traced_hit(self.sdf, dx, dy, z0, np.minimum(z_max, z1))
 
 
 PRIMITIVE_TYPES = (Plane, Sphere, Ellipsoid, Capsule, RoundedCone, Box)
 
 
 # ----------------------------------------------------------------------------- ray helpers
-
-def _far_z(bounds) -> float:
-    c, r = bounds
-    return float(np.max(c[:, 2] + r))
-
 
 def _ellipsoid_hit(dx, dy, z_max, c, radii, R):
     """Analytic ray-ellipsoid (camera at the origin): z and outward unit normals."""
@@ -319,8 +316,11 @@ def _ellipsoid_hit(dx, dy, z_max, c, radii, R):
     return z, n
 
 
-def capsule_entry(dx, dy, a, b, r) -> np.ndarray:
-    """Entry z-depth (inf = miss) of camera rays into the capsule a-b of radius ``r`` (IQ's capIntersect)."""
+def capsule_interval(dx, dy, a, b, r) -> tuple[np.ndarray, np.ndarray]:
+    """(entry z, exit z) of camera rays through the capsule a-b of radius ``r``; inf = miss.
+
+    IQ's capIntersect (cylinder body, else the end sphere on that side) for both roots.
+    """
     inv = 1.0 / np.sqrt(dx * dx + dy * dy + 1.0)
     rdx, rdy, rdz = dx * inv, dy * inv, inv
     ba = b - a
@@ -335,22 +335,33 @@ def capsule_entry(dx, dy, a, b, r) -> np.ndarray:
     C = baba * oaoa - baoa * baoa - r * r * baba
     h = B * B - A * C
     with np.errstate(invalid="ignore"):
-        t = (-B - np.sqrt(h)) / A
-    y = baoa + t * bard
-    body = (h >= 0) & (y > 0) & (y < baba)
-    # Caps: the sphere at a where the cylinder hit is before a, else the sphere at b.
-    use_a = y <= 0
-    ocx = np.where(use_a, oa[0], -b[0])
-    ocy = np.where(use_a, oa[1], -b[1])
-    ocz = np.where(use_a, oa[2], -b[2])
-    bb = rdx * ocx + rdy * ocy + rdz * ocz
-    cc = ocx * ocx + ocy * ocy + ocz * ocz - r * r
-    hh = bb * bb - cc
-    with np.errstate(invalid="ignore"):
-        tc = -bb - np.sqrt(hh)
-    t_all = np.where(body, t, np.where((h >= 0) & (hh > 0), tc, np.inf))
-    t_all = np.where(t_all > 0, t_all, np.inf)
-    return t_all * rdz  # distance along the unit ray -> z-depth
+        sq = np.sqrt(h)
+    out = []
+    for sgn in (-1.0, 1.0):
+        t = (-B + sgn * sq) / A
+        y = baoa + t * bard
+        body = (h >= 0) & (y > 0) & (y < baba)
+        use_a = y <= 0
+        ocx = np.where(use_a, oa[0], -b[0])
+        ocy = np.where(use_a, oa[1], -b[1])
+        ocz = np.where(use_a, oa[2], -b[2])
+        bb = rdx * ocx + rdy * ocy + rdz * ocz
+        cc = ocx * ocx + ocy * ocy + ocz * ocz - r * r
+        hh = bb * bb - cc
+        with np.errstate(invalid="ignore"):
+            tc = -bb + sgn * np.sqrt(hh)
+        t_all = np.where(body, t, np.where((h >= 0) & (hh > 0), tc, np.inf))
+        out.append(t_all * rdz)  # distance along the unit ray -> z-depth
+    entry, exit_ = out
+    miss = ~np.isfinite(entry) | ~np.isfinite(exit_) | (exit_ <= 0)
+    entry = np.where(miss, np.inf, np.maximum(entry, 0.0))
+    exit_ = np.where(miss, np.inf, exit_)
+    return entry, exit_
+
+
+def capsule_entry(dx, dy, a, b, r) -> np.ndarray:
+    """Entry z-depth (inf = miss) of camera rays into the capsule a-b of radius ``r``."""
+    return capsule_interval(dx, dy, a, b, r)[0]
 
 
 def obb_interval(dx, dy, c, half, R) -> tuple[np.ndarray, np.ndarray]:
@@ -369,12 +380,15 @@ def obb_interval(dx, dy, c, half, R) -> tuple[np.ndarray, np.ndarray]:
     return tn, tf
 
 
-def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=2e-4, max_iter=64):
+def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=48, secant_below=2e-3):
     """March camera rays from z-depth ``z0`` on ``sdf`` (metres) until ``|sdf| < eps``.
 
     ``z0`` must lie in front of the surface (inf = no hit); rays stop as misses past
-    ``z_max``. Rays that run out of iterations count as hits only if ``|sdf| < accept``
-    (grazing rays at the silhouette converge slowly). Returns z (inf = miss).
+    ``z_max`` (scalar or per ray). Far from the surface a step is the SDF value (sphere
+    tracing, safe for a 1-Lipschitz field); within ``secant_below`` metres it is a secant
+    step on the last two samples, clamped to 4 sphere steps, which converges superlinearly
+    on oblique surfaces where plain sphere tracing crawls. Rays still unconverged after
+    ``max_iter`` steps count as hits only if ``|sdf| < accept``. Returns z (inf = miss).
     """
     n = len(dx)
     z = np.where(np.isfinite(z0), z0, np.inf)
@@ -383,13 +397,26 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=2e-4, max_iter=64):
     hit = np.zeros(n, dtype=bool)
     active = np.flatnonzero(np.isfinite(z) & (z < zmax))
     last = np.full(n, np.inf)
+    z_prev = np.full(n, np.nan)
+    s_prev = np.full(n, np.nan)
     for _ in range(max_iter):
         if active.size == 0:
             break
         za = z[active]
         p = np.stack([dx[active] * za, dy[active] * za, za], axis=1)
         s = sdf(p)
-        za = za + s * inv[active]
+        step = s * inv[active]
+        sp, zp = s_prev[active], z_prev[active]
+        ds = sp - s
+        use = (np.abs(s) < secant_below) & (ds * s > 0) & (np.abs(ds) > 1e-12)
+        if np.any(use):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                sec = s * (za - zp) / ds
+            lim = 4.0 * np.abs(step)
+            step = np.where(use, np.clip(sec, -lim, lim), step)
+        s_prev[active] = s
+        z_prev[active] = za
+        za = za + step
         z[active] = za
         last[active] = s
         conv = np.abs(s) < eps
@@ -399,12 +426,10 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=2e-4, max_iter=64):
     return np.where(hit & (z < zmax) & (z > 0), z, np.inf)
 
 
-def traced_hit(sdf, dx, dy, z0, z_max, z_far: float, normal_eps: float = 1e-4):
-    """Sphere-trace ``sdf`` from the proxy entry ``z0``; returns (z, unit normals by eq. 5)."""
-    from glovelabel.synth.hand import sdf_normals_fn
-
-    zlim = np.minimum(np.asarray(z_max, dtype=np.float64), z_far)
-    z = sphere_trace(sdf, dx, dy, z0, np.broadcast_to(zlim, dx.shape))
+def traced_hit(sdf, dx, dy, z0, z_max, normal_eps: float = 1e-4):
+    """Sphere-trace ``sdf`` from the proxy entry ``z0`` up to ``z_max`` (proxy exit or z-buffer);
+    returns (z, unit normals by eq. 5)."""
+    z = sphere_trace(sdf, dx, dy, z0, z_max)
     n = np.full((len(dx), 3), np.nan)
     ok = np.flatnonzero(np.isfinite(z))
     if ok.size:

@@ -23,7 +23,8 @@ import numpy as np
 
 from glovelabel.camera import Intrinsics
 from glovelabel.synth.hand import HandGeometry, HandShape, hand_geometry, hand_sdf_geometry, sdf_normals_fn
-from glovelabel.synth.primitives import GLOVE, PRIMITIVE_TYPES, Material, _vec, capsule_entry, obb_interval
+from glovelabel.synth.hand import _palm_box
+from glovelabel.synth.primitives import GLOVE, PRIMITIVE_TYPES, Material, _vec, capsule_interval, obb_interval
 from glovelabel.synth.primitives import sphere_trace
 
 #: Nearest depth the camera renders, metres: surfaces closer than this are clipped.
@@ -155,26 +156,26 @@ def _hand_hit(geom: HandGeometry, dx, dy, z_max):
     s = geom.shape
     grow = 0.25 * s.blend_k + 1e-4  # smooth-min bulge plus a margin
     z0 = np.full(len(dx), np.inf)
-    # Palm proxy: oriented box around the rounded palm box in camera space.
-    from glovelabel.synth.hand import _palm_box
-
+    z1 = np.zeros(len(dx))
+    # Palm proxy: oriented box around the rounded palm box in camera space (a mirrored frame
+    # is still an orthonormal basis, which is all the slab test needs).
     pc, ph = _palm_box(s)
-    to_cam = geom.to_camera
-    # A mirrored frame is still an orthonormal basis: the box interval only needs its axes.
-    R = to_cam if np.linalg.det(to_cam) > 0 else to_cam @ np.diag([-1.0, 1.0, 1.0])
-    centre = geom.origin + to_cam @ pc
-    z0 = np.minimum(z0, obb_interval(dx, dy, centre, ph + grow, R)[0])
+    centre = geom.origin + geom.to_camera @ pc
+    e, x = obb_interval(dx, dy, centre, ph + grow, geom.to_camera)
+    z0 = np.minimum(z0, e)
+    z1 = np.where(np.isfinite(x), np.maximum(z1, x), z1)
     for a, b, ra, rb in zip(geom.cone_a, geom.cone_b, geom.cone_ra, geom.cone_rb, strict=True):
-        z0 = np.minimum(z0, capsule_entry(dx, dy, a, b, max(ra, rb) + grow))
-    cen, rad = geom.bounding_spheres()
-    z_far = float(np.max(cen[:, 2] + rad))
-    z0 = np.where(z0 < np.minimum(z_max, z_far), z0, np.inf)
-    z0 = np.maximum(z0, Z_NEAR)
+        e, x = capsule_interval(dx, dy, a, b, max(ra, rb) + grow)
+        z0 = np.minimum(z0, e)
+        z1 = np.where(np.isfinite(x), np.maximum(z1, x), z1)
+    # A ray leaves the hand for good once it is past every proxy it entered.
+    zlim = np.minimum(z_max, z1)
+    z0 = np.where(z0 < zlim, np.maximum(z0, Z_NEAR), np.inf)
 
     def sdf(p):
         return hand_sdf_geometry(p, geom)
 
-    z = sphere_trace(sdf, dx, dy, z0, np.minimum(z_max, z_far))
+    z = sphere_trace(sdf, dx, dy, z0, zlim)
     n = np.full((len(dx), 3), np.nan)
     ok = np.flatnonzero(np.isfinite(z))
     if ok.size:
