@@ -1,0 +1,265 @@
+"""The one frame API every RGBD reader implements (DESIGN §3).
+
+A reader yields :class:`Frame` records whose colour and depth share one pixel grid (the
+"common grid"), described by ``Recording.intrinsics``. How each format gets there
+(reprojection, resampling) is the reader's business and is recorded in ``source_info``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from glovelabel.camera import Intrinsics
+from glovelabel.errors import ConfigError, RecordingError
+
+#: How many leading frames must all lack valid depth before a recording is rejected.
+DEPTH_CHECK_FRAMES = 5
+
+#: Registration choices shared by all readers (``auto`` = the format's documented default).
+REGISTRATIONS = ("auto", "color", "depth", "color-raw")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One registered RGBD frame.
+
+    ``color`` is uint8 HxWx3 RGB; ``depth`` is float32 HxW metres with NaN invalid, on the
+    same HxW grid as ``color``. ``index`` is the 0-based frame number in the recording's own
+    numbering (the colour stream's for containers); ``timestamp`` is seconds since the
+    recording's first frame.
+    """
+
+    index: int
+    timestamp: float
+    color: np.ndarray
+    depth: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width) of the common grid, pixels."""
+        return self.depth.shape  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class DecodeStats:
+    """Result of :func:`decode_only`: frames decoded, wall seconds, frames per second."""
+
+    n_frames: int
+    seconds: float
+    n_skipped: int
+
+    @property
+    def fps(self) -> float:
+        return self.n_frames / self.seconds if self.seconds > 0 else float("inf")
+
+
+class Recording(ABC):
+    """An open RGBD recording; iterate :meth:`frames`. Use as a context manager.
+
+    Attributes: ``path``; ``intrinsics`` (pinhole, pixels, of the common grid); ``fps``
+    (None if unknown); ``n_frames`` (None unless known without decoding); ``n_skipped``
+    (undecodable packets or frames skipped so far); ``source_info`` (format, streams,
+    codecs, depth unit, registration, where the intrinsics came from).
+    """
+
+    format_name: str = "?"
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.intrinsics: Intrinsics
+        self.fps: float | None = None
+        self.n_frames: int | None = None
+        self.n_skipped = 0
+        self.source_info: dict[str, Any] = {"format": self.format_name}
+        self._closed = False
+        #: (width, height) the native common grid is resized to (the ``scale`` option), or None.
+        self._resize_to: tuple[int, int] | None = None
+
+    # -- the public iterator -------------------------------------------------------------
+    def frames(self, start: int = 0, end: int | None = None, every: int = 1) -> Iterator[Frame]:
+        """Yield frames with source index in ``range(start, end, every)`` (end None = all).
+
+        The first :data:`DEPTH_CHECK_FRAMES` frames are decoded before the first is yielded:
+        if none of them has a single valid depth pixel the recording is rejected with a
+        :class:`RecordingError` before the caller has consumed anything.
+        """
+        if self._closed:
+            raise RecordingError(self.path, "recording is closed")
+        if start < 0 or every < 1 or (end is not None and end < start):
+            raise ConfigError(f"frames(start={start}, end={end}, every={every}): need 0 <= start <= end, every >= 1")
+        it = self._frames(start, end, every)
+        if self._resize_to is not None:
+            it = self._resized(it, *self._resize_to)
+        return self._checked(it)
+
+    def set_scale(self, scale: float) -> None:
+        """Make the common grid ``scale`` times the native one (colour area-averaged, depth
+        nearest); ``intrinsics`` scale with it (fx, fy, cx, cy all by ``scale``)."""
+        if not 0 < scale <= 1:
+            raise ConfigError(f"{self.path}: scale must be in (0, 1], got {scale}")
+        if scale == 1:
+            return
+        w, h = round(self.intrinsics.width * scale), round(self.intrinsics.height * scale)
+        self._resize_to = (w, h)
+        self.intrinsics = self.intrinsics.resized(w, h)
+        self.source_info["scale"] = scale
+
+    @staticmethod
+    def _resized(it: Iterator[Frame], w: int, h: int) -> Iterator[Frame]:
+        for f in it:
+            yield Frame(f.index, f.timestamp, color_to_grid(f.color, w, h), depth_to_color_grid(f.depth, w, h))
+
+    def _checked(self, it: Iterator[Frame]) -> Iterator[Frame]:
+        head: list[Frame] = []
+        for frame in it:
+            head.append(frame)
+            if len(head) >= DEPTH_CHECK_FRAMES:
+                break
+        if head and not any(np.isfinite(f.depth).any() for f in head):
+            raise RecordingError(self.path, f"depth is invalid (0 / NaN) everywhere in the first {len(head)} "
+                                 "frame(s): wrong depth stream or depth unit?")
+        yield from head
+        yield from it
+
+    @abstractmethod
+    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+        """Format-specific decoding; arguments already validated."""
+
+    # -- lifetime ------------------------------------------------------------------------
+    def close(self) -> None:
+        """Release file handles; further :meth:`frames` calls raise."""
+        self._closed = True
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        i = getattr(self, "intrinsics", None)
+        size = f"{i.width}x{i.height}" if i else "?"
+        return f"<{type(self).__name__} {self.path} {size} fps={self.fps} n_frames={self.n_frames}>"
+
+
+def decode_only(recording: Recording, start: int = 0, end: int | None = None, every: int = 1) -> DecodeStats:
+    """Time one pass of :meth:`Recording.frames` that does nothing with the frames.
+
+    This is exactly the decode + registration work ingest pays per frame, minus labelling.
+    """
+    t0 = time.perf_counter()
+    n = 0
+    for _ in recording.frames(start, end, every):
+        n += 1
+    return DecodeStats(n, time.perf_counter() - t0, recording.n_skipped)
+
+
+def select(index: int, start: int, end: int | None, every: int) -> bool:
+    """Whether source frame ``index`` is in ``range(start, end, every)``."""
+    return index >= start and (end is None or index < end) and (index - start) % every == 0
+
+
+# -- intrinsics resolution -----------------------------------------------------------------
+def sidecar_paths(path: Path) -> list[Path]:
+    """Candidate sidecar files: ``<stem>.intrinsics.json`` beside a file; for a folder
+    ``DIR/intrinsics.json`` and ``DIR.intrinsics.json`` beside it."""
+    if path.is_dir():
+        return [path / "intrinsics.json", path.parent / f"{path.name}.intrinsics.json"]
+    return [path.with_name(f"{path.stem}.intrinsics.json")]
+
+
+def read_intrinsics_json(path: Path) -> dict:
+    """Parse a sidecar: {"fx","fy","cx","cy","width","height"} in pixels (optional
+    "depth_scale": raw depth units per metre). Raises RecordingError naming the file."""
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RecordingError(path, "intrinsics file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RecordingError(path, f"not a JSON intrinsics file ({e})") from None
+    if not isinstance(d, dict) or not all(k in d for k in ("fx", "fy", "cx", "cy", "width", "height")):
+        raise RecordingError(path, "intrinsics JSON needs keys fx, fy, cx, cy, width, height (pixels)")
+    try:
+        Intrinsics.from_dict(d)
+    except (TypeError, ValueError):
+        raise RecordingError(path, "intrinsics values must be numbers") from None
+    return d
+
+
+def fit_intrinsics(path: Path, intr: Intrinsics, width: int, height: int, what: str) -> Intrinsics:
+    """``intr`` converted to a ``width`` x ``height`` image; the aspect ratio must match."""
+    if (intr.width, intr.height) == (width, height):
+        return intr
+    if intr.width <= 0 or intr.height <= 0 or abs(intr.width / intr.height - width / height) > 0.01:
+        raise RecordingError(path, f"{what} are for {intr.width}x{intr.height} but the colour images are "
+                             f"{width}x{height} (different aspect ratio)")
+    return intr.resized(width, height)
+
+
+def resolve_intrinsics(path: Path, width: int, height: int, *, from_recording: Intrinsics | None,
+                       intrinsics: Intrinsics | str | None, intrinsics_file: Path | None) -> tuple[Intrinsics, str]:
+    """Intrinsics at colour resolution ``width`` x ``height`` and where they came from.
+
+    Priority (DESIGN §3): recording metadata > sidecar / ``intrinsics_file`` > the CLI
+    ``intrinsics`` ("fx,fy,cx,cy" in pixels at colour resolution, or an Intrinsics).
+    """
+    if from_recording is not None:
+        return fit_intrinsics(path, from_recording, width, height, "recording intrinsics"), "recording"
+    files = [Path(intrinsics_file)] if intrinsics_file is not None else sidecar_paths(path)
+    for f in files:
+        if intrinsics_file is not None or f.is_file():
+            d = read_intrinsics_json(f)
+            return fit_intrinsics(f, Intrinsics.from_dict(d), width, height, "intrinsics"), f"sidecar:{f}"
+    if isinstance(intrinsics, Intrinsics):
+        return fit_intrinsics(path, intrinsics, width, height, "--intrinsics"), "argument"
+    if isinstance(intrinsics, str):
+        return Intrinsics.parse(intrinsics, width, height), "argument"
+    raise RecordingError(path, f"no intrinsics: none in the recording and no sidecar {files[0].name}; pass "
+                         "--intrinsics fx,fy,cx,cy (pixels at colour resolution) or --intrinsics-file")
+
+
+def sidecar_depth_scale(path: Path, intrinsics_file: Path | None) -> float | None:
+    """``depth_scale`` from the sidecar (raw units per metre), if it has one."""
+    files = [Path(intrinsics_file)] if intrinsics_file is not None else sidecar_paths(path)
+    for f in files:
+        if f.is_file():
+            v = read_intrinsics_json(f).get("depth_scale")
+            return None if v is None else float(v)
+    return None
+
+
+def check_registration(path: Path, registration: str, allowed: tuple[str, ...]) -> str:
+    """Validate a ``registration`` choice for a format; returns it."""
+    if registration not in allowed:
+        raise ConfigError(f"{path}: registration {registration!r} is not available for this format "
+                          f"(choose from {', '.join(allowed)})")
+    return registration
+
+
+def depth_to_color_grid(depth: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Nearest-neighbour resize of float32 depth (metres, NaN kept) to ``width`` x ``height``.
+
+    Nearest, not linear: interpolating across a depth edge invents surfaces in mid-air.
+    """
+    import cv2
+
+    if depth.shape == (height, width):
+        return depth
+    return cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+
+
+def color_to_grid(color: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Area-average resize of uint8 RGB to ``width`` x ``height`` (downsampling without aliasing)."""
+    import cv2
+
+    if color.shape[:2] == (height, width):
+        return color
+    interp = cv2.INTER_AREA if width < color.shape[1] else cv2.INTER_LINEAR
+    return cv2.resize(color, (width, height), interpolation=interp)

@@ -1,0 +1,291 @@
+"""Multi-stream containers (.mov/.mp4/.mkv) read with PyAV: one colour + one 16-bit depth stream.
+
+Layout (the project's own ``glovelabel synth`` output and any recorder that follows it):
+a colour video stream (title/handler COLOR, any codec) and a gray16le/gray16be depth stream
+(title/handler DEPTH; rawvideo, FFV1 or PNG), depth in millimetres unless the metadata key
+``depth_unit_m`` says otherwise, intrinsics as the metadata key ``intrinsics`` (JSON
+{"fx","fy","cx","cy","width","height"}, pixels). Colour and depth frames are paired by
+presentation time. :func:`open_container` also recognises Azure Kinect and Record3D files
+and hands them to their readers.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from glovelabel.camera import Intrinsics, depth_from_uint16
+from glovelabel.errors import RecordingError
+from glovelabel.readers.base import (
+    Frame,
+    Recording,
+    check_registration,
+    color_to_grid,
+    depth_to_color_grid,
+    resolve_intrinsics,
+    select,
+    sidecar_depth_scale,
+)
+
+GRAY16 = ("gray16le", "gray16be")
+#: Pairing tolerance when the frame rate is unknown, seconds.
+DEFAULT_PAIR_TOLERANCE_S = 0.02
+
+
+def open_av(path: Path):
+    """``av.open`` with the failure modes turned into one-line RecordingErrors."""
+    import av
+
+    try:
+        return av.open(str(path), metadata_errors="ignore")
+    except av.FFmpegError as e:
+        raise RecordingError(path, f"not a readable recording ({type(e).__name__}: {e.strerror or e})") from None
+
+
+def stream_tags(stream) -> dict[str, str]:
+    """Stream metadata with lower-cased keys."""
+    return {str(k).lower(): str(v) for k, v in dict(stream.metadata).items()}
+
+
+def stream_role(stream) -> str | None:
+    """'color' / 'depth' / None from the stream's title or handler_name."""
+    tags = stream_tags(stream)
+    for key in ("title", "handler_name"):
+        name = tags.get(key, "").strip().lower()
+        if name in ("depth", "depthvideohandler") or name.startswith("depth"):
+            return "depth"
+        if name in ("color", "colour", "rgb") or name.startswith(("color", "colour", "rgb")):
+            return "color"
+    return None
+
+
+def pix_fmt(stream) -> str | None:
+    try:
+        return stream.codec_context.pix_fmt
+    except Exception:  # a stream without a decoder: not video we can use
+        return None
+
+
+class ContainerRecording(Recording):
+    """PyAV decode of a colour and a depth stream, paired by presentation time.
+
+    Subclasses set ``_color_index``, ``_depth_index`` and implement :meth:`_convert`.
+    """
+
+    _color_index: int
+    _depth_index: int
+
+    def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
+        """(uint8 HxWx3 RGB, float32 HxW metres NaN-invalid) on the common grid."""
+        raise NotImplementedError
+
+    def _pair_tolerance(self) -> float:
+        return 0.5 / self.fps if self.fps else DEFAULT_PAIR_TOLERANCE_S
+
+    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+        import av
+
+        container = open_av(self.path)
+        try:
+            cs = container.streams[self._color_index]
+            ds = container.streams[self._depth_index]
+            # Frame threading: both decoders run on their own threads while we convert.
+            cs.thread_type = "AUTO"
+            ds.thread_type = "AUTO"
+            tol = self._pair_tolerance()
+            cq: deque = deque()  # (colour ordinal, time s, frame)
+            dq: deque = deque()  # (time s, frame)
+            c_ord = 0
+            t0: float | None = None
+            packets = container.demux(cs, ds)
+            while True:
+                try:
+                    packet = next(packets)
+                except StopIteration:
+                    break
+                except av.FFmpegError:  # truncated / corrupt tail: keep what decoded
+                    self.n_skipped += 1
+                    self.source_info["truncated"] = True
+                    break
+                try:
+                    decoded = packet.decode()
+                except av.FFmpegError:
+                    self.n_skipped += 1
+                    continue
+                for f in decoded:
+                    if f.time is None:
+                        self.n_skipped += 1
+                        continue
+                    if packet.stream.index == self._color_index:
+                        if t0 is None:
+                            t0 = f.time
+                        # Number frames by time so a dropped packet leaves a gap instead of
+                        # renumbering everything after it; never go backwards or repeat.
+                        if self.fps:
+                            c_ord = max(c_ord, round((f.time - t0) * self.fps))
+                        cq.append((c_ord, f.time, f))
+                        c_ord += 1
+                    else:
+                        dq.append((f.time, f))
+                while cq and dq:
+                    idx, tc, cf = cq[0]
+                    td, df = dq[0]
+                    if abs(tc - td) <= tol:
+                        cq.popleft()
+                        dq.popleft()
+                        if select(idx, start, end, every):
+                            color, depth = self._convert(cf, df)
+                            yield Frame(idx, float(tc - (t0 or 0.0)), color, depth)
+                    elif tc < td:  # a colour frame without depth: drop it, depth may match the next
+                        cq.popleft()
+                        self.source_info["unpaired_color"] = self.source_info.get("unpaired_color", 0) + 1
+                    else:
+                        dq.popleft()
+                        self.source_info["unpaired_depth"] = self.source_info.get("unpaired_depth", 0) + 1
+                # Every later colour frame has an ordinal >= this: nothing left to select.
+                if end is not None and (cq[0][0] if cq else c_ord) >= end:
+                    return
+        finally:
+            container.close()
+
+
+class GenericContainerRecording(ContainerRecording):
+    """Colour + gray16 depth container that is already registered (same pixel grid).
+
+    registration: ``auto``/``color`` = colour grid; if the depth stream has another size
+    with the same aspect ratio, ``color`` upsamples depth (nearest) and ``depth``
+    downsamples colour; ``auto`` refuses a size mismatch (we cannot know it is aligned).
+    """
+
+    format_name = "container"
+
+    def __init__(self, path: Path, container, color_index: int, depth_index: int, *,
+                 intrinsics: Intrinsics | str | None, intrinsics_file: Path | None,
+                 depth_scale: float | None, registration: str):
+        super().__init__(path)
+        check_registration(path, registration, ("auto", "color", "depth"))
+        self._color_index, self._depth_index = color_index, depth_index
+        cs, ds = container.streams[color_index], container.streams[depth_index]
+        meta = {str(k).lower(): str(v) for k, v in dict(container.metadata).items()}
+        meta_d = stream_tags(ds)
+        cw, ch = cs.codec_context.width, cs.codec_context.height
+        dw, dh = ds.codec_context.width, ds.codec_context.height
+        if (cw, ch) != (dw, dh):
+            if registration == "auto" or abs(cw / ch - dw / dh) > 0.01:
+                raise RecordingError(path, f"colour is {cw}x{ch} but depth is {dw}x{dh}: not registered"
+                                     + ("" if abs(cw / ch - dw / dh) > 0.01 else
+                                        "; if depth is aligned at lower resolution pass registration "
+                                        "'color' (upsample depth) or 'depth' (downsample colour)"))
+        grid = (dw, dh) if registration == "depth" else (cw, ch)
+        self._grid = grid
+
+        unit, unit_src = self._depth_unit(path, meta, meta_d, depth_scale, intrinsics_file)
+        self._unit_m = unit
+        rec_intr = self._metadata_intrinsics(path, meta, meta_d)
+        self.intrinsics, intr_src = resolve_intrinsics(path, cw, ch, from_recording=rec_intr,
+                                                       intrinsics=intrinsics, intrinsics_file=intrinsics_file)
+        if grid != (cw, ch):
+            self.intrinsics = self.intrinsics.resized(*grid)
+        rate = cs.average_rate or cs.guessed_rate
+        self.fps = float(rate) if rate else None
+        self.n_frames = int(cs.frames) or None
+        self.source_info.update({
+            "container": container.format.name,
+            "color_stream": {"index": color_index, "codec": cs.codec_context.name, "pix_fmt": pix_fmt(cs),
+                             "size": [cw, ch]},
+            "depth_stream": {"index": depth_index, "codec": ds.codec_context.name, "pix_fmt": pix_fmt(ds),
+                             "size": [dw, dh]},
+            "depth_unit_m": unit, "depth_unit_source": unit_src,
+            "intrinsics_source": intr_src,
+            "registration": "none (already registered)" if (cw, ch) == (dw, dh) else
+            ("depth upsampled nearest to colour" if grid == (cw, ch) else "colour area-downsampled to depth"),
+        })
+
+    @staticmethod
+    def _depth_unit(path, meta, meta_d, depth_scale, intrinsics_file) -> tuple[float, str]:
+        for src in (meta_d, meta):
+            if "depth_unit_m" in src:
+                try:
+                    unit = float(src["depth_unit_m"])
+                except ValueError:
+                    raise RecordingError(path, f"metadata depth_unit_m={src['depth_unit_m']!r} is not a number") from None
+                if not unit > 0:
+                    raise RecordingError(path, f"metadata depth_unit_m={unit} must be positive")
+                return unit, "metadata"
+        if depth_scale is not None:
+            return 1.0 / float(depth_scale), "argument"
+        side = sidecar_depth_scale(path, intrinsics_file)
+        if side is not None:
+            return 1.0 / side, "sidecar"
+        return 0.001, "default (millimetres)"
+
+    @staticmethod
+    def _metadata_intrinsics(path, meta, meta_d) -> Intrinsics | None:
+        for src in (meta_d, meta):
+            if "intrinsics" in src:
+                try:
+                    return Intrinsics.from_dict(json.loads(src["intrinsics"]))
+                except (ValueError, KeyError, TypeError):
+                    raise RecordingError(path, "metadata 'intrinsics' is not JSON with fx, fy, cx, cy, "
+                                         "width, height") from None
+        return None
+
+    def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
+        color = color_frame.to_ndarray(format="rgb24")
+        depth = depth_from_uint16(depth_frame.to_ndarray(), self._unit_m)
+        w, h = self._grid
+        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h)
+
+
+def open_container(path: Path, *, intrinsics: Intrinsics | str | None = None, depth_scale: float | None = None,
+                   intrinsics_file: Path | None = None, registration: str = "auto", **kwargs: Any) -> Recording:
+    """Open a .mov/.mp4/.mkv: Azure Kinect, Record3D RGBD mp4 or a generic colour+depth container."""
+    container = open_av(path)
+    try:
+        video = [s for s in container.streams if s.type == "video"]
+        if not video:
+            raise RecordingError(path, "no video streams: not an RGBD recording")
+        if _is_kinect(container):
+            from glovelabel.readers.kinect import KinectRecording
+
+            return KinectRecording(path, container, registration=registration, **kwargs)
+        if len(video) == 1:
+            from glovelabel.readers.rgbd_mp4 import find_intrinsic_matrix, RGBDMp4Recording
+
+            if pix_fmt(video[0]) not in GRAY16 and find_intrinsic_matrix(path) is not None:
+                return RGBDMp4Recording(path, container, registration=registration, **kwargs)
+        color_i, depth_i = _pick_streams(path, video)
+        return GenericContainerRecording(path, container, color_i, depth_i, intrinsics=intrinsics,
+                                         intrinsics_file=intrinsics_file, depth_scale=depth_scale,
+                                         registration=registration)
+    finally:
+        container.close()
+
+
+def _is_kinect(container) -> bool:
+    tags = [stream_tags(s) for s in container.streams]
+    has_cal = any("k4a_calibration_file" in t for t in tags)
+    titled = {t.get("title", "").upper() for t in tags}
+    return has_cal or ({"COLOR", "DEPTH"} <= titled and any(k.startswith("k4a_") for t in tags for k in t))
+
+
+def _pick_streams(path: Path, video: list) -> tuple[int, int]:
+    """Colour and depth stream indices: by title/handler first, then by pixel format."""
+    roles = {s.index: stream_role(s) for s in video}
+    depth = [s for s in video if roles[s.index] == "depth"] or [s for s in video if pix_fmt(s) in GRAY16]
+    if not depth:
+        fmts = ", ".join(f"#{s.index} {s.codec_context.name}/{pix_fmt(s)}" for s in video)
+        raise RecordingError(path, f"no depth stream (need a gray16le/gray16be stream or one titled DEPTH; "
+                             f"found {fmts})")
+    d = depth[0]
+    if pix_fmt(d) not in GRAY16:
+        raise RecordingError(path, f"depth stream #{d.index} is {pix_fmt(d)}, not 16-bit gray (gray16le/gray16be)")
+    others = [s for s in video if s.index != d.index]
+    color = [s for s in others if roles[s.index] == "color"] or [s for s in others if pix_fmt(s) not in GRAY16]
+    if not color:
+        raise RecordingError(path, "no colour stream beside the depth stream")
+    return color[0].index, d.index

@@ -1,0 +1,126 @@
+"""Record3D ``.r3d`` (iPhone LiDAR / TrueDepth): a zip of JPEG colour + LZFSE float32 depth.
+
+Layout: ``metadata`` (JSON: ``w``, ``h`` RGB size; ``dw``, ``dh`` depth size; ``fps``; ``K``
+9 values column-major, pixels at RGB resolution; ``frameTimestamps`` seconds),
+``rgbd/N.jpg``, ``rgbd/N.depth`` (LZFSE of dh*dw float32 metres, NaN/0 invalid),
+``rgbd/N.conf`` (LZFSE uint8 confidence 0/1/2, optional).
+
+The depth map is lower resolution than the colour image. ``registration``:
+``color`` (= ``auto``): depth upsampled nearest-neighbour to the colour grid, so colour
+labels keep their full resolution and no depth value is invented across an edge;
+``depth``: colour area-downsampled to the depth grid (honest 1:1 depth, small images).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import zipfile
+import zlib
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from glovelabel.camera import Intrinsics
+from glovelabel.errors import RecordingError
+from glovelabel.readers.base import Frame, Recording, check_registration, color_to_grid, depth_to_color_grid, select
+
+_FRAME_RE = re.compile(r"^rgbd/(\d+)\.(jpg|depth|conf)$")
+
+
+class R3DRecording(Recording):
+    """A Record3D .r3d zip; frames are decoded on demand (random access is cheap)."""
+
+    format_name = "record3d-r3d"
+
+    def __init__(self, path: Path, *, registration: str = "auto", **_ignored: Any):
+        super().__init__(path)
+        check_registration(path, registration, ("auto", "color", "depth"))
+        try:
+            self._zip = zipfile.ZipFile(path)
+        except zipfile.BadZipFile:
+            raise RecordingError(path, "not a Record3D .r3d file (not a zip archive, or truncated)") from None
+        except OSError as e:
+            raise RecordingError(path, f"cannot read ({e.strerror})") from None
+        try:
+            meta = json.loads(self._zip.read("metadata"))
+            self._w, self._h = int(meta["w"]), int(meta["h"])
+            self._dw, self._dh = int(meta["dw"]), int(meta["dh"])
+            K = np.asarray(meta["K"], dtype=np.float64).reshape(3, 3).T  # column-major on disk
+            fps = meta.get("fps")
+        except KeyError as e:
+            self._zip.close()
+            raise RecordingError(path, f"truncated .r3d: metadata is missing or lacks {e}") from None
+        except (ValueError, TypeError, zipfile.BadZipFile) as e:
+            self._zip.close()
+            raise RecordingError(path, f"corrupt .r3d metadata ({e})") from None
+        entries: dict[int, set[str]] = {}
+        for name in self._zip.namelist():
+            m = _FRAME_RE.match(name)
+            if m:
+                entries.setdefault(int(m.group(1)), set()).add(m.group(2))
+        self._indices = sorted(i for i, kinds in entries.items() if "jpg" in kinds)
+        if not self._indices:
+            self._zip.close()
+            raise RecordingError(path, "truncated .r3d: no rgbd/N.jpg frames")
+        no_depth = [i for i in self._indices if "depth" not in entries[i]]
+        if no_depth:
+            self._zip.close()
+            raise RecordingError(path, f"truncated .r3d: {len(no_depth)} frame(s) lack rgbd/N.depth "
+                                 f"(first: rgbd/{no_depth[0]}.depth)")
+        ts = meta.get("frameTimestamps") or []
+        self._timestamps = [float(t) - float(ts[0]) for t in ts] if ts else None
+        self.fps = float(fps) if fps else None
+        self.n_frames = len(self._indices)
+        rgb_intr = Intrinsics.from_K(K, self._w, self._h)
+        self._grid = (self._dw, self._dh) if registration == "depth" else (self._w, self._h)
+        self.intrinsics = rgb_intr.resized(*self._grid)
+        self.source_info.update({
+            "rgb_size": [self._w, self._h], "depth_size": [self._dw, self._dh],
+            "depth_unit_m": "float32 metres", "intrinsics_source": "recording (metadata K)",
+            "has_confidence": any("conf" in entries[i] for i in self._indices),
+            "registration": ("colour area-downsampled to the depth grid" if registration == "depth"
+                             else "depth upsampled nearest-neighbour to the colour grid"),
+        })
+
+    def _timestamp(self, i: int) -> float:
+        if self._timestamps is not None and i < len(self._timestamps):
+            return self._timestamps[i]
+        return i / self.fps if self.fps else float(i)
+
+    def _read(self, i: int) -> tuple[np.ndarray, np.ndarray] | None:
+        import cv2
+        import liblzfse
+
+        try:
+            jpg = np.frombuffer(self._zip.read(f"rgbd/{i}.jpg"), np.uint8)
+            raw = liblzfse.decompress(self._zip.read(f"rgbd/{i}.depth"))
+        except (zipfile.BadZipFile, zlib.error, OSError, EOFError, liblzfse.error):  # a damaged entry, not a bug
+            return None
+        bgr = cv2.imdecode(jpg, cv2.IMREAD_COLOR)
+        if bgr is None or len(raw) != self._dw * self._dh * 4:
+            return None
+        depth = np.frombuffer(raw, dtype=np.float32).reshape(self._dh, self._dw).copy()
+        depth[~(depth > 0)] = np.nan  # 0 and NaN both mean "no measurement"
+        color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        if color.shape[:2] != (self._h, self._w):
+            return None
+        w, h = self._grid
+        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h)
+
+    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+        for i in self._indices:
+            if end is not None and i >= end:
+                return
+            if not select(i, start, end, every):
+                continue
+            got = self._read(i)
+            if got is None:  # a damaged entry: skip it, count it
+                self.n_skipped += 1
+                continue
+            yield Frame(i, self._timestamp(i), got[0], got[1])
+
+    def close(self) -> None:
+        self._zip.close()
+        super().close()
