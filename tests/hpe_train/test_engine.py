@@ -187,7 +187,7 @@ def test_ddp_gloo_two_processes(tmp_path, repo_root):
     script.write_text(DDP_SCRIPT)
     env = {**os.environ, "PYTHONPATH": str(repo_root), "OMP_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-                          "--master_port", "29517", str(script)], capture_output=True, text=True, env=env,
+                          "--standalone", str(script)], capture_output=True, text=True, env=env,
                          timeout=180, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     rows = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)]
