@@ -212,14 +212,14 @@ def valid_depth(depth: np.ndarray | None, shape: tuple[int, int],
         return (depth >= depth_min_m) & (depth <= depth_max_m)
 
 
-def grabcut_rect(rgb: np.ndarray, rect: Rect, iterations: int = 5, max_side: int = 200) -> np.ndarray:
+def grabcut_rect(rgb: np.ndarray, rect: Rect, iterations: int = 5, max_side: int = 160) -> np.ndarray:
     """Foreground of ``cv2.grabCut`` (GC_INIT_WITH_RECT) inside ``rect`` as an HxW bool mask.
 
     ``rect`` is clipped to the image; GrabCut needs some background outside it, so a rectangle
     covering the whole image is shrunk by one pixel. GrabCut runs on a crop of the rectangle
     plus a margin of its size: the background model then describes the glove's
     surroundings. The crop is downscaled so its longer side is at most ``max_side`` pixels
-    (GrabCut costs ~300 ms on a 300x400 crop, ~25 ms at 200 px) and the mask scaled back up;
+    (GrabCut costs ~300 ms on a 300x400 crop, tens of ms at 160 px) and the mask scaled back up;
     colour statistics do not need full-resolution masks. Deterministic: OpenCV's RNG is reseeded.
     """
     h, w = rgb.shape[:2]
@@ -297,7 +297,8 @@ class ProposalParams:
     peak_halfwidth: int = 8  #: hue half-width of the window around a peak for component search
     min_area_frac: float = 0.002  #: smallest glove blob as a fraction of the image area
     max_peaks: int = 6  #: hue peaks examined
-    frames: int = 5  #: frames used (the first N given)
+    frames: int = 5  #: frames used for the hue histogram (the first N given)
+    grabcut_frames: int = 3  #: of those, frames on which GrabCut refines each glove's pixels
 
 
 @dataclass(frozen=True)
@@ -404,9 +405,11 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
     ranges = []
     for c in chosen:
         px = []
+        n_gc = 0
         for img, hsv, ok, r in zip(imgs, hsvs, oks, c.rects, strict=True):
-            if r is None:
+            if r is None or n_gc >= params.grabcut_frames:
                 continue
+            n_gc += 1
             near = HSVRange((round(c.hue) - 25) % 180, (round(c.hue) + 25) % 180, 0, 255, 0, 255).mask(hsv)
             if grabcut:
                 x, y, w, h = r

@@ -261,7 +261,12 @@ def _threaded(source: Iterator, fn: Callable, stop: threading.Event) -> Iterator
     def work():
         try:
             while True:
-                x = q1.get()
+                try:
+                    x = q1.get(timeout=0.1)
+                except queue.Empty:
+                    if stop.is_set():
+                        return
+                    continue
                 if x is _END or isinstance(x, BaseException):
                     _put(q2, x, stop)
                     return
@@ -425,8 +430,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         writer = None
         cur_seg = None
         bar = _Progress(progress, n_expected, f"ingest {rid}")
+        stream = _threaded(frames, label_one, stop) if opts.threads else map(label_one, frames)
         try:
-            stream = _threaded(frames, label_one, stop) if opts.threads else map(label_one, frames)
             with bar:
                 for fr, lab in stream:
                     if n_written == 0:
@@ -463,6 +468,9 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             stop.set()
             stack.__exit__(*sys.exc_info())  # discards the partial shard
             raise
+        finally:
+            if hasattr(stream, "close"):
+                stream.close()  # joins the decode and label threads
         if n_written == 0 and s0 == 0:
             raise RecordingError(path, f"no frames decoded in the selected range (start {opts.start}, "
                                        f"end {opts.end}, every {opts.every})")

@@ -61,3 +61,23 @@ def rect_of(labels: np.ndarray, value: int, pad: int = 8) -> tuple[int, int, int
     ys, xs = np.nonzero(labels == value)
     x0, y0 = max(0, xs.min() - pad), max(0, ys.min() - pad)
     return int(x0), int(y0), int(xs.max() + pad - x0), int(ys.max() + pad - y0)
+
+
+def write_recording(path: Path, n: int = 24, h: int = 240, w: int = 320, depth_fn=None, fps: int = 30):
+    """A .mov/.mkv of ``n`` blob frames (blobs drift right 1 px/frame) via glovelabel.synth.recording.
+
+    Returns the (n, h, w) uint8 ground-truth labels. ``depth_fn(i, depth)`` may edit the depth.
+    """
+    from glovelabel.camera import Intrinsics
+    from glovelabel.synth.recording import encode_depth_mm, open_recording
+
+    intr = Intrinsics(w * 0.9, w * 0.9, w / 2, h / 2, w, h)
+    gts = np.zeros((n, h, w), np.uint8)
+    with open_recording(path, intr, fps, "c2-blobs") as (rec, _):
+        for i in range(n):
+            rgb, depth, lab = scene(h, w, shift=i, seed=i)
+            if depth_fn is not None:
+                depth = depth_fn(i, depth)
+            rec.write(rgb, encode_depth_mm(depth))
+            gts[i] = lab
+    return gts

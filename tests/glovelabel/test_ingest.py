@@ -1,0 +1,176 @@
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from glovelabel.colour import ColourModel
+from glovelabel.errors import ConfigError
+from glovelabel.ingest import IngestOptions, SeedSpec, ingest
+from glovelabel.label import LabelParams, confusion, f1_scores
+from glovelabel.shards import Status, open_shard, validate_shard
+
+_spec = importlib.util.spec_from_file_location("c2_blobs", Path(__file__).parent / "ingest" / "blobs.py")
+blobs = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(blobs)
+
+cv2.setNumThreads(1)
+N = 24
+
+
+@pytest.fixture(scope="module")
+def rec(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    path = d / "gloves.mov"
+    gts = blobs.write_recording(path, N)
+    return path, gts
+
+
+def _read_all(out_dir: Path, rid: str = "gloves"):
+    shards = sorted(out_dir.glob(f"{rid}-*.h5"))
+    idx, labs, deps, st = [], [], [], []
+    for p in shards:
+        with open_shard(p) as sh:
+            idx.append(sh.source_index)
+            st.append(sh.status)
+            labs += [sh.labels(i) for i in range(len(sh))]
+            deps += [sh.depth_raw(i) for i in range(len(sh))]
+    return shards, np.concatenate(idx), np.stack(labs), np.stack(deps), np.concatenate(st)
+
+
+def test_ingest_end_to_end_auto_seeded(rec, tmp_path):
+    path, gts = rec
+    out = tmp_path / "out"
+    res = ingest(path, IngestOptions(out_dir=str(out), shard_frames=10, subject_id="s01"), progress=False)
+    assert res.n_frames == N and res.n_written == N and len(res.shards) == 3
+    shards, idx, labs, deps, st = _read_all(out)
+    assert [p.name for p in shards] == ["gloves-00000.h5", "gloves-00001.h5", "gloves-00002.h5"]
+    for p in shards:
+        assert validate_shard(p) == []
+    assert idx.tolist() == list(range(N))
+    assert (st == int(Status.UNREVIEWED)).all()
+    f1 = f1_scores(confusion(labs, gts))
+    assert f1[1] > 0.95 and f1[2] > 0.95, f1
+    assert deps.dtype == np.uint16 and set(np.unique(deps)) <= {600, 1200}
+    with open_shard(shards[1]) as sh:
+        assert sh.meta.subject_id == "s01" and sh.meta.segment_index == 1
+        assert sh.meta.colour_model["provenance"]["method"] == "auto"
+        assert sh.meta.params["label"]["median_ksize"] == 5
+    model = ColourModel.load(out / "gloves.colour.json")
+    assert abs(model.provenance["hues"]["left"] - 60) < 4  # green blob is on the image's right
+    record = json.loads((out / "gloves.ingest.json").read_text())
+    assert record["complete"] and record["n_frames"] == N
+
+
+def test_rectangle_seeding_and_rerun_is_a_no_op(rec, tmp_path):
+    path, gts = rec
+    out = tmp_path / "out"
+    seed = SeedSpec(left_rect=blobs.rect_of(gts[0], 1, 12), right_rect=blobs.rect_of(gts[0], 2, 12))
+    opts = IngestOptions(out_dir=str(out), shard_frames=100, threads=False)
+    res = ingest(path, opts, seed, progress=False)
+    assert res.model.provenance["method"] == "grabcut-rect"
+    _, _, labs, _, _ = _read_all(out)
+    f1 = f1_scores(confusion(labs, gts))
+    assert f1[1] > 0.95 and f1[2] > 0.95, f1
+    mtime = res.shards[0].stat().st_mtime_ns
+    again = ingest(path, opts, seed, progress=False)
+    assert again.already_complete and again.shards[0].stat().st_mtime_ns == mtime
+    # other parameters: refused without --force, then replaced with it
+    other = IngestOptions(out_dir=str(out), shard_frames=100, label=LabelParams(median_ksize=3))
+    with pytest.raises(ConfigError, match="other parameters; pass --force"):
+        ingest(path, other, seed, progress=False)
+    forced = ingest(path, IngestOptions(out_dir=str(out), shard_frames=100, label=LabelParams(median_ksize=3),
+                                        force=True), seed, progress=False)
+    with open_shard(forced.shards[0]) as sh:
+        assert sh.meta.params["label"]["median_ksize"] == 3
+
+
+def test_start_end_every(rec, tmp_path):
+    path, _ = rec
+    res = ingest(path, IngestOptions(out_dir=str(tmp_path), start=3, end=20, every=2, shard_frames=4),
+                 progress=False)
+    shards, idx, _, _, _ = _read_all(tmp_path)
+    assert idx.tolist() == list(range(3, 20, 2))
+    assert len(shards) == 3 and res.n_frames == 9
+    with open_shard(shards[1]) as sh:
+        assert sh.source_index.tolist() == [11, 13, 15, 17]
+
+
+class _Kill(Exception):
+    pass
+
+
+def test_resume_after_interruption_matches_uninterrupted_run(rec, tmp_path):
+    path, _ = rec
+    opts = lambda d: IngestOptions(out_dir=str(d), shard_frames=7, label=LabelParams(temporal=True))  # noqa: E731
+    ingest(path, opts(tmp_path / "ref"), progress=False)
+
+    def kill_after(k):
+        def cb(n, _idx):
+            if n == k:
+                raise _Kill
+        return cb
+
+    out = tmp_path / "run"
+    with pytest.raises(_Kill):
+        ingest(path, opts(out), progress=False, on_frame=kill_after(17))
+    # shards 0 and 1 (frames 0..13) are complete, shard 2 was being written: no file looks complete
+    assert sorted(p.name for p in out.glob("gloves-*")) == ["gloves-00000.h5", "gloves-00001.h5"]
+    assert not (out / "gloves.ingest.json").exists()
+    res = ingest(path, opts(out), progress=False)
+    assert res.n_resumed_shards == 2 and res.n_written == N - 14 and res.n_frames == N
+    ref, run = _read_all(tmp_path / "ref"), _read_all(out)
+    assert [p.name for p in ref[0]] == [p.name for p in run[0]]
+    for a, b in zip(ref[1:], run[1:], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "glovelabel.cli", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd)
+
+
+def _assert_one_line_error(r, *needles):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:"), r.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def test_bad_inputs_exit_2_and_leave_nothing(tmp_path):
+    out = tmp_path / "o"
+    r = _cli("ingest", tmp_path / "missing.mov", "-o", out)
+    _assert_one_line_error(r, "missing.mov", "no such file")
+    empty = tmp_path / "empty.mov"
+    empty.write_bytes(b"")
+    _assert_one_line_error(_cli("ingest", empty, "-o", out), "empty.mov")
+    text = tmp_path / "notes.mov"
+    text.write_text("this is not a video\n" * 50)
+    _assert_one_line_error(_cli("ingest", text, "-o", out), "notes.mov")
+    nodepth = tmp_path / "nodepth.mov"
+    blobs.write_recording(nodepth, 3, depth_fn=lambda i, d: np.full_like(d, np.nan))
+    _assert_one_line_error(_cli("ingest", nodepth, "-o", out), "nodepth.mov", "depth")
+    assert not out.exists() or not list(out.glob("*.h5"))
+
+
+def test_cli_ingest_and_seed(rec, tmp_path):
+    path, gts = rec
+    x, y, w, h = blobs.rect_of(gts[0], 1, 12)
+    model = tmp_path / "m.json"
+    r = _cli("seed", path, "--left", f"{x},{y},{w},{h}", "--right", ",".join(map(str, blobs.rect_of(gts[0], 2, 12))),
+             "--seed-frames", "0,5", "-o", model)
+    assert r.returncode == 0, r.stderr
+    m = ColourModel.load(model)
+    assert m.provenance["seed_frames"] == [0, 5] and m.left.h_lo <= 60 <= m.left.h_hi
+    r = _cli("ingest", path, "--model", model, "--end", 6, "--no-progress", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "undecodable packets skipped: 0" in r.stdout
+    assert validate_shard(tmp_path / "gloves.shards" / "gloves-00000.h5") == []
+    r = _cli("ingest", path, "--model", model, "--left", "1,1,9,9", "--right", "1,1,9,9")
+    _assert_one_line_error(r, "--model")
