@@ -37,5 +37,133 @@ def register(app: typer.Typer) -> None:
     _register_pose(pose)
 
 
+_H = {
+    "data": "Folder of pose shards (from `hpe-train import-msra`).",
+    "model": "Registered pose model (see `hpe-train profile --list`).",
+    "epochs": "Training epochs.",
+    "batch_size": "Batch size (summed over DDP processes: each gets its share of every batch count).",
+    "lr": "Adam learning rate.",
+    "weight_decay": "Adam weight decay.",
+    "lr_decay": "Learning-rate factor applied after every epoch (ExponentialLR).",
+    "heatmap_weight": "Weight of the three heatmap MSE terms in the loss.",
+    "cube_mm": "Edge of the crop cube around the centre of mass, mm.",
+    "augment": "On-line augmentation (one of none / CoM offset / scale / rotation per sample).",
+    "workers": "DataLoader worker processes.",
+    "seed": "Random seed (shuffling and augmentation depend only on seed, epoch and sample).",
+    "device": "auto (CUDA when present), cpu, cuda or cuda:N.",
+    "threads": "torch CPU threads (0: torch's default).",
+    "max_train_frames": "Use only this many evenly spaced training frames (0: all); for quick runs.",
+}
+
+
+def _config(**kw):
+    from hpe_train.pose.train import TrainConfig
+
+    return TrainConfig(**kw)
+
+
 def _register_pose(pose: typer.Typer) -> None:
-    pass
+    @pose.command("train")
+    def train_cmd(
+        data: Path = typer.Option(..., help=_H["data"]),
+        out: Path = typer.Option(..., help="Run folder (checkpoints, metrics, eval)."),
+        test_subjects: str = typer.Option(..., help="Held-out subject(s), comma-separated, e.g. P2."),
+        train_subjects: str = typer.Option(None, help="Training subjects (default: all others)."),
+        model: str = typer.Option("crossinfomobilenet-640", help=_H["model"]),
+        epochs: int = typer.Option(30, min=1, help=_H["epochs"]),
+        batch_size: int = typer.Option(128, min=1, help=_H["batch_size"]),
+        lr: float = typer.Option(1e-3, help=_H["lr"]),
+        weight_decay: float = typer.Option(1e-5, help=_H["weight_decay"]),
+        lr_decay: float = typer.Option(0.97, help=_H["lr_decay"]),
+        heatmap_weight: float = typer.Option(0.01, help=_H["heatmap_weight"]),
+        cube_mm: float = typer.Option(175.0, help=_H["cube_mm"]),
+        augment: bool = typer.Option(True, help=_H["augment"]),
+        workers: int = typer.Option(2, min=0, help=_H["workers"]),
+        seed: int = typer.Option(0, help=_H["seed"]),
+        device: str = typer.Option("auto", help=_H["device"]),
+        threads: int = typer.Option(0, min=0, help=_H["threads"]),
+        max_train_frames: int = typer.Option(0, min=0, help=_H["max_train_frames"]),
+        resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.pt (same options)."),
+        force: bool = typer.Option(False, "--force", help="Start over, replacing a run in OUT."),
+        progress: bool = typer.Option(True, help="Show progress bars."),
+    ) -> None:
+        """Train a pose model on pose shards and evaluate it (and the mean-pose baseline) on held-out subjects.
+
+        Multi-GPU: `torchrun --nproc_per_node N -m hpe_train.cli pose train ...` (DistributedDataParallel).
+        """
+        from hpe_train.pose.train import train
+
+        cfg = _config(data=str(data), out=str(out), model=model, test_subjects=tuple(_split(test_subjects) or ()),
+                      train_subjects=tuple(_split(train_subjects) or ()), epochs=epochs, batch_size=batch_size,
+                      lr=lr, weight_decay=weight_decay, lr_decay=lr_decay, heatmap_weight=heatmap_weight,
+                      cube_mm=cube_mm, augment=augment, workers=workers, seed=seed, device=device,
+                      threads=threads, max_train_frames=max_train_frames)
+        train(cfg, resume=resume, force=force, progress=progress, log=typer.echo)
+
+    @pose.command("loo")
+    def loo_cmd(
+        data: Path = typer.Option(..., help=_H["data"]),
+        out: Path = typer.Option(..., help="Run folder: one fold-<subject>/ per held-out subject, report/ at the end."),
+        subjects: str = typer.Option(None, help="Folds to run, comma-separated (default: every subject)."),
+        fold: str = typer.Option(None, help="Run only this fold (subject name or index), e.g. one per GPU."),
+        fold_devices: str = typer.Option(None, help="Run folds concurrently as child processes, one per "
+                                                    "device in this list, e.g. cuda:0,cuda:1."),
+        model: str = typer.Option("crossinfomobilenet-640", help=_H["model"]),
+        epochs: int = typer.Option(30, min=1, help=_H["epochs"]),
+        batch_size: int = typer.Option(128, min=1, help=_H["batch_size"]),
+        lr: float = typer.Option(1e-3, help=_H["lr"]),
+        weight_decay: float = typer.Option(1e-5, help=_H["weight_decay"]),
+        lr_decay: float = typer.Option(0.97, help=_H["lr_decay"]),
+        heatmap_weight: float = typer.Option(0.01, help=_H["heatmap_weight"]),
+        cube_mm: float = typer.Option(175.0, help=_H["cube_mm"]),
+        augment: bool = typer.Option(True, help=_H["augment"]),
+        workers: int = typer.Option(2, min=0, help=_H["workers"]),
+        seed: int = typer.Option(0, help=_H["seed"]),
+        device: str = typer.Option("auto", help=_H["device"] + " (in-process folds)"),
+        threads: int = typer.Option(0, min=0, help=_H["threads"]),
+        max_train_frames: int = typer.Option(0, min=0, help=_H["max_train_frames"]),
+        progress: bool = typer.Option(True, help="Show progress bars."),
+    ) -> None:
+        """Leave-one-subject-out: one model per held-out subject; finished folds are skipped, interrupted
+        folds resume; writes OUT/report when every fold is done."""
+        from hpe_train.pose.loo import run_loo
+
+        cfg = _config(data=str(data), out=str(out), model=model, epochs=epochs, batch_size=batch_size, lr=lr,
+                      weight_decay=weight_decay, lr_decay=lr_decay, heatmap_weight=heatmap_weight,
+                      cube_mm=cube_mm, augment=augment, workers=workers, seed=seed, device=device,
+                      threads=threads, max_train_frames=max_train_frames)
+        states = run_loo(cfg, out, _split(subjects), fold_devices=_split(fold_devices), only_fold=fold,
+                         progress=progress, log=typer.echo)
+        left = [s for s, v in states.items() if v != "done"]
+        if left:
+            typer.echo(f"folds not finished yet: {', '.join(left)} (report written when all are done)")
+
+    @pose.command("eval")
+    def eval_cmd(
+        run: Path = typer.Argument(..., help="A run folder (with last.pt) of `hpe-train pose train`."),
+        data: Path = typer.Option(None, help="Pose shards to evaluate on (default: the run's --data)."),
+        subjects: str = typer.Option(None, help="Subjects to evaluate (default: the run's test subjects)."),
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+        device: str = typer.Option("auto", help=_H["device"]),
+    ) -> None:
+        """Evaluate a run's last checkpoint: mean / per-joint error and the mean-pose baseline, in mm."""
+        import json
+
+        from hpe_train.pose.train import evaluate_run
+
+        res = evaluate_run(run, data=str(data) if data else None, subjects=_split(subjects), device=device)
+        if as_json:
+            typer.echo(json.dumps(res))
+            return
+        typer.echo(res["text"])
+
+    @pose.command("report")
+    def report_cmd(
+        run: Path = typer.Argument(..., help="A finished `pose train` or `pose loo` run folder."),
+        out: Path = typer.Option(None, help="Report folder (default: RUN/report)."),
+    ) -> None:
+        """Write report.md, report.json and PNG figures (per subject, per joint, frames within threshold,
+        training curves) for a run, with the mean-pose baseline beside the network."""
+        from hpe_train.pose.report import write_report
+
+        typer.echo(f"wrote {write_report(run, out or run / 'report')}")

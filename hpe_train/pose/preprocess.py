@@ -53,12 +53,15 @@ def crop_affine(com_mm: np.ndarray, cube_mm: float, intr: Intrinsics, angle_deg:
                 out_px: int = CROP_PX) -> np.ndarray:
     """2x3 affine: full-image pixel -> crop pixel (``out_px`` square), rotation about the crop centre.
 
-    The cube's bounding box is scaled so its longer edge spans the crop, aspect kept, centred.
+    The scale makes the longer edge of the cube's bounding box span the crop (aspect kept). The
+    crop is centred on the CoM's projection, which §5.3.1 puts in the middle of the input; it is
+    within a few pixels of the box centre, and it keeps the CoM fixed under rotation.
     """
     u0, v0, u1, v1 = cube_bbox(com_mm, cube_mm, intr)
     s = out_px / max(u1 - u0, v1 - v0)
     c = (out_px - 1) / 2.0
-    m = np.array([[s, 0.0, c - s * (u0 + u1) / 2], [0.0, s, c - s * (v0 + v1) / 2], [0.0, 0.0, 1.0]])
+    uc, vc = intr.project(np.asarray(com_mm, np.float64)[None])[0]
+    m = np.array([[s, 0.0, c - s * uc], [0.0, s, c - s * vc], [0.0, 0.0, 1.0]])
     if angle_deg:
         a = np.deg2rad(angle_deg)
         ca, sa = np.cos(a), np.sin(a)

@@ -88,3 +88,54 @@ def pose_data(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("shards")
     import_msra(root, out, progress=False, log=lambda *_: None)
     return out
+
+
+TINY = "test-tiny-pose"
+
+
+def build_tiny_pose(width: int = 8):
+    """A ~10k-parameter stand-in with the pose models' output dict (E1's contract)."""
+    from torch import nn
+
+    palm = [0, 1, 5, 9, 13, 17]
+    finger = [i for i in range(21) if i not in palm]
+
+    class TinyPose(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.feat = nn.Sequential(nn.Conv2d(1, width, 5, 2, 2), nn.BatchNorm2d(width), nn.ReLU(),
+                                      nn.Conv2d(width, 2 * width, 3, 2, 1), nn.ReLU())  # 24x24
+            self.hm = nn.Conv2d(2 * width, 21, 1)
+            self.fc = nn.Linear(2 * width * 6 * 6, 63)
+
+        def forward(self, x):
+            f = self.feat(x)
+            hm = self.hm(f)
+            j = self.fc(nn.functional.adaptive_avg_pool2d(f, 6).flatten(1)).view(-1, 21, 3)
+            return {"joints": j, "palm_joints": j[:, palm], "finger_joints": j[:, finger], "heatmaps": hm,
+                    "palm_heatmaps": hm[:, palm], "finger_heatmaps": hm[:, finger]}
+
+    return TinyPose()
+
+
+def register_tiny() -> str:
+    from hpe_train.models.registry import _REGISTRY, register_model
+
+    if TINY not in _REGISTRY:
+        register_model(TINY, build_tiny_pose, input_shape=(1, 96, 96), task="pose", description="test stand-in")
+    return TINY
+
+
+@pytest.fixture
+def tiny_model() -> str:
+    import torch
+
+    torch.set_num_threads(1)
+    return register_tiny()
+
+
+@pytest.fixture(scope="session")
+def hand_frame():
+    """One fake frame: (depth (240, 320) mm, joints (21, 3) mm y down)."""
+    j = fake_hand(np.random.default_rng(3))
+    return render_depth(j), j
