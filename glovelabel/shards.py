@@ -255,6 +255,10 @@ class ShardWriter:
         self.n_frames = 0
         self._cap = 0
         self._closed = False
+        # Per-frame scalars are kept in memory and written once in close(): three fewer HDF5
+        # calls per frame, and nothing is lost, since an unclosed shard is discarded anyway.
+        self._meta_rows: list[tuple[int, int, float]] = []
+        self._pool = None
         h, w = meta.height, meta.width
         f = h5py.File(self.tmp_path, "w")
         self._f = f
@@ -305,7 +309,7 @@ class ShardWriter:
 
     def _grow(self, n: int) -> None:
         cap = max(_GROW_MIN, self._cap * 2, n)
-        for d in (self._depth, self._labels, self._color, self._status, self._source_index, self._timestamp):
+        for d in (self._depth, self._labels, self._color):
             if d is not None:
                 d.resize(cap, axis=0)
         self._cap = cap
@@ -333,26 +337,31 @@ class ShardWriter:
             raise ShardError(self.path, f"frame {source_index}: labels dtype {labels.dtype}, expected uint8")
         if labels.max(initial=0) > 2:
             raise ShardError(self.path, f"frame {source_index}: label values must be 0, 1 or 2")
-        if depth_m.dtype == np.uint16:
-            raw = depth_m
-        else:
-            raw = _depth_to_raw(depth_m, self.meta.depth_unit_m)
-        if i >= self._cap:
-            self._grow(i + 1)
-        self._depth[i] = raw
-        self._labels[i] = labels
         if self._color is not None:
             color = np.asarray(color) if color is not None else None
             if color is None or color.shape != (h, w, 3) or color.dtype != np.uint8:
                 got = None if color is None else f"{color.shape} {color.dtype}"
                 raise ShardError(self.path, f"frame {source_index}: colour must be {(h, w, 3)} uint8, got {got}")
-            if self.color_format == "jpeg":
-                self._color[i] = encode_jpeg(color, self.jpeg_quality)
-            else:
-                self._color[i] = color
-        self._status[i] = int(Status.parse(status))
-        self._source_index[i] = int(source_index)
-        self._timestamp[i] = float(timestamp)
+        code = int(Status.parse(status))
+        jpeg = None
+        if self.color_format == "jpeg":
+            # OpenCV releases the GIL while encoding, so the JPEG overlaps the depth/label
+            # compression below (about 1 ms of 3-4 ms per 640x480 frame).
+            if self._pool is None:
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="shard-jpeg")
+            jpeg = self._pool.submit(encode_jpeg, color, self.jpeg_quality)
+        raw = depth_m if depth_m.dtype == np.uint16 else _depth_to_raw(depth_m, self.meta.depth_unit_m)
+        if i >= self._cap:
+            self._grow(i + 1)
+        self._depth[i] = raw
+        self._labels[i] = labels
+        if jpeg is not None:
+            self._color[i] = jpeg.result()
+        elif self._color is not None:
+            self._color[i] = color
+        self._meta_rows.append((code, int(source_index), float(timestamp)))
         self.n_frames = i + 1
 
     def close(self) -> Path:
@@ -361,12 +370,18 @@ class ShardWriter:
             return self.path
         try:
             n = self.n_frames
-            for d in (self._depth, self._labels, self._color, self._status, self._source_index, self._timestamp):
+            for d in (self._depth, self._labels, self._color):
                 if d is not None:
                     d.resize(n, axis=0)
             if n:
-                si = self._source_index[:]
+                rows = self._meta_rows
+                for d, col, dtype in ((self._status, 0, np.uint8), (self._source_index, 1, np.int64),
+                                      (self._timestamp, 2, np.float64)):
+                    d.resize(n, axis=0)
+                    d[:] = np.array([r[col] for r in rows], dtype=dtype)
+                si = np.array([r[1] for r in rows], dtype=np.int64)
                 self._f.attrs["source_frame_range"] = np.array([int(si.min()), int(si.max()) + 1])
+            self._shutdown_pool()
             self._f.attrs["n_frames"] = n
             self._f.attrs["complete"] = 1
             self._f.flush()
@@ -380,9 +395,15 @@ class ShardWriter:
         self._closed = True
         return self.path
 
+    def _shutdown_pool(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
     def _discard(self) -> None:
         """Close and delete the partial file (never touches the final path)."""
         self._closed = True
+        self._shutdown_pool()
         with contextlib.suppress(Exception):
             self._f.close()
         self.tmp_path.unlink(missing_ok=True)
