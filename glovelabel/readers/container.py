@@ -149,6 +149,10 @@ class ContainerRecording(Recording):
                 # Every later colour frame has an ordinal >= this: nothing left to select.
                 if end is not None and (cq[0][0] if cq else c_ord) >= end:
                     return
+            # Frames left over at the end had no partner (one stream has a frame more).
+            for key, q in (("unpaired_color", cq), ("unpaired_depth", dq)):
+                if q:
+                    self.source_info[key] = self.source_info.get(key, 0) + len(q)
         finally:
             container.close()
 

@@ -26,6 +26,7 @@ the pinhole part. ``scale`` < 1 registers depth straight onto a smaller colour g
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -56,6 +57,8 @@ COLOR_MODES: dict[str, tuple[tuple[int, int], tuple[int, int], tuple[int, int]]]
     "2160P": ((3840, 2880), (0, 360), (3840, 2160)),
     "3072P": ((4096, 3072), (0, 0), (4096, 3072)),
 }
+#: Unprojected depth rays per (calibration hash, depth mode): reopening a device's files is cheap.
+_RAY_CACHE: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
 #: SDK default when a calibration's MetricRadius is 0 (about a 120 degree field of view).
 DEFAULT_METRIC_RADIUS = 1.7
 
@@ -145,6 +148,34 @@ def kinect_cameras(path: Path, calibration_json: str | bytes, depth_mode: str, c
     return depth, color
 
 
+def distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """OpenCV rational + tangential distortion of Nx2 normalised points (z = 1 plane);
+    ``dist`` = (k1, k2, p1, p2, k3, k4, k5, k6). Same model as the K4A Brown-Conrady."""
+    k1, k2, p1, p2, k3, k4, k5, k6 = dist
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([xd, yd], axis=1)
+
+
+def depth_rays(depth: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    """(float32 (H*W)x2 rays on the z = 1 plane, bool validity) for every depth pixel."""
+    import cv2
+
+    jj, ii = np.meshgrid(np.arange(depth.width, dtype=np.float64), np.arange(depth.height, dtype=np.float64))
+    uv = np.stack([jj.ravel(), ii.ravel()], axis=-1)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12)
+    xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), depth.K, depth.dist, None, None, None, crit).reshape(-1, 2)
+    # Fixed-point undistortion can stall or find a wrong root near the rim: keep a ray
+    # only if it projects back onto its pixel and lies inside the calibrated radius.
+    d = distort(xy, depth.dist)
+    back = np.stack([depth.K[0, 0] * d[:, 0] + depth.K[0, 2], depth.K[1, 1] * d[:, 1] + depth.K[1, 2]], axis=1)
+    ok = (np.linalg.norm(back - uv, axis=1) < 0.05) & ((xy ** 2).sum(axis=1) < depth.metric_radius ** 2)
+    return xy.astype(np.float32), ok
+
+
 class KinectRegistration:
     """Reprojects Kinect depth (uint16 mm on the depth grid) onto a colour-camera grid.
 
@@ -153,25 +184,15 @@ class KinectRegistration:
     output grid, a scaled copy of the colour mode's grid.
     """
 
-    def __init__(self, depth: CameraModel, color: CameraModel, out_size: tuple[int, int], undistort: bool = True):
+    def __init__(self, depth: CameraModel, color: CameraModel, out_size: tuple[int, int], undistort: bool = True,
+                 rays: tuple[np.ndarray, np.ndarray] | None = None):
         import cv2
 
         self.depth_cam, self.color_cam, self.undistort = depth, color, undistort
         self.out_w, self.out_h = out_size
         self.scale = self.out_w / color.width
         self.out_intrinsics = color.intrinsics.resized(self.out_w, self.out_h)
-        # Unproject every depth pixel once: a ray per pixel on the z = 1 plane.
-        jj, ii = np.meshgrid(np.arange(depth.width, dtype=np.float64), np.arange(depth.height, dtype=np.float64))
-        uv = np.stack([jj.ravel(), ii.ravel()], axis=-1).reshape(-1, 1, 2)
-        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-        xy = cv2.undistortPoints(uv, depth.K, depth.dist, None, None, None, crit).reshape(-1, 2)
-        # Fixed-point undistortion can stall or find a wrong root near the rim: keep a ray
-        # only if it projects back onto its pixel and lies inside the calibrated radius.
-        back, _ = cv2.projectPoints(np.concatenate([xy, np.ones((len(xy), 1))], axis=1), np.zeros(3), np.zeros(3),
-                                    depth.K, depth.dist)
-        err = np.linalg.norm(back.reshape(-1, 2) - uv.reshape(-1, 2), axis=1)
-        self.ray_ok = (err < 0.05) & ((xy ** 2).sum(axis=1) < depth.metric_radius ** 2)
-        self.rays = xy.astype(np.float32)
+        self.rays, self.ray_ok = rays if rays is not None else depth_rays(depth)
         self.R = color.R.astype(np.float32)
         self.t = color.t.astype(np.float32)
         # Splat footprint (pixels per side): one depth pixel covers this many output pixels.
@@ -185,8 +206,6 @@ class KinectRegistration:
     def to_color(self, pixel_index: np.ndarray, z_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Depth pixels (flat indices on the depth grid) at depth ``z_m`` (metres) ->
         (u, v) in output-grid pixels and z in metres in the colour camera."""
-        import cv2
-
         ray = self.rays[pixel_index]
         p = np.empty((len(z_m), 3), dtype=np.float32)
         p[:, 0] = ray[:, 0] * z_m
@@ -201,14 +220,13 @@ class KinectRegistration:
                 v = K.fy * pc[:, 1] / zc + K.cy
             return u, v, zc
         with np.errstate(divide="ignore", invalid="ignore"):
-            r2 = (pc[:, 0] / zc) ** 2 + (pc[:, 1] / zc) ** 2
-        uv, _ = cv2.projectPoints(pc.astype(np.float64), np.zeros(3), np.zeros(3), self.color_cam.K,
-                                  self.color_cam.dist)
-        uv = uv.reshape(-1, 2)
+            xy = np.stack([pc[:, 0] / zc, pc[:, 1] / zc], axis=1).astype(np.float64)
+        bad = ~((xy ** 2).sum(axis=1) < self.color_cam.metric_radius ** 2)
+        d = distort(xy, self.color_cam.dist)
+        K = self.color_cam.K
         # Resampling a grid by s maps pixel centres as (u + 0.5) * s - 0.5.
-        u = (uv[:, 0] + 0.5) * self.scale - 0.5
-        v = (uv[:, 1] + 0.5) * self.scale - 0.5
-        bad = ~(r2 < self.color_cam.metric_radius ** 2)
+        u = ((K[0, 0] * d[:, 0] + K[0, 2]) + 0.5) * self.scale - 0.5
+        v = ((K[1, 1] * d[:, 1] + K[1, 2]) + 0.5) * self.scale - 0.5
         u[bad] = np.nan
         return u.astype(np.float32), v.astype(np.float32), zc
 
@@ -268,6 +286,7 @@ class KinectRecording(ContainerRecording):
         depth_mode = stream_tags(ds).get("k4a_depth_mode", "")
         color_mode = stream_tags(cs).get("k4a_color_mode", "")
         cal_text = self._calibration(path, container, intrinsics_file)
+        self._cal_key = hashlib.sha1(cal_text).hexdigest()
         self.depth_cam, self.color_cam = kinect_cameras(path, cal_text, depth_mode, color_mode)
         for s, cam, name in ((ds, self.depth_cam, "DEPTH"), (cs, self.color_cam, "COLOR")):
             size = (s.codec_context.width, s.codec_context.height)
@@ -277,6 +296,7 @@ class KinectRecording(ContainerRecording):
         if pix_fmt(ds) not in ("gray16be", "gray16le"):
             raise RecordingError(path, f"DEPTH track is {pix_fmt(ds)}, expected gray16be")
         self._undistort = registration != "color-raw"
+        self._rays: tuple[np.ndarray, np.ndarray] | None = None  # per depth camera, reused across scales
         rate = cs.average_rate or cs.guessed_rate
         self.fps = float(rate) if rate else None
         self.n_frames = int(cs.frames) or None
@@ -310,7 +330,14 @@ class KinectRecording(ContainerRecording):
 
     def _build(self, scale: float) -> None:
         out = (round(self.color_cam.width * scale), round(self.color_cam.height * scale))
-        self._reg = KinectRegistration(self.depth_cam, self.color_cam, out, undistort=self._undistort)
+        if self._rays is None:
+            key = (self._cal_key, self.source_info["depth_stream"]["mode"])
+            if key not in _RAY_CACHE:
+                if len(_RAY_CACHE) >= 4:
+                    _RAY_CACHE.pop(next(iter(_RAY_CACHE)))
+                _RAY_CACHE[key] = depth_rays(self.depth_cam)
+            self._rays = _RAY_CACHE[key]
+        self._reg = KinectRegistration(self.depth_cam, self.color_cam, out, undistort=self._undistort, rays=self._rays)
         self.intrinsics = self._reg.out_intrinsics
         self.source_info["registration"] = (
             f"depth reprojected into the {'undistorted' if self._undistort else 'recorded (distorted)'} colour "

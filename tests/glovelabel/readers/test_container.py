@@ -1,0 +1,163 @@
+"""Generic colour + gray16 depth containers (the layout `glovelabel synth` writes)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from glovelabel.camera import Intrinsics
+from glovelabel.errors import RecordingError
+from glovelabel.readers import decode_only, open_recording
+
+from .conftest import H, INTR, W, scene
+
+
+@pytest.mark.parametrize("name,color_codec", [("a.mkv", "libx264"), ("b.mov", "libx264"), ("c.mp4", "mpeg4")])
+def test_round_trip(container_factory, name, color_codec):
+    path = container_factory(name, n=6, color_codec=color_codec, depth_unit_m=0.001)
+    with open_recording(path) as rec:
+        assert rec.intrinsics == INTR
+        assert rec.fps == pytest.approx(30.0)
+        assert rec.source_info["depth_unit_source"] == "metadata"
+        frames = list(rec.frames())
+    assert [f.index for f in frames] == list(range(6))
+    assert [f.timestamp for f in frames] == pytest.approx([i / 30 for i in range(6)], abs=1e-3)  # mkv: 1 ms ticks
+    for f in frames:
+        color, depth_mm = scene(f.index)
+        assert f.color.dtype == np.uint8 and f.color.shape == (H, W, 3)
+        assert f.depth.dtype == np.float32 and f.depth.shape == (H, W)
+        # Depth is lossless: exact millimetres, 0 -> NaN.
+        valid = depth_mm > 0
+        np.testing.assert_allclose(f.depth[valid], depth_mm[valid] / 1000.0, rtol=1e-6)
+        assert np.isnan(f.depth[~valid]).all()
+        # Colour went through a lossy codec: compare inside flat regions, RGB order.
+        assert np.abs(f.color[20, 10 + 2 * f.index + 6].astype(int) - color[20, 10 + 2 * f.index + 6]).max() < 25
+        assert np.abs(f.color[45, 60].astype(int) - color[45, 60]).max() < 25
+
+
+def test_frame_selection_and_decode_only(container_factory):
+    path = container_factory(n=10)
+    rec = open_recording(path)
+    assert [f.index for f in rec.frames(start=2, end=9, every=3)] == [2, 5, 8]
+    assert [f.index for f in rec.frames(start=7)] == [7, 8, 9]
+    stats = decode_only(rec)
+    assert stats.n_frames == 10 and stats.fps > 0
+
+
+def test_one_stream_has_a_frame_more(tmp_path):
+    from glovelabel.readers._testdata import write_rgbd_container
+
+    frames = [scene(i) for i in range(4)]
+    path = write_rgbd_container(tmp_path / "x.mkv", [c for c, _ in frames], [d for _, d in frames],
+                                intrinsics=INTR, extra_depth=[scene(4)[1]])
+    rec = open_recording(path)
+    got = list(rec.frames())
+    assert [f.index for f in got] == [0, 1, 2, 3]
+    assert rec.source_info["unpaired_depth"] == 1
+
+
+def test_depth_unit_from_metadata(container_factory):
+    path = container_factory(depth_unit_m=0.0001)
+    f = next(iter(open_recording(path).frames()))
+    assert np.nanmin(f.depth) == pytest.approx(0.05, abs=1e-6)  # 500 units of 0.1 mm
+
+
+def test_intrinsics_priority(container_factory, tmp_path):
+    path = container_factory("p.mkv", intrinsics=None)
+    with pytest.raises(RecordingError, match="no intrinsics") as e:
+        open_recording(path)
+    assert str(path) in str(e.value)
+    rec = open_recording(path, intrinsics="50,51,32,24")
+    assert rec.intrinsics == Intrinsics(50, 51, 32, 24, W, H) and rec.source_info["intrinsics_source"] == "argument"
+    # A sidecar at twice the resolution beats the argument and is rescaled to the colour size.
+    (tmp_path / "p.intrinsics.json").write_text(json.dumps(INTR.scaled(2.0).to_dict()))
+    rec = open_recording(path, intrinsics="50,51,32,24")
+    assert rec.intrinsics.fx == pytest.approx(INTR.fx) and rec.intrinsics.width == W
+    assert rec.source_info["intrinsics_source"].startswith("sidecar")
+    # Metadata beats both.
+    path2 = container_factory("q.mkv", intrinsics=Intrinsics(70, 70, 30, 20, W, H))
+    assert open_recording(path2, intrinsics="50,51,32,24").intrinsics.fx == 70
+
+
+def test_bad_sidecar_names_the_file(container_factory, tmp_path):
+    path = container_factory("s.mkv", intrinsics=None)
+    side = tmp_path / "s.intrinsics.json"
+    side.write_text("{not json")
+    with pytest.raises(RecordingError, match="not a JSON intrinsics file") as e:
+        open_recording(path)
+    assert str(side) in str(e.value)
+
+
+def test_all_invalid_depth_is_rejected_before_any_frame(container_factory):
+    path = container_factory(depth_fn=lambda d: np.zeros_like(d))
+    it = open_recording(path).frames()
+    with pytest.raises(RecordingError, match="depth is invalid") as e:
+        next(it)
+    assert str(path) in str(e.value)
+
+
+def test_size_mismatch(tmp_path):
+    from glovelabel.readers._testdata import write_rgbd_container
+
+    frames = [scene(i) for i in range(3)]
+    small = [d[::2, ::2] for _, d in frames]
+    path = write_rgbd_container(tmp_path / "m.mkv", [c for c, _ in frames], small, intrinsics=INTR)
+    with pytest.raises(RecordingError, match="not registered"):
+        open_recording(path)
+    rec = open_recording(path, registration="color")
+    f = next(iter(rec.frames()))
+    assert f.depth.shape == (H, W) and f.depth[1, 1] == pytest.approx(small[0][0, 0] / 1000 if small[0][0, 0] else np.nan,
+                                                                      nan_ok=True)
+    np.testing.assert_allclose(f.depth[20, 30], small[0][10, 15] / 1000, rtol=1e-6)
+    rec = open_recording(path, registration="depth")
+    f = next(iter(rec.frames()))
+    assert f.color.shape == (H // 2, W // 2, 3) and rec.intrinsics.width == W // 2
+    assert rec.intrinsics.fx == pytest.approx(INTR.fx / 2)
+
+
+def test_no_depth_stream(tmp_path):
+    import av
+
+    path = tmp_path / "colour_only.mkv"
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("mpeg4", rate=30)
+        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+        for i in range(3):
+            fr = av.VideoFrame.from_ndarray(scene(i)[0], format="rgb24")
+            fr.pts = i
+            for p in s.encode(fr):
+                c.mux(p)
+        for p in s.encode(None):
+            c.mux(p)
+    with pytest.raises(RecordingError, match="no depth stream") as e:
+        open_recording(path)
+    assert str(path) in str(e.value)
+
+
+def test_corrupt_packet_is_skipped_and_counted(container_factory, tmp_path):
+    import av
+
+    path = container_factory("c.mkv", n=8)
+    data = bytearray(path.read_bytes())
+    with av.open(str(path)) as c:
+        packets = [bytes(p) for p in c.demux(c.streams[0]) if p.size]
+    k = data.find(packets[4])
+    assert k > 0
+    data[k:k + len(packets[4])] = b"\xff" * len(packets[4])
+    bad = tmp_path / "bad.mkv"
+    bad.write_bytes(bytes(data))
+    rec = open_recording(bad)
+    got = [f.index for f in rec.frames()]
+    assert rec.n_skipped == 1
+    assert got == [0, 1, 2, 3, 5, 6, 7]  # numbered by time: the lost frame leaves a gap
+
+
+def test_truncated_container_yields_what_it_can(container_factory, tmp_path):
+    path = container_factory("t.mkv", n=8)
+    cut = tmp_path / "cut.mkv"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size * 2 // 3])
+    got = list(open_recording(cut).frames())
+    assert 1 <= len(got) < 8
+    assert all(np.isfinite(f.depth).any() for f in got)

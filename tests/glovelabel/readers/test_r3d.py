@@ -1,0 +1,81 @@
+"""Record3D .r3d archives built in the test with liblzfse."""
+
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+import pytest
+
+from glovelabel.errors import RecordingError
+from glovelabel.readers import open_recording
+
+from .conftest import write_r3d
+
+
+def test_read_upsampled_to_colour_grid(tmp_path):
+    path = tmp_path / "take.r3d"
+    truth = write_r3d(path, n=3)
+    with open_recording(path) as rec:
+        assert rec.format_name == "record3d-r3d" and rec.n_frames == 3 and rec.fps == 60
+        i = rec.intrinsics
+        # K is column-major on disk: [fx,0,0, 0,fy,0, cx,cy,1].
+        assert (i.fx, i.fy, i.cx, i.cy, i.width, i.height) == (60.0, 61.0, 31.5, 23.5, 64, 48)
+        frames = list(rec.frames())
+    assert [f.index for f in frames] == [0, 1, 2]
+    assert [f.timestamp for f in frames] == pytest.approx([0, 1 / 60, 2 / 60])
+    for f, d in zip(frames, truth["depths"], strict=True):
+        assert f.depth.shape == (48, 64) and f.color.shape == (48, 64, 3)
+        # Nearest upsampling by 4: every 4x4 block is one depth sample.
+        np.testing.assert_array_equal(f.depth[1::4, 1::4], d)
+        np.testing.assert_array_equal(f.depth[2::4, 3::4], d)
+        assert np.isnan(f.depth[:4, :4]).all() and np.isfinite(f.depth[4:, 4:]).all()
+        assert np.abs(f.color[10, 5].astype(int) - (200, 30, 30)).max() < 12  # RGB, not BGR
+        assert np.abs(f.color[10, 60].astype(int) - (20, 40, 220)).max() < 12
+
+
+def test_registration_depth_grid(tmp_path):
+    path = tmp_path / "take.r3d"
+    truth = write_r3d(path, n=2)
+    rec = open_recording(path, registration="depth")
+    assert (rec.intrinsics.width, rec.intrinsics.height) == (16, 12)
+    assert rec.intrinsics.fx == pytest.approx(15.0) and rec.intrinsics.cy == pytest.approx(23.5 / 4)
+    f = next(iter(rec.frames()))
+    assert f.color.shape == (12, 16, 3)
+    np.testing.assert_array_equal(f.depth, truth["depths"][0])
+
+
+@pytest.mark.parametrize("skip,match", [(("metadata",), "metadata is missing"),
+                                        (("depth",), "lack rgbd/N.depth")])
+def test_truncated_archive_contents(tmp_path, skip, match):
+    path = tmp_path / "t.r3d"
+    write_r3d(path, n=3, skip=skip)
+    with pytest.raises(RecordingError, match=match) as e:
+        open_recording(path)
+    assert str(path) in str(e.value)
+
+
+def test_truncated_zip(tmp_path):
+    good = tmp_path / "good.r3d"
+    write_r3d(good, n=3)
+    cut = tmp_path / "cut.r3d"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(RecordingError, match="truncated") as e:
+        open_recording(cut)
+    assert str(cut) in str(e.value)
+
+
+def test_corrupt_depth_entry_is_skipped(tmp_path):
+    path = tmp_path / "c.r3d"
+    write_r3d(path, n=3, bad_depth=(1,))
+    rec = open_recording(path)
+    assert [f.index for f in rec.frames()] == [0, 2]
+    assert rec.n_skipped == 1
+
+
+def test_zip_without_frames(tmp_path):
+    path = tmp_path / "e.r3d"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("metadata", '{"w": 4, "h": 4, "dw": 2, "dh": 2, "K": [1,0,0,0,1,0,2,2,1]}')
+    with pytest.raises(RecordingError, match="no rgbd/N.jpg"):
+        open_recording(path)
