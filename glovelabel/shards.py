@@ -494,9 +494,18 @@ class Shard:
         return i % self.n_frames
 
     # -- per-frame data ------------------------------------------------------------------------
+    def _read(self, name: str, i: int) -> np.ndarray:
+        i = self._check(i)
+        try:
+            return self._file()[name][i]
+        except OSError as e:
+            # A damaged chunk affects only its frame; say which one instead of a raw HDF5 trace.
+            raise ShardError(self.path, f"frame {i}: '{name}' data unreadable ({' '.join(str(e).split())[:100]})") \
+                from None
+
     def depth_raw(self, i: int) -> np.ndarray:
         """Frame ``i`` depth as stored: HxW uint16 in ``depth_unit_m`` steps, 0 invalid."""
-        return self._file()["depth"][self._check(i)]
+        return self._read("depth", i)
 
     def depth(self, i: int) -> np.ndarray:
         """Frame ``i`` depth: HxW float32 metres, NaN invalid."""
@@ -504,14 +513,13 @@ class Shard:
 
     def labels(self, i: int) -> np.ndarray:
         """Frame ``i`` labels: HxW uint8 (0 background, 1 left, 2 right)."""
-        return self._file()["labels"][self._check(i)]
+        return self._read("labels", i)
 
     def color(self, i: int) -> np.ndarray:
         """Frame ``i`` colour: HxWx3 uint8 RGB."""
-        f = self._file()
-        if "color" not in f:
+        if "color" not in self._file():
             raise ShardError(self.path, "shard has no colour images (written with color_format=none)")
-        data = f["color"][self._check(i)]
+        data = self._read("color", i)
         if self.color_format == "jpeg":
             try:
                 return decode_jpeg(data)
@@ -586,12 +594,9 @@ class Shard:
 
     def label_counts(self) -> np.ndarray:
         """(n, 3) int64 pixel counts of background/left/right per frame (one chunk at a time)."""
-        ds = self._file()["labels"]
         out = np.zeros((self.n_frames, 3), dtype=np.int64)
-        buf = np.empty((self.height, self.width), dtype=np.uint8)
         for i in range(self.n_frames):
-            ds.read_direct(buf, np.s_[i])
-            out[i] = np.bincount(buf.ravel(), minlength=3)[:3]
+            out[i] = np.bincount(self.labels(i).ravel(), minlength=3)[:3]
         return out
 
 
@@ -649,12 +654,12 @@ def open_shard(path: str | os.PathLike, mode: str = "r") -> Shard:
     return Shard(path, mode)
 
 
-def validate_shard(path: str | os.PathLike, *, check_labels: bool = True) -> list[str]:
+def validate_shard(path: str | os.PathLike, *, check_data: bool = True) -> list[str]:
     """Problems found in a shard ([] = valid).
 
     Checks schema name and version, the completeness marker, metadata, dataset presence,
-    shapes, dtypes and one-frame chunking, label values in {0,1,2} (reads every label chunk
-    unless ``check_labels=False``), status codes, and JPEG headers.
+    shapes, dtypes and one-frame chunking, status codes, JPEG markers and, unless
+    ``check_data=False``, that every depth and label chunk decompresses and labels are in {0,1,2}.
     """
     path = Path(path)
     try:
@@ -718,14 +723,28 @@ def validate_shard(path: str | os.PathLike, *, check_labels: bool = True) -> lis
                 problems.append(f"{bad.size} frame(s) have unknown status codes (first: frame {bad[0]} "
                                 f"code {st[bad[0]]})")
         problems += _color_problems(f, n, h, w)
-        if check_labels and "labels" in f and f["labels"].shape == (n, h, w):
-            ds = f["labels"]
+        layout_ok = all(k in f and isinstance(f[k], h5py.Dataset) and f[k].shape == (n, h, w) and f[k].dtype == t
+                        for k, t in (("depth", np.uint16), ("labels", np.uint8)))
+        if check_data and layout_ok:
+            ds, dd = f["labels"], f["depth"]
             buf = np.empty((h, w), dtype=np.uint8)
-            bad_frames = []
+            dbuf = np.empty((h, w), dtype=np.uint16)
+            bad_frames, unreadable = [], {"label": [], "depth": []}
             for i in range(n):
-                ds.read_direct(buf, np.s_[i])
+                try:
+                    dd.read_direct(dbuf, np.s_[i])
+                except OSError:
+                    unreadable["depth"].append(i)
+                try:
+                    ds.read_direct(buf, np.s_[i])
+                except OSError:
+                    unreadable["label"].append(i)
+                    continue
                 if buf.max(initial=0) > 2:
                     bad_frames.append(i)
+            for what, idx in unreadable.items():
+                if idx:
+                    problems.append(f"{len(idx)} {what} chunk(s) unreadable (first: frame {idx[0]})")
             if bad_frames:
                 problems.append(f"{len(bad_frames)} frame(s) have label values outside {{0,1,2}} "
                                 f"(first: frame {bad_frames[0]})")

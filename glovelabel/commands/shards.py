@@ -21,7 +21,7 @@ def register(app: typer.Typer) -> None:
     def validate(
         shards: List[Path] = typer.Argument(..., help="Shard files (*.h5, *.h5.partial) or directories of shards.",
                                             show_default=False),
-        quick: bool = typer.Option(False, "--quick", help="Skip reading every label chunk (checks layout only)."),
+        quick: bool = typer.Option(False, "--quick", help="Skip decompressing every depth and label chunk (checks layout and metadata only)."),
     ) -> None:
         """Check shards against the glovelabel.seg schema: prints OK or one line per problem.
 
@@ -36,7 +36,7 @@ def register(app: typer.Typer) -> None:
             paths += [p] if p.is_file() else expand_shard_paths([p])
         bad = 0
         for p in paths:
-            problems = validate_shard(p, check_labels=not quick)
+            problems = validate_shard(p, check_data=not quick)
             if problems:
                 bad += 1
                 for q in problems:

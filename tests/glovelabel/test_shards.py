@@ -309,3 +309,20 @@ def test_review_edits_survive_a_killed_reviewer(tmp_path):
     s = open_shard(p)
     assert s.status.tolist() == [int(Status.REJECTED), int(Status.UNREVIEWED), int(Status.EDITED)]
     assert np.all(s.labels(2) == 1)
+
+
+def test_reading_a_frame_touches_only_its_chunk(tmp_path):
+    frames = _frames(4)
+    p = _write(tmp_path / "s.h5", frames, color_format="raw")
+    with h5py.File(p) as f:
+        info = f["labels"].id.get_chunk_info_by_coord((2, 0, 0))
+    # Overwrite frame 2's compressed label chunk on disk with garbage.
+    with open(p, "r+b") as fh:
+        fh.seek(info.byte_offset)
+        fh.write(b"\xff" * info.size)
+    s = open_shard(p)
+    for k in (0, 1, 3):  # the other frames never read those bytes
+        assert np.array_equal(s.labels(k), frames[k][1])
+    with pytest.raises(ShardError, match="frame 2: 'labels' data unreadable"):
+        s.labels(2)
+    assert any("unreadable (first: frame 2)" in q for q in validate_shard(p))
