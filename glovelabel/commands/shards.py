@@ -32,8 +32,13 @@ def register(app: typer.Typer) -> None:
 
         paths = []
         for p in shards:
-            # A partial file given by name is validated (and reported incomplete), not skipped.
-            paths += [p] if p.is_file() else expand_shard_paths([p])
+            # Files given by name (a .partial too, reported incomplete) and missing paths are
+            # validated as given, so one bad argument does not hide the report on the others.
+            paths += expand_shard_paths([p]) if p.is_dir() else [p]
+        unique: dict[Path, Path] = {}
+        for p in paths:
+            unique.setdefault(p.resolve(), p)  # de-duplicate, first mention wins
+        paths = list(unique.values())
         bad = 0
         for p in paths:
             problems = validate_shard(p, check_data=not quick)
@@ -56,8 +61,14 @@ def register(app: typer.Typer) -> None:
 
         from glovelabel.manifest import load_shards, shard_summary, summary_totals
 
+        from rich.console import Console
+        from rich.progress import track
+
         loaded = load_shards(shards)
-        summaries = [shard_summary(s) for s in loaded]
+        # Class fractions read every label chunk (~0.5 ms per 640x480 frame): show progress.
+        summaries = [shard_summary(s) for s in track(loaded, description="reading labels",
+                                                     console=Console(stderr=True), transient=True,
+                                                     disable=len(loaded) < 2)]
         totals = summary_totals(summaries)
         if as_json:
             typer.echo(json.dumps({"shards": summaries, "totals": totals}, indent=2))

@@ -179,3 +179,13 @@ def test_manifest_command(tmp_path, capsys):
     doc = json.loads((tmp_path / "manifest.json").read_text())
     assert [(e["file"], e["subject_id"], e["n_frames"]) for e in doc["shards"]] == [("a.h5", "alice", 5),
                                                                                     ("b.h5", "bob", 1)]
+
+
+def test_export_refuses_duplicate_frames_before_writing(tmp_path, capsys):
+    _make(tmp_path / "a.h5")
+    _make(tmp_path / "copy.h5")  # same recording id and source frames, e.g. an ingest run twice
+    out = tmp_path / "out"
+    assert run_app(app, ["export", str(tmp_path / "a.h5"), str(tmp_path / "copy.h5"), "--to", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "frame 102 of recording 'rec01' is also in" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
