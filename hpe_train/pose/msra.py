@@ -44,11 +44,13 @@ FINGER_JOINTS: tuple[int, ...] = tuple(i for i in range(N_JOINTS) if i not in PA
 
 _HEADER_BYTES = 24
 _BIN_RE = re.compile(r"^(\d+)_depth\.bin$")
-#: Median distance (pixels at 320x240) between the projected joint centroid and the depth
-#: centre of mass under which a y convention "fits". A hand's joints lie a few mm behind its
-#: visible surface and are not uniformly spread over it, so a few pixels of offset are normal;
-#: the wrong sign puts the centroid at the mirror row, typically tens of pixels away.
-Y_FIT_TOL_PX = 12.0
+#: A y convention "fits" when the projected joint centroid lies within this many hand radii of
+#: the depth's pixel centroid (median over sampled frames) ... Joints are not spread evenly over
+#: the visible hand (16 of 21 are on the fingers; the wrist and forearm add depth but few
+#: joints), so offsets of half a radius are normal on MSRA-like data.
+Y_FIT_MAX_R = 0.75
+#: ... and at least this fraction of the projected joints land on (within 3 px of) the hand.
+Y_FIT_MIN_ON = 0.8
 
 
 @dataclass(frozen=True)
@@ -237,15 +239,20 @@ def depth_com_px(depth_mm: np.ndarray) -> tuple[float, float] | None:
 
 
 def detect_y_convention(depths_mm: list[np.ndarray], joints_raw: np.ndarray,
-                        intr: Intrinsics = MSRA_INTRINSICS, tol_px: float = Y_FIT_TOL_PX,
-                        where: str | os.PathLike | None = None) -> YFit:
-    """Decide the stored y sign by projecting the joint centroid both ways (DESIGN §7).
+                        intr: Intrinsics = MSRA_INTRINSICS, where: str | os.PathLike | None = None) -> YFit:
+    """Decide the stored y sign by projecting the joints both ways (DESIGN §7).
 
     ``depths_mm``: sample frames (mm, 0 invalid); ``joints_raw``: their stored joints (K, 21, 3).
-    Compares the centroid of the projected joints with the depth image's pixel centroid, under
-    v = cy - f*y/z ("up") and v = cy + f*y/z ("down"). Raises InputError if neither fits.
+    Under v = cy - f*y/z ("up") and v = cy + f*y/z ("down"), the centroid of the projected joints
+    is compared with the depth image's pixel centroid, in units of the hand's radius r
+    (sqrt(valid pixels / pi)), and the fraction of joints landing on the hand is counted. A
+    convention fits when the median distance is <= Y_FIT_MAX_R * r and >= Y_FIT_MIN_ON of the
+    joints land on the hand; of two that fit, the nearer centroid wins if clearly nearer.
+    Raises InputError naming ``where`` if neither fits.
     """
-    e_up, e_down, on_up, on_down = [], [], [], []
+    e = {"up": [], "down": []}
+    on = {"up": [], "down": []}
+    px = {"up": [], "down": []}
     for d, j in zip(depths_mm, joints_raw, strict=True):
         c = depth_com_px(d)
         if c is None:
@@ -253,28 +260,34 @@ def detect_y_convention(depths_mm: list[np.ndarray], joints_raw: np.ndarray,
         x, y, z = j[:, 0].astype(np.float64), j[:, 1].astype(np.float64), -j[:, 2].astype(np.float64)
         if (z <= 0).any():
             continue
-        u = (intr.fx * x / z + intr.cx).mean()
-        v_up = (intr.cy - intr.fy * y / z).mean()
-        v_down = (intr.cy + intr.fy * y / z).mean()
-        e_up.append(np.hypot(u - c[0], v_up - c[1]))
-        e_down.append(np.hypot(u - c[0], v_down - c[1]))
-        uu = intr.fx * x / z + intr.cx
-        on_up.append(_on_hand(d, uu, intr.cy - intr.fy * y / z))
-        on_down.append(_on_hand(d, uu, intr.cy + intr.fy * y / z))
-    if not e_up:
+        r = np.sqrt((d > 0).sum() / np.pi)
+        u = intr.fx * x / z + intr.cx
+        for name, v in (("up", intr.cy - intr.fy * y / z), ("down", intr.cy + intr.fy * y / z)):
+            dist = float(np.hypot(u.mean() - c[0], v.mean() - c[1]))
+            px[name].append(dist)
+            e[name].append(dist / r)
+            on[name].append(_on_hand(d, u, v))
+    if not e["up"]:
         raise InputError(where, "cannot check the y convention: no frame with valid depth and z < 0 joints")
-    up, down = float(np.median(e_up)), float(np.median(e_down))
-    if min(up, down) > tol_px:
-        raise InputError(where, f"joints do not match the depth under either y convention: projected joint "
-                                f"centroid is {up:.1f} px (y up) / {down:.1f} px (y down) from the depth "
-                                f"centre of mass (tolerance {tol_px:g} px); wrong intrinsics or joints?")
-    if abs(up - down) < 2.0:
-        # A hand centred on row cy: the centroid cannot tell; the mirrored hand's joints miss it.
-        fu, fd = float(np.mean(on_up)), float(np.mean(on_down))
-        if abs(fu - fd) < 0.05:
-            return YFit("ambiguous", up, down, len(e_up))
-        return YFit("up" if fu > fd else "down", up, down, len(e_up))
-    return YFit("up" if up <= down else "down", up, down, len(e_up))
+    med = {k: float(np.median(v)) for k, v in e.items()}
+    frac = {k: float(np.mean(v)) for k, v in on.items()}
+    dist = {k: float(np.median(v)) for k, v in px.items()}
+    fits = [k for k in ("up", "down") if med[k] <= Y_FIT_MAX_R and frac[k] >= Y_FIT_MIN_ON]
+    detail = (f"projected joint centroid is {dist['up']:.1f} px (y up) / {dist['down']:.1f} px (y down) from the "
+              f"depth centre of mass, {100 * frac['up']:.0f} % / {100 * frac['down']:.0f} % of joints on the hand")
+    if not fits:
+        raise InputError(where, f"joints do not match the depth under either y convention: {detail} "
+                                f"(needs <= {Y_FIT_MAX_R:g} hand radii and >= {100 * Y_FIT_MIN_ON:.0f} %); "
+                                f"wrong intrinsics or joints?")
+    if len(fits) == 2:
+        # A hand centred on row cy fits both ways by centroid; the mirrored hand's joints miss it.
+        if abs(med["up"] - med["down"]) >= 0.1:
+            fits = [min(fits, key=med.get)]
+        elif abs(frac["up"] - frac["down"]) >= 0.05:
+            fits = [max(fits, key=frac.get)]
+        else:
+            return YFit("ambiguous", dist["up"], dist["down"], len(e["up"]))
+    return YFit(fits[0], dist["up"], dist["down"], len(e["up"]))
 
 
 def _on_hand(depth_mm: np.ndarray, u: np.ndarray, v: np.ndarray) -> float:

@@ -62,9 +62,9 @@ def model_row(name: str) -> dict:
 
 def collect(run: Path) -> dict:
     """Everything the report shows, as plain data (also written as report.json)."""
+    runs = find_runs(run)  # before importing torch (via the engine): bad input fails fast
     from hpe_train.engine import MetricLogger
 
-    runs = find_runs(run)
     per_subject, net_err, base_err, curves, models = {}, [], [], {}, set()
     for r in runs:
         ev = json.loads((r / "eval.json").read_text())

@@ -81,15 +81,20 @@ def split_subjects(subjects: list[str], test: tuple[str, ...], train: tuple[str,
     return tr, list(test)
 
 
-def _model_for(cfg: TrainConfig):
-    from hpe_train.models.registry import create_model, get_entry
+def _check_model(name: str) -> None:
+    from hpe_train.models.registry import get_entry
 
-    entry = get_entry(cfg.model)
+    entry = get_entry(name)
     if entry.task != "pose":
-        raise ConfigError(f"model {cfg.model!r} is a {entry.task} model; pose models: "
-                          f"{', '.join(_pose_models())}")
+        raise ConfigError(f"model {name!r} is a {entry.task} model; pose models: {', '.join(_pose_models())}")
     if tuple(entry.input_shape) != (1, 96, 96):
-        raise ConfigError(f"model {cfg.model!r} expects input {entry.input_shape}; pose crops are (1, 96, 96)")
+        raise ConfigError(f"model {name!r} expects input {entry.input_shape}; pose crops are (1, 96, 96)")
+
+
+def _model_for(cfg: TrainConfig):
+    from hpe_train.models.registry import create_model
+
+    _check_model(cfg.model)
     return create_model(cfg.model, **cfg.model_kwargs)
 
 
@@ -146,14 +151,6 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
     ``resume`` or ``force`` an existing run folder is refused. Returns the eval summary dict.
     Runs under torchrun as DistributedDataParallel (each rank a share of every batch count).
     """
-    import torch
-
-    from glovelabel.atomic import write_json
-    from hpe_train import engine
-    from hpe_train.pose.baseline import MeanPose
-    from hpe_train.pose.dataset import PoseCropDataset
-    from hpe_train.pose.evaluate import PoseMetrics
-    from hpe_train.pose.loss import pose_loss
     from hpe_train.pose.shards import open_dataset_dir
 
     out = Path(cfg.out)
@@ -170,6 +167,17 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
 
     shards = open_dataset_dir(cfg.data)
     tr_names, te_names = split_subjects(list(shards), cfg.test_subjects, cfg.train_subjects)
+    _check_model(cfg.model)
+    # torch is imported only now, so bad options and data fail within a fraction of a second.
+    import torch
+
+    from glovelabel.atomic import write_json
+    from hpe_train import engine
+    from hpe_train.pose.baseline import MeanPose
+    from hpe_train.pose.dataset import PoseCropDataset
+    from hpe_train.pose.evaluate import PoseMetrics
+    from hpe_train.pose.loss import pose_loss
+
     ctx = engine.setup_distributed(cfg.device)
     try:
         if cfg.threads:

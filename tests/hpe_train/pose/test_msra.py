@@ -154,3 +154,27 @@ def test_gesture_ids_follow_msra_order(pose_data):
     s = PoseShard(pose_data / "P1.h5")
     assert s.gesture_names == GESTURES
     assert sorted(set(s.gesture.tolist())) == [0, 1, 2]
+
+
+def test_imports_synthetic_msra_both_conventions(tmp_path):
+    """A2's generator (the SDF hand rendered in the MSRA15 format): both y conventions are
+    detected, and they import to the same canonical joints."""
+    synth = pytest.importorskip("hpe_train.synth_msra")
+    shards = {}
+    for conv in ("up", "down"):
+        synth.write_msra_dataset(tmp_path / conv, subjects=1, gestures=2, frames=3, seed=0, y_convention=conv,
+                                 progress=False)
+        msgs = []
+        from hpe_train.pose.msra import import_msra
+
+        res = import_msra(tmp_path / conv, tmp_path / f"{conv}-shards", progress=False, log=msgs.append)
+        assert msgs == [f"y convention: {conv}"] and res.frames == 6
+        shards[conv] = PoseShard(tmp_path / f"{conv}-shards" / "P0.h5")
+    np.testing.assert_allclose(shards["up"].joints, shards["down"].joints, atol=1e-3)
+    np.testing.assert_array_equal(shards["up"].depth_mm(4), shards["down"].depth_mm(4))
+    # Canonical y down: the joint centroid projects near the depth's pixel centroid.
+    s = shards["up"]
+    d = s.depth_mm(0)
+    vs, us = np.nonzero(d > 0)
+    uv = s.intrinsics.project(s.joints[0]).mean(0)
+    assert np.hypot(uv[0] - us.mean(), uv[1] - vs.mean()) < 0.75 * np.sqrt(len(us) / np.pi)
