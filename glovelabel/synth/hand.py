@@ -54,6 +54,9 @@ import numpy as np
 
 N_DOF = 26
 N_JOINTS = 21
+#: Rounded cones (phalanges) in the SDF: 5 fingers x 3; index N_CONES is the padding cone.
+N_CONES = 15
+DUMMY_CONE = N_CONES
 
 #: Joint names in MSRA order (DESIGN §7).
 JOINT_NAMES: tuple[str, ...] = (
@@ -342,6 +345,8 @@ class HandGeometry:
     origin: np.ndarray          # (3,) wrist, camera space
     to_camera: np.ndarray       # (3, 3)
     shape: HandShape
+    cone_params: np.ndarray     # (12, N_CONES + 1) see cone_params(); last column = DUMMY_CONE
+    cone_params32: np.ndarray   # the same in float32
 
     def to_canonical(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) camera-space points to the canonical left-hand frame (an isometry)."""
@@ -400,18 +405,26 @@ def hand_geometry(theta, shape: HandShape | None = None, side: str = "left") -> 
 
     to_cam = global_rotation(t) @ (_MIRROR if side == "right" else np.eye(3))
     origin = t[0:3].copy()
+    cone_a = origin + starts @ to_cam.T
+    cone_b = origin + ends @ to_cam.T
+    # The padding cone sits a kilometre away so it never wins a min.
+    far = np.array([[1e3, 1e3, 1e3]])
+    params = cone_params(np.vstack([cone_a, far]), np.vstack([cone_b, far + 0.01]),
+                         np.append(ra, 0.001), np.append(rb, 0.001))
     return HandGeometry(
         side=side,
         joints=origin + joints @ to_cam.T,
         joints_canonical=joints,
         bone_rotations=rots,
-        cone_a=origin + starts @ to_cam.T,
-        cone_b=origin + ends @ to_cam.T,
+        cone_a=cone_a,
+        cone_b=cone_b,
         cone_ra=ra,
         cone_rb=rb,
         origin=origin,
         to_camera=to_cam,
         shape=shape,
+        cone_params=params,
+        cone_params32=params.astype(np.float32),
     )
 
 
@@ -430,36 +443,54 @@ def smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
     return np.minimum(a, b) - h * h * (0.25 * k)
 
 
-def sd_round_cone(p: np.ndarray, a: np.ndarray, b: np.ndarray, ra: np.ndarray, rb: np.ndarray) -> np.ndarray:
-    """Exact rounded-cone SDF (Inigo Quilez), batched: (M, N) distances, metres.
+def cone_params(a, b, ra, rb) -> np.ndarray:
+    """(12, M) shape constants of M rounded cones for :func:`round_cone_kernel`.
 
-    ``p`` (N, 3) points; ``a``, ``b`` (M, 3) end centres; ``ra``, ``rb`` (M,) end radii.
-    Requires ``|ra - rb| < |b - a|`` for every cone.
+    Rows: ax ay az, bax bay baz (b - a), l2 = |b - a|^2, rr = ra - rb, a2 = l2 - rr^2,
+    il2 = 1 / l2, ra, rb; metres (squared where the name says so).
     """
-    p = np.asarray(p, dtype=np.float64)
     a = np.atleast_2d(np.asarray(a, dtype=np.float64))
     b = np.atleast_2d(np.asarray(b, dtype=np.float64))
-    ra = np.atleast_1d(np.asarray(ra, dtype=np.float64))[:, None]
-    rb = np.atleast_1d(np.asarray(rb, dtype=np.float64))[:, None]
+    ra = np.atleast_1d(np.asarray(ra, dtype=np.float64))
+    rb = np.atleast_1d(np.asarray(rb, dtype=np.float64))
     ba = b - a
-    l2 = np.einsum("ij,ij->i", ba, ba)[:, None]
+    l2 = np.einsum("ij,ij->i", ba, ba)
     rr = ra - rb
-    a2 = l2 - rr * rr
-    il2 = 1.0 / l2
-    pax = p[None, :, 0] - a[:, 0:1]
-    pay = p[None, :, 1] - a[:, 1:2]
-    paz = p[None, :, 2] - a[:, 2:3]
-    y = pax * ba[:, 0:1] + pay * ba[:, 1:2] + paz * ba[:, 2:3]
+    return np.vstack([a.T, ba.T, l2, rr, l2 - rr * rr, 1.0 / l2, ra, rb])
+
+
+def round_cone_kernel(px, py, pz, P) -> np.ndarray:
+    """Exact rounded-cone SDF (Inigo Quilez's sdRoundCone), metres.
+
+    ``px, py, pz`` point coordinates and ``P`` the 12 rows of :func:`cone_params`, all
+    broadcastable to one shape (e.g. points (1, N) and cones (M, 1), or both (K, N)).
+    """
+    ax, ay, az, bax, bay, baz, l2, rr, a2, il2, ra, _rb = P
+    pax = px - ax
+    pay = py - ay
+    paz = pz - az
+    y = pax * bax + pay * bay + paz * baz
     z = y - l2
     # |pa * l2 - ba * y|^2 expanded: l2 * (l2 |pa|^2 - y^2); clamp rounding noise at 0.
     x2 = np.maximum(l2 * (l2 * (pax * pax + pay * pay + paz * paz) - y * y), 0.0)
     y2 = y * y * l2
     z2 = z * z * l2
     k = np.sign(rr) * rr * rr * x2
-    d_b = np.sqrt(x2 + z2) * il2 - rb
+    d_b = np.sqrt(x2 + z2) * il2 - _rb
     d_a = np.sqrt(x2 + y2) * il2 - ra
     d_s = (np.sqrt(x2 * a2 * il2) + y * rr) * il2 - ra
     return np.where(np.sign(z) * a2 * z2 > k, d_b, np.where(np.sign(y) * a2 * y2 < k, d_a, d_s))
+
+
+def sd_round_cone(p: np.ndarray, a: np.ndarray, b: np.ndarray, ra: np.ndarray, rb: np.ndarray) -> np.ndarray:
+    """Exact rounded-cone SDF (Inigo Quilez), batched: (M, N) distances, metres.
+
+    ``p`` (N, 3) points; ``a``, ``b`` (M, 3) end centres; ``ra``, ``rb`` (M,) end radii.
+    Requires ``|ra - rb| < |b - a|`` for every cone.
+    """
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+    P = cone_params(a, b, ra, rb)[:, :, None]
+    return round_cone_kernel(p[None, :, 0], p[None, :, 1], p[None, :, 2], P)
 
 
 def sd_round_box(q: np.ndarray, half: np.ndarray, r: float) -> np.ndarray:
@@ -502,12 +533,46 @@ def hand_sdf_geometry(points: np.ndarray, geom: HandGeometry) -> np.ndarray:
     """Hand SDF (metres, negative inside) at (N, 3) camera-space points for a posed hand."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     out = np.empty(len(pts))
+    P = geom.cone_params[:, :N_CONES, None]
     for s in range(0, len(pts), _CHUNK):
         p = pts[s:s + _CHUNK]
-        fingers = sd_round_cone(p, geom.cone_a, geom.cone_b, geom.cone_ra, geom.cone_rb).min(axis=0)
+        fingers = round_cone_kernel(p[None, :, 0], p[None, :, 1], p[None, :, 2], P).min(axis=0)
         palm = palm_sdf_canonical(geom.to_canonical(p), geom.shape)
         out[s:s + _CHUNK] = smin(palm, fingers, geom.shape.blend_k)
     return out
+
+
+def hand_sdf_candidates(points: np.ndarray, geom: HandGeometry, cand: np.ndarray,
+                        fast: bool = False) -> np.ndarray:
+    """Hand SDF (N,) metres using, per point, only the cones ``cand[:, i]`` (K, N) ints.
+
+    ``DUMMY_CONE`` pads a short list. The result is never below the full SDF, and equals it
+    at every point where the full SDF is below ``0.75 * blend_k`` provided each omitted cone
+    is farther than ``2 * blend_k`` (an omitted cone then never is the finger minimum within
+    ``blend_k`` of the palm value, so neither the min nor the smooth min changes). With
+    ``fast`` the phalanges are evaluated in float32 (~1e-7 m rounding at 1 m from the camera,
+    twice as fast); the palm and the result stay float64.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if fast:
+        P = geom.cone_params32[:, cand]
+        q = p.astype(np.float32)
+    else:
+        P = geom.cone_params[:, cand]
+        q = p
+    fingers = round_cone_kernel(q[None, :, 0], q[None, :, 1], q[None, :, 2], P).min(axis=0)
+    palm = palm_sdf_canonical(geom.to_canonical(p), geom.shape)
+    return smin(palm, fingers.astype(np.float64), geom.shape.blend_k)
+
+
+def nearest_cones(points: np.ndarray, geom: HandGeometry, cand: np.ndarray, n: int = 2) -> np.ndarray:
+    """(n, N) indices of the ``n`` nearest cones among ``cand`` (K, N) at each point."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if cand.shape[0] <= n:
+        return cand
+    d = round_cone_kernel(p[None, :, 0], p[None, :, 1], p[None, :, 2], geom.cone_params[:, cand])
+    best = np.argsort(d, axis=0, kind="stable")[:n]
+    return np.take_along_axis(cand, best, axis=0)
 
 
 def hand_sdf(points: np.ndarray, theta, shape: HandShape | None = None, side: str = "left") -> np.ndarray:

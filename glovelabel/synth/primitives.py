@@ -380,7 +380,8 @@ def obb_interval(dx, dy, c, half, R) -> tuple[np.ndarray, np.ndarray]:
     return tn, tf
 
 
-def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=48, secant_below=2e-3):
+def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=48, secant_below=2e-3,
+                 with_index=False):
     """March camera rays from z-depth ``z0`` on ``sdf`` (metres) until ``|sdf| < eps``.
 
     ``z0`` must lie in front of the surface (inf = no hit); rays stop as misses past
@@ -388,7 +389,8 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=48, 
     tracing, safe for a 1-Lipschitz field); within ``secant_below`` metres it is a secant
     step on the last two samples, clamped to 4 sphere steps, which converges superlinearly
     on oblique surfaces where plain sphere tracing crawls. Rays still unconverged after
-    ``max_iter`` steps count as hits only if ``|sdf| < accept``. Returns z (inf = miss).
+    ``max_iter`` steps count as hits only if ``|sdf| < accept``. With ``with_index`` the field
+    is called as ``sdf(points, ray_indices)`` (for per-ray candidate sets). Returns z (inf = miss).
     """
     n = len(dx)
     z = np.where(np.isfinite(z0), z0, np.inf)
@@ -404,7 +406,7 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=48, 
             break
         za = z[active]
         p = np.stack([dx[active] * za, dy[active] * za, za], axis=1)
-        s = sdf(p)
+        s = sdf(p, active) if with_index else sdf(p)
         step = s * inv[active]
         sp, zp = s_prev[active], z_prev[active]
         ds = sp - s

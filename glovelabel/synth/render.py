@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from glovelabel.camera import Intrinsics
-from glovelabel.synth.hand import HandGeometry, HandShape, hand_geometry, hand_sdf_geometry, sdf_normals_fn
+from glovelabel.synth.hand import DUMMY_CONE, N_CONES, HandGeometry, HandShape, hand_geometry
+from glovelabel.synth.hand import hand_sdf_candidates, nearest_cones, sdf_normals_fn
 from glovelabel.synth.hand import _palm_box
 from glovelabel.synth.primitives import GLOVE, PRIMITIVE_TYPES, Material, _vec, capsule_interval, obb_interval
 from glovelabel.synth.primitives import sphere_trace
@@ -151,37 +152,118 @@ def _project_bbox(intr: Intrinsics, centres: np.ndarray, radii: np.ndarray):
     return i0, i1, j0, j1
 
 
-def _hand_hit(geom: HandGeometry, dx, dy, z_max):
-    """Sphere-traced hits of camera rays on the hand SDF: (z inf = miss, unit normals)."""
+def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
+    """Hits of the camera rays of pixel rectangle ``box`` on the hand SDF.
+
+    Returns (z (n,) inf = miss, unit normals (n, 3)) for the raveled rectangle. Each phalanx
+    is tested only inside the image rectangle its bounding sphere projects to, twice: a
+    capsule grown by the smooth-min bulge k/4 (its entry is a safe start for the trace: the
+    hand lies inside the union of these) and one grown by 2k (rays missing it never come
+    within 2k of that cone, so it is left out of their SDF, see ``hand_sdf_candidates``).
+    """
+    i0, i1, j0, j1 = box
+    hb, wb = i1 - i0, j1 - j0
     s = geom.shape
-    grow = 0.25 * s.blend_k + 1e-4  # smooth-min bulge plus a margin
-    z0 = np.full(len(dx), np.inf)
-    z1 = np.zeros(len(dx))
-    # Palm proxy: oriented box around the rounded palm box in camera space (a mirrored frame
-    # is still an orthonormal basis, which is all the slab test needs).
+    grow = 0.25 * s.blend_k + 1e-4
+    reach = 2.0 * s.blend_k + 1e-4
+    cols = (np.arange(j0, j1, dtype=np.float64) - intr.cx) / intr.fx
+    rows = (np.arange(i0, i1, dtype=np.float64) - intr.cy) / intr.fy
+    z0 = np.full((hb, wb), np.inf)
+    z1 = np.zeros((hb, wb))
+    cand = np.zeros((N_CONES, hb, wb), dtype=bool)
+
+    def sub_grid(centre, radius):
+        r = _project_bbox(intr, centre[None], np.array([radius]))
+        if r is None:
+            return None
+        a0, a1, b0, b1 = max(r[0], i0) - i0, min(r[1], i1) - i0, max(r[2], j0) - j0, min(r[3], j1) - j0
+        if a0 >= a1 or b0 >= b1:
+            return None
+        dxs, dys = np.meshgrid(cols[b0:b1], rows[a0:a1])
+        return (slice(a0, a1), slice(b0, b1)), dxs.ravel(), dys.ravel()
+
+    def merge(sl, sel, e, x):
+        zz0, zz1 = z0[sl], z1[sl]
+        flat0, flat1 = zz0.reshape(-1), zz1.reshape(-1)
+        flat0[sel] = np.minimum(flat0[sel], e)
+        flat1[sel] = np.where(np.isfinite(x), np.maximum(flat1[sel], x), flat1[sel])
+        z0[sl], z1[sl] = flat0.reshape(zz0.shape), flat1.reshape(zz1.shape)
+
+    # Palm proxy: oriented box around the rounded palm box (a mirrored frame is still an
+    # orthonormal basis, which is all the slab test needs).
     pc, ph = _palm_box(s)
     centre = geom.origin + geom.to_camera @ pc
-    e, x = obb_interval(dx, dy, centre, ph + grow, geom.to_camera)
-    z0 = np.minimum(z0, e)
-    z1 = np.where(np.isfinite(x), np.maximum(z1, x), z1)
-    for a, b, ra, rb in zip(geom.cone_a, geom.cone_b, geom.cone_ra, geom.cone_rb, strict=True):
-        e, x = capsule_interval(dx, dy, a, b, max(ra, rb) + grow)
-        z0 = np.minimum(z0, e)
-        z1 = np.where(np.isfinite(x), np.maximum(z1, x), z1)
+    g = sub_grid(centre, float(np.linalg.norm(ph + grow)))
+    if g is not None:
+        sl, dxs, dys = g
+        e, x = obb_interval(dxs, dys, centre, ph + grow, geom.to_camera)
+        merge(sl, np.arange(len(dxs)), e, x)
+    for m in range(N_CONES):
+        a, b = geom.cone_a[m], geom.cone_b[m]
+        R = max(geom.cone_ra[m], geom.cone_rb[m])
+        g = sub_grid(0.5 * (a + b), 0.5 * float(np.linalg.norm(b - a)) + R + reach)
+        if g is None:
+            continue
+        sl, dxs, dys = g
+        near = np.isfinite(capsule_interval(dxs, dys, a, b, R + reach)[0])
+        if not near.any():
+            continue
+        cm = cand[m][sl].reshape(-1)
+        cm[near] = True
+        cand[m][sl] = cm.reshape(cand[m][sl].shape)
+        sel = np.flatnonzero(near)
+        e, x = capsule_interval(dxs[sel], dys[sel], a, b, R + grow)
+        merge(sl, sel, e, x)
+
+    n = hb * wb
+    z0, z1, cand = z0.reshape(-1), z1.reshape(-1), cand.reshape(N_CONES, n)
     # A ray leaves the hand for good once it is past every proxy it entered.
     zlim = np.minimum(z_max, z1)
-    z0 = np.where(z0 < zlim, np.maximum(z0, Z_NEAR), np.inf)
+    live = np.flatnonzero(np.isfinite(z0) & (z0 < zlim))
+    z = np.full(n, np.inf)
+    normals = np.full((n, 3), np.nan)
+    if live.size == 0:
+        return z, normals
+    # Per live ray, the list of candidate cones, padded with the far-away dummy cone.
+    cl = cand[:, live]
+    k = max(int(cl.sum(axis=0).max()), 1)
+    order = np.argsort(~cl, axis=0, kind="stable")[:k]
+    lists = np.where(np.take_along_axis(cl, order, axis=0), order, DUMMY_CONE)
+    jj, ii = np.meshgrid(cols, rows)
+    dx, dy = jj.ravel()[live], ii.ravel()[live]
 
-    def sdf(p):
-        return hand_sdf_geometry(p, geom)
+    counts = np.maximum(cl.sum(axis=0), 1)
 
-    z = sphere_trace(sdf, dx, dy, z0, zlim)
-    n = np.full((len(dx), 3), np.nan)
-    ok = np.flatnonzero(np.isfinite(z))
+    def sdf_lists(p, rows, c):
+        # Rays differ a lot in how many cones they pass near (1 to ~9): evaluate buckets of
+        # similar counts with just as many list rows, instead of padding all rays to the longest.
+        if len(c) < 2048:
+            return hand_sdf_candidates(p, geom, rows[:int(c.max())], fast=True)
+        out = np.empty(len(c))
+        lo = 0
+        for hi in (2, 3, 4, 6, k):
+            sel = np.flatnonzero((c > lo) & (c <= hi))
+            if sel.size:
+                out[sel] = hand_sdf_candidates(p[sel], geom, rows[:hi, sel], fast=True)
+            lo = hi
+            if hi >= k:
+                break
+        return out
+
+    def sdf(p, idx):
+        return sdf_lists(p, lists[:, idx], counts[idx])
+
+    zl = sphere_trace(sdf, dx, dy, np.maximum(z0[live], Z_NEAR), zlim[live], with_index=True)
+    ok = np.flatnonzero(np.isfinite(zl))
     if ok.size:
-        p = np.stack([dx[ok] * z[ok], dy[ok] * z[ok], z[ok]], axis=1)
-        n[ok] = sdf_normals_fn(sdf, p)
-    return z, n
+        p = np.stack([dx[ok] * zl[ok], dy[ok] * zl[ok], zl[ok]], axis=1)
+        # Central differences (eq. 5) with eps = 0.1 mm only see cones within 2 eps of the
+        # nearest one; the two nearest cover the ties where consecutive phalanges meet.
+        rows = nearest_cones(p, geom, lists[:, ok], 2)
+        probe_rows = np.tile(rows, (1, 6))  # sdf_normals_fn probes 6 offsets per point, offset-major
+        normals[live[ok]] = sdf_normals_fn(lambda q: hand_sdf_candidates(q, geom, probe_rows, fast=True), p)
+    z[live] = zl
+    return z, normals
 
 
 def render(scene: Scene, intr: Intrinsics, *, want_color: bool = True, want_normals: bool = False) -> RenderResult:
@@ -214,7 +296,7 @@ def render(scene: Scene, intr: Intrinsics, *, want_color: bool = True, want_norm
         if k < n_prim:
             z, n = obj.intersect(dx, dy, zcur)
         else:
-            z, n = _hand_hit(geoms[k - n_prim], dx, dy, zcur)
+            z, n = _hand_hit(geoms[k - n_prim], intr, box, zcur)
         z = np.where(z >= Z_NEAR, z, np.inf)
         win = z < zcur
         if not np.any(win):
