@@ -125,26 +125,25 @@ def _print_table(summaries: list[dict], totals: dict) -> None:
 
     t = Table(title="glovelabel shards", caption="u/a/r/e: unreviewed/accepted/rejected/edited frames; "
               "bg/L/R: % of pixels background/left/right over all frames")
-    t.add_column("shard", overflow="fold")
+    t.add_column("shard", no_wrap=True)
     t.add_column("recording", overflow="fold")
     t.add_column("subject", overflow="fold")
-    t.add_column("frames", justify="right")
-    t.add_column("WxH", justify="right")
+    t.add_column("frames", justify="right", no_wrap=True)
+    t.add_column("WxH", justify="right", no_wrap=True)
     t.add_column("u/a/r/e", justify="right", no_wrap=True)
     t.add_column("bg/L/R %", justify="right", no_wrap=True)
-    t.add_column("colour")
 
-    def row(name, rec, subj, frames, size, st, fr, colour, **kw):
+    def row(name, rec, subj, frames, size, st, fr, **kw):
         t.add_row(name, rec, subj, str(frames), size,
                   "/".join(str(st[k]) for k in ("unreviewed", "accepted", "rejected", "edited")),
-                  "/".join(f"{100 * fr[k]:.1f}" for k in ("background", "left", "right")), colour, **kw)
+                  "/".join(f"{100 * fr[k]:.1f}" for k in ("background", "left", "right")), **kw)
 
     for s in summaries:
         row(Path(s["path"]).name, s["recording_id"], s["subject_id"], s["n_frames"], f"{s['width']}x{s['height']}",
-            s["status"], s["class_fractions"], s["color_format"])
+            s["status"], s["class_fractions"])
     if len(summaries) > 1:
         row("total", f"{len(totals['recordings'])} rec.", f"{len(totals['subjects'])} subj.", totals["frames"], "",
-            totals["status"], totals["class_fractions"], "", style="bold")
+            totals["status"], totals["class_fractions"], style="bold")
     con = Console()
     con.print(t)
     for s in summaries:
@@ -153,10 +152,13 @@ def _print_table(summaries: list[dict], totals: dict) -> None:
                   f"frames {s['source_frame_range'][0]}..{s['source_frame_range'][1] - 1}, "
                   f"intrinsics fx={k['fx']:.2f} fy={k['fy']:.2f} cx={k['cx']:.2f} cy={k['cy']:.2f} px "
                   f"@ {k['width']}x{k['height']}, depth unit {s['depth_unit_m'] * 1000:g} mm, "
-                  f"R_D {s['depth_range_m'][0]:g}-{s['depth_range_m'][1]:g} m, tool {s['tool_version']}",
+                  f"R_D {s['depth_range_m'][0]:g}-{s['depth_range_m'][1]:g} m, colour {s['color_format']}, "
+                  f"tool {s['tool_version']}",
                   highlight=False, markup=True)
-        if s["colour_model"]:
+        cm = s["colour_model"]
+        if cm:
             import json
 
-            con.print(f"  colour model: {json.dumps(s['colour_model'], sort_keys=True)}", highlight=False,
-                      markup=False)
+            # The glove ranges are what a reader checks; provenance and the rest are in --json.
+            brief = {k: cm[k] for k in ("left", "right") if k in cm} or cm
+            con.print(f"  colour model: {json.dumps(brief, sort_keys=True)}", highlight=False, markup=False)
