@@ -83,20 +83,26 @@ class HSVRange:
 
     @classmethod
     def from_pixels(cls, hsv_pixels: np.ndarray, lo_pct: float = 1.0, hi_pct: float = 99.0,
-                    hue_margin: int = 3, sv_margin: int = 10, min_rel_sat: float = 0.4) -> "HSVRange":
+                    hue_margin: int = 3, sv_margin: int = 10, min_rel_sat: float = 0.4,
+                    hue_window: float = 15.0) -> "HSVRange":
         """Robust range of Nx3 uint8 HSV pixels: hue by circular statistics, S/V by percentiles.
 
         Hue offsets are taken from the circular mean, so a red glove whose pixels straddle
         179/0 gives a wrapped range instead of the whole circle. Pixels far less saturated
         than the median (S < ``min_rel_sat`` x median: background grey that GrabCut let in,
         whose hue is noise) are left out first, then S/V come from the pixels inside the hue
-        interval. Margins are in HSV units.
+        interval. Only pixels within ``hue_window`` of the dominant hue (the peak of the
+        circular hue histogram) count, so another colour inside the seed (the other glove in
+        front of this one, a sleeve) cannot widen the range. Margins are in HSV units.
         """
         px = np.asarray(hsv_pixels).reshape(-1, 3)
         if len(px) < 20:
             raise ConfigError(f"too few glove pixels to estimate a colour range ({len(px)} < 20)")
         sat = px[:, 1].astype(np.float64)
         px = px[sat >= min_rel_sat * np.median(sat)]
+        peak = float(np.argmax(_smooth_circular(np.bincount(px[:, 0], minlength=180)[:180].astype(np.float64))))
+        d = np.abs((px[:, 0].astype(np.float64) - peak + 90.0) % 180.0 - 90.0)
+        px = px[d <= hue_window]
         h = px[:, 0].astype(np.float64)
         mean_h = circular_mean_hue(h)
         off = (h - mean_h + 90.0) % 180.0 - 90.0
@@ -291,8 +297,7 @@ def seed_from_rectangles(images: Sequence[np.ndarray], left_rects: Sequence[Rect
 class ProposalParams:
     """Knobs of the automatic glove-colour proposal (HSV units, pixels of the colour image)."""
 
-    s_min: int = 90  #: minimum saturation of candidate glove pixels (0..255)
-    v_min: int = 50  #: minimum value (brightness) of candidate pixels (0..255)
+    chroma_min: int = 60  #: minimum chroma S*V/255 of candidate glove pixels (0..255)
     min_separation: float = 20.0  #: minimum hue distance of the two gloves (OpenCV units, 20 = 40 deg)
     peak_halfwidth: int = 8  #: hue half-width of the window around a peak for component search
     min_area_frac: float = 0.002  #: smallest glove blob as a fraction of the image area
@@ -304,30 +309,45 @@ class ProposalParams:
 @dataclass(frozen=True)
 class _Candidate:
     hue: float
-    area: int  # largest component's area summed over the frames, pixels
-    centroid_x: float  # mean column of the largest component on the first frame with it, pixels
-    rects: tuple  # per frame: (x, y, w, h) of the largest component or None
+    area: float  # mean area of the largest blob over the frames where it is present, pixels
+    chroma: float  # mean chroma S*V/255 of those blobs (0..255)
+    centroid_x: float  # mean column of the largest blob on the first frame with it, pixels
+    rects: tuple  # per frame: (x, y, w, h) of the largest blob or None
+
+    @property
+    def score(self) -> float:
+        # chroma dominates: skin, shirts and tables can be large but are far less chromatic
+        # than dyed gloves; sqrt(area) still prefers a hand-sized blob to a speck
+        return self.chroma ** 2 * np.sqrt(self.area)
+
+
+def _chroma_ok(hsv: np.ndarray, chroma_min: int) -> np.ndarray:
+    return hsv[..., 1].astype(np.uint16) * hsv[..., 2] >= chroma_min * 255
 
 
 def _hue_histogram(hsvs: Sequence[np.ndarray], oks: Sequence[np.ndarray], p: ProposalParams) -> np.ndarray:
     hist = np.zeros(180, np.float64)
     for hsv, ok in zip(hsvs, oks, strict=True):
-        sel = ok & (hsv[..., 1] >= p.s_min) & (hsv[..., 2] >= p.v_min)
+        sel = ok & _chroma_ok(hsv, p.chroma_min)
         hist += np.bincount(hsv[..., 0][sel], minlength=180)[:180]
-    # circular smoothing, so a red glove straddling 179/0 forms one peak
-    k = np.exp(-0.5 * (np.arange(-6, 7) / 2.0) ** 2)
+    return _smooth_circular(hist)
+
+
+def _smooth_circular(hist: np.ndarray, sigma: float = 2.0) -> np.ndarray:
+    """Gaussian smoothing of a 180-bin hue histogram on the circle (a red peak at 179/0 stays one)."""
+    k = np.exp(-0.5 * (np.arange(-6, 7) / sigma) ** 2)
     padded = np.concatenate([hist[-6:], hist, hist[:6]])
     return np.convolve(padded, k / k.sum(), mode="valid")
 
 
-def _largest_component(mask_u8: np.ndarray, ksize: int = 5) -> tuple[int, tuple | None, float]:
+def _largest_component(mask_u8: np.ndarray, ksize: int = 5) -> tuple[int, tuple | None, float, np.ndarray | None]:
     m = cv2.medianBlur(mask_u8, ksize)
-    n, _, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+    n, lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
     if n <= 1:
-        return 0, None, 0.0
+        return 0, None, 0.0, None
     i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     x, y, w, h, a = (int(v) for v in stats[i])
-    return a, (x, y, w, h), float(cents[i][0])
+    return a, (x, y, w, h), float(cents[i][0]), lab == i
 
 
 def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | None] | None = None, *,
@@ -337,10 +357,12 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
                   grabcut: bool = True) -> ColourModel:
     """Find the two glove colours without user input (see docs/adr/0003-auto-labelling.md).
 
-    1. Hue histogram of saturated, bright pixels with valid depth on the first frames.
-    2. Each hue peak is scored by the area of its largest connected blob (so scattered
-       saturated clutter loses to a compact glove); the two best peaks at least
-       ``min_separation`` apart are the gloves.
+    1. Hue histogram of chromatic pixels (S*V/255 >= ``chroma_min``) with valid depth on
+       the first frames.
+    2. For each hue peak, the largest connected blob of its pixels; the peak's score is
+       mean chroma squared times sqrt(blob area), so a dyed glove beats larger but duller
+       skin, shirts and furniture, and a hand-sized blob beats scattered specks. The two
+       best peaks at least ``min_separation`` apart are the gloves.
     3. GrabCut on the padded blob rectangles refines the pixels; ranges as for seeding.
     4. LEFT vs RIGHT: the camera faces the person, so the person's LEFT hand appears on the
        image's RIGHT: the blob with the larger mean column is LEFT (label 1). ``left_hue``
@@ -367,20 +389,20 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
             break
         if any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands):
             continue
-        rng = HSVRange((pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180,
-                       params.s_min, 255, params.v_min, 255)
-        total, rects, cx = 0, [], None
+        rng = HSVRange((pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180, 0, 255, 0, 255)
+        areas, chromas, rects, cx = [], [], [], None
         for hsv, ok in zip(hsvs, oks, strict=True):
             m = rng.mask_u8(hsv)
-            m[~ok] = 0
-            a, r, c = _largest_component(m)
-            total += a
+            m[~(ok & _chroma_ok(hsv, params.chroma_min))] = 0
+            a, r, c, blob = _largest_component(m)
             rects.append(r if a >= min_area else None)
-            if cx is None and a >= min_area:
-                cx = c
+            if a >= min_area:
+                areas.append(a)
+                chromas.append(float((hsv[..., 1][blob].astype(np.float64) * hsv[..., 2][blob]).mean() / 255.0))
+                cx = c if cx is None else cx
         if cx is not None:
-            cands.append(_Candidate(float(pk), total, cx, tuple(rects)))
-    cands.sort(key=lambda c: -c.area)
+            cands.append(_Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), cx, tuple(rects)))
+    cands.sort(key=lambda c: -c.score)
     chosen: list[_Candidate] = []
     for c in cands:
         if all(hue_distance(c.hue, o.hue) >= params.min_separation for o in chosen):
@@ -390,7 +412,7 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
     if len(chosen) < 2:
         found = ", ".join(f"hue {c.hue:.0f}" for c in chosen) or "none"
         raise InputError(source, f"cannot find two distinct glove colours in the first {len(imgs)} frame(s) "
-                                 f"(saturated blobs of at least {int(min_area)} px found: {found}); "
+                                 f"(chromatic blobs of at least {int(min_area)} px found: {found}); "
                                  "give --left/--right rectangles or --model")
     if left_hue is not None:
         chosen.sort(key=lambda c: hue_distance(c.hue, left_hue))
@@ -417,7 +439,7 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
                 fg = grabcut_rect(img, (x - pad, y - pad, w + 2 * pad, h + 2 * pad))
             else:
                 fg = np.ones(ok.shape, bool)
-            sel = fg & ok & near & (hsv[..., 1] >= params.s_min // 2)
+            sel = fg & ok & near & _chroma_ok(hsv, params.chroma_min // 2)
             px.append(hsv[sel])
         ranges.append(HSVRange.from_pixels(np.concatenate(px)))
     prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),
