@@ -246,6 +246,9 @@ class ShardWriter:
             raise ShardError(self.path, "shard already exists (pass --force to overwrite)")
         if meta.height <= 0 or meta.width <= 0:
             raise ShardError(self.path, f"invalid frame size {meta.width}x{meta.height}")
+        if (meta.intrinsics.width, meta.intrinsics.height) != (meta.width, meta.height):
+            raise ShardError(self.path, f"intrinsics are for {meta.intrinsics.width}x{meta.intrinsics.height} but "
+                                        f"frames are {meta.width}x{meta.height}; rescale them (Intrinsics.resized)")
         if not meta.depth_unit_m > 0:
             raise ShardError(self.path, f"depth_unit_m must be positive, got {meta.depth_unit_m}")
         self.tmp_path = partial_path(self.path)
@@ -389,6 +392,7 @@ class ShardWriter:
             with open(self.tmp_path, "rb+") as fh:
                 os.fsync(fh.fileno())
             os.replace(self.tmp_path, self.path)
+            _fsync_dir(self.path.parent)
         except BaseException:
             self._discard()
             raise
@@ -407,6 +411,16 @@ class ShardWriter:
         with contextlib.suppress(Exception):
             self._f.close()
         self.tmp_path.unlink(missing_ok=True)
+
+
+def _fsync_dir(directory: Path) -> None:
+    # Makes the rename itself durable: after a power cut the shard has its final name or none.
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def _depth_to_raw(depth_m: np.ndarray, unit_m: float) -> np.ndarray:

@@ -326,3 +326,10 @@ def test_reading_a_frame_touches_only_its_chunk(tmp_path):
     with pytest.raises(ShardError, match="frame 2: 'labels' data unreadable"):
         s.labels(2)
     assert any("unreadable (first: frame 2)" in q for q in validate_shard(p))
+
+
+def test_writer_refuses_mismatched_intrinsics(tmp_path):
+    m = ShardMeta("r", "s", "", "", Intrinsics(60.0, 60.0, 32.0, 24.0, 2 * W, 2 * H), height=H, width=W)
+    with pytest.raises(ShardError, match="intrinsics are for 128x96 but frames are 64x48"):
+        ShardWriter(tmp_path / "s.h5", m)
+    assert list(tmp_path.iterdir()) == []
