@@ -57,6 +57,7 @@ class SegScores:
         out = {f"{prefix}{c.name}_{k}": getattr(c, k) for c in self.classes for k in ("precision", "recall", "f1")}
         out[f"{prefix}hand_f1"] = self.hand_f1
         out[f"{prefix}pixel_accuracy"] = self.pixel_accuracy
+        out[f"{prefix}pixels"] = self.pixels
         return out
 
     def __str__(self) -> str:

@@ -1,0 +1,61 @@
+"""Benchmark HandSeg: inference ms/frame at 320x240 (batch 1, one thread) and training samples/s.
+
+Prints, for handseg-8 (and --variants): eval-mode forward latency (median of timed runs),
+the ratio to the thesis's iPhone X (22-25 ms) and to the DESIGN anchor for Listing 1 in PyTorch
+on one core (~9.5 ms), and training throughput (forward + cross-entropy + backward + Adam step,
+batch 32, random inputs, so data loading is excluded). Usage:
+
+    .venv/bin/python tools/bench/bench_handseg.py [--variants 8 16] [--threads 1] [--train-steps 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+
+def train_samples_per_s(model, batch: int, steps: int, h: int = 240, w: int = 320) -> float:
+    opt = torch.optim.Adam(model.parameters(), lr=2e-4, betas=(0.5, 0.999))
+    loss_fn = torch.nn.CrossEntropyLoss()
+    x = torch.rand(batch, 1, h, w) * 2 - 1
+    y = torch.randint(0, 3, (batch, h, w))
+    model.train()
+    times = []
+    for i in range(steps + 1):
+        t0 = time.perf_counter()
+        opt.zero_grad()
+        loss_fn(model(x), y).backward()
+        opt.step()
+        if i:  # the first step allocates buffers; not timed
+            times.append(time.perf_counter() - t0)
+    return batch / statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variants", type=int, nargs="+", default=[8])
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--iters", type=int, default=50)
+    ap.add_argument("--train-steps", type=int, default=5)
+    ap.add_argument("--batch", type=int, default=32)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    from hpe_train.models.registry import create_model
+    from hpe_train.profiling import count_mult_adds, count_params, measure_latency
+
+    print(f"torch {torch.__version__}, {a.threads} thread(s), input 1x240x320")
+    for c in a.variants:
+        m = create_model(f"handseg-{c}")
+        ms = measure_latency(m, (1, 240, 320), batch=1, warmup=5, iters=a.iters, threads=a.threads)
+        sps = train_samples_per_s(m, a.batch, a.train_steps)
+        print(f"handseg-{c}: params {count_params(m):,}  mult-adds {count_mult_adds(m, (1, 240, 320)) / 1e6:.2f} M")
+        print(f"  inference batch 1: {ms:.2f} ms/frame (target <= 10 ms) | iPhone X 22-25 ms: {22 / ms:.1f}-"
+              f"{25 / ms:.1f}x faster | DESIGN anchor 9.5 ms: {9.5 / ms:.2f}x")
+        print(f"  training batch {a.batch}: {sps:.1f} samples/s ({1000 / sps:.1f} ms/sample)")
+
+
+if __name__ == "__main__":
+    main()
