@@ -18,10 +18,14 @@ from glovelabel.synth import (
     Scene,
     Sphere,
     euler_rotation,
+    hand_geometry,
     hand_sdf,
+    hand_sdf_geometry,
     render,
+    sdf_normals,
     theta_from,
 )
+from glovelabel.synth.hand import DUMMY_CONE, hand_sdf_candidates, sd_round_cone
 
 INTR = Intrinsics(237.5, 237.5, 159.5, 119.5, 320, 240)  # a 640x480 Kinect-like camera at half size
 
@@ -209,3 +213,35 @@ def test_bad_scenes_are_rejected():
         Sphere((0, 0, 1), -0.1)
     with pytest.raises(ValueError, match="rotation"):
         Box((0, 0, 1), (0.1, 0.1, 0.1), rotation=np.eye(3) * 2)
+
+
+def test_rendered_hand_normals_match_sdf_normals(two_hands):
+    scene, r = two_hands
+    pts = INTR.backproject(r.depth)
+    for hand in scene.hands:
+        m = r.labels == hand.label
+        ref = sdf_normals(pts[m], np.asarray(hand.theta), hand.shape, hand.side)
+        cos = np.einsum("ij,ij->i", ref, r.normals[m].astype(np.float64))
+        assert np.percentile(cos, 1) > 0.999 and cos.min() > 0.98
+
+
+def test_candidate_cone_sdf_equals_full_sdf_near_the_surface():
+    # The renderer evaluates, per ray, only the cones within 2k of it; check the identity it
+    # relies on: dropping cones farther than 2k changes nothing where the SDF is below 0.75k.
+    th = theta_from((0.0, 0.0, 0.5), (20, 30, 0), [[30, 10, 40, 20]] * 4 + [[20, 10, 20, 20]])
+    geom = hand_geometry(th)
+    rng = np.random.default_rng(9)
+    p = geom.joints[rng.integers(0, 21, 4000)] + rng.normal(0, 0.015, (4000, 3))
+    full = hand_sdf_geometry(p, geom)
+    d = sd_round_cone(p, geom.cone_a, geom.cone_b, geom.cone_ra, geom.cone_rb)  # (15, N)
+    k = geom.shape.blend_k
+    keep = d <= 2 * k
+    order = np.argsort(~keep, axis=0, kind="stable")
+    lists = np.where(np.take_along_axis(keep, order, axis=0), order, DUMMY_CONE)
+    sub = hand_sdf_candidates(p, geom, lists)
+    assert np.all(sub >= full - 1e-12)
+    near = full < 0.75 * k
+    assert near.sum() > 1000 and keep.sum(axis=0).mean() < 8
+    np.testing.assert_allclose(sub[near], full[near], atol=1e-12)
+    fast = hand_sdf_candidates(p, geom, lists, fast=True)
+    np.testing.assert_allclose(fast[near], full[near], atol=1e-6)
