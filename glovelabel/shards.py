@@ -89,7 +89,8 @@ class ShardMeta:
 
     ``intrinsics`` are pixels at ``width`` x ``height`` (the stored frame size);
     ``depth_unit_m`` is metres per uint16 depth step; ``depth_range_m`` the valid range R_D in
-    metres; ``source_frame_range`` the half-open range [first, last+1) of source frame indices.
+    metres; ``source_frame_range`` the half-open range of source frame indices this segment
+    covers (left at (0, 0), the writer fills in [first, last + 1) of the appended frames).
     """
 
     recording_id: str
@@ -345,6 +346,10 @@ class ShardWriter:
             if color is None or color.shape != (h, w, 3) or color.dtype != np.uint8:
                 got = None if color is None else f"{color.shape} {color.dtype}"
                 raise ShardError(self.path, f"frame {source_index}: colour must be {(h, w, 3)} uint8, got {got}")
+        lo, hi = self.meta.source_frame_range
+        if (lo, hi) != (0, 0) and not lo <= int(source_index) < hi:
+            raise ShardError(self.path, f"frame {source_index} is outside this segment's source_frame_range "
+                                        f"[{lo}, {hi})")
         code = int(Status.parse(status))
         jpeg = None
         if self.color_format == "jpeg":
@@ -383,7 +388,8 @@ class ShardWriter:
                     d.resize(n, axis=0)
                     d[:] = np.array([r[col] for r in rows], dtype=dtype)
                 si = np.array([r[1] for r in rows], dtype=np.int64)
-                self._f.attrs["source_frame_range"] = np.array([int(si.min()), int(si.max()) + 1])
+                if tuple(self.meta.source_frame_range) == (0, 0):  # not given: the frames' own range
+                    self._f.attrs["source_frame_range"] = np.array([int(si.min()), int(si.max()) + 1])
             self._shutdown_pool()
             self._f.attrs["n_frames"] = n
             self._f.attrs["complete"] = 1
@@ -730,6 +736,12 @@ def validate_shard(path: str | os.PathLike, *, check_data: bool = True) -> list[
             d = f[name]
             if d.dtype != dtype or d.shape != (n,):
                 problems.append(f"'{name}' is {d.shape} {d.dtype}, expected ({n},) {np.dtype(dtype)}")
+        lo_s, hi_s = meta.source_frame_range
+        if n and "source_index" in f and f["source_index"].shape == (n,):
+            si = f["source_index"][:]
+            if si.min() < lo_s or si.max() >= hi_s:
+                problems.append(f"source_index spans [{si.min()}, {si.max()}] outside source_frame_range "
+                                f"[{lo_s}, {hi_s})")
         if "status" in f and f["status"].shape == (n,):
             st = f["status"][:]
             bad = np.flatnonzero(st > max(Status))

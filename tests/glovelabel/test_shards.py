@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+from dataclasses import replace
 
 import h5py
 import numpy as np
@@ -29,7 +30,7 @@ def _meta(rec="rec01", subj="alice", seg=0) -> ShardMeta:
     return ShardMeta(recording_id=rec, subject_id=subj, source_file="/data/rec01.mkv", source_sha256="ab" * 32,
                      intrinsics=Intrinsics(60.0, 61.0, 31.5, 23.5, W, H), depth_unit_m=0.001,
                      depth_range_m=(0.15, 1.5), colour_model={"left": {"h": [100, 130]}, "right": {"h": [170, 10]}},
-                     params={"median": 5}, segment_index=seg, source_frame_range=(10, 15))
+                     params={"median": 5}, segment_index=seg, source_frame_range=(10, 30))
 
 
 def _frames(n, seed=0):
@@ -89,11 +90,9 @@ def test_meta_round_trip(tmp_path):
     p = _write(tmp_path / "s.h5", _frames(2))
     m = open_shard(p).meta
     want = _meta()
-    # close() records the actual source frame range, [10, 12) for two frames from index 10.
-    assert m.source_frame_range == (10, 12)
     for name in ("recording_id", "subject_id", "source_file", "source_sha256", "intrinsics", "depth_unit_m",
                  "depth_range_m", "colour_model", "params", "tool_version", "created", "height", "width",
-                 "segment_index"):
+                 "segment_index", "source_frame_range"):
         assert getattr(m, name) == getattr(want, name), name
     with h5py.File(p) as f:
         assert f.attrs["schema"] == SCHEMA and int(f.attrs["schema_version"]) == SCHEMA_VERSION
@@ -128,7 +127,7 @@ def test_exception_inside_with_discards_and_keeps_old_file(tmp_path):
     with pytest.raises(RuntimeError):
         with ShardWriter(p, _meta(), overwrite=True) as w:
             d, lab, c = _frames(1)[0]
-            w.append(d, lab, c, 0, 0.0)
+            w.append(d, lab, c, 10, 0.0)
             raise RuntimeError("killed")
     assert p.read_bytes() == before
     assert not partial_path(p).exists()
@@ -144,7 +143,7 @@ def test_partial_file_left_by_killed_writer_is_incomplete(tmp_path):
     p = tmp_path / "s.h5"
     w = ShardWriter(p, _meta())
     d, lab, c = _frames(1)[0]
-    w.append(d, lab, c, 0, 0.0)
+    w.append(d, lab, c, 10, 0.0)
     w._f.flush()  # simulate a kill: the partial file is on disk, close() never runs
     tmp = partial_path(p)
     assert tmp.exists() and not p.exists()
@@ -228,19 +227,21 @@ def test_append_rejects_bad_frames(tmp_path):
     d, lab, c = _frames(1)[0]
     with ShardWriter(tmp_path / "s.h5", _meta()) as w:
         with pytest.raises(ShardError, match="depth shape"):
-            w.append(d[:10], lab, c, 0, 0.0)
+            w.append(d[:10], lab, c, 10, 0.0)
         with pytest.raises(ShardError, match="label values"):
-            w.append(d, lab + 3, c, 0, 0.0)
+            w.append(d, lab + 3, c, 10, 0.0)
         with pytest.raises(ShardError, match="colour"):
-            w.append(d, lab, c[..., :2], 0, 0.0)
-        w.append(d, lab, c, 0, 0.0)
+            w.append(d, lab, c[..., :2], 10, 0.0)
+        with pytest.raises(ShardError, match=r"outside this segment's source_frame_range \[10, 30\)"):
+            w.append(d, lab, c, 30, 0.0)
+        w.append(d, lab, c, 10, 0.0)
     assert open_shard(tmp_path / "s.h5").n_frames == 1
 
 
 def test_uint16_depth_passthrough_and_empty_shard(tmp_path):
     d, lab, c = _frames(1)[0]
     raw = np.arange(H * W, dtype=np.uint16).reshape(H, W)
-    with ShardWriter(tmp_path / "a.h5", _meta(), color_format="none") as w:
+    with ShardWriter(tmp_path / "a.h5", replace(_meta(), source_frame_range=(0, 0)), color_format="none") as w:
         w.append(raw, lab, None, 3, 0.1)
     s = open_shard(tmp_path / "a.h5")
     assert np.array_equal(s.depth_raw(0), raw) and not s.has_color
