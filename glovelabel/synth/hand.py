@@ -495,10 +495,19 @@ def sd_round_cone(p: np.ndarray, a: np.ndarray, b: np.ndarray, ra: np.ndarray, r
 
 def sd_round_box(q: np.ndarray, half: np.ndarray, r: float) -> np.ndarray:
     """Rounded-box SDF in the box frame: ``q`` (N, 3) metres, ``half`` outer half extents (3,) or (N, 3)."""
-    d = np.abs(q) - (np.asarray(half) - r)
-    outside = np.sqrt(np.sum(np.maximum(d, 0.0) ** 2, axis=-1))
-    inside = np.minimum(np.max(d, axis=-1), 0.0)
-    return outside + inside - r
+    q = np.asarray(q, dtype=np.float64)
+    h = np.broadcast_to(np.asarray(half, dtype=np.float64) - r, q.shape)
+    return _round_box_xyz(q[:, 0], q[:, 1], q[:, 2], h[:, 0], h[:, 1], h[:, 2], r)
+
+
+def _round_box_xyz(x, y, z, hx, hy, hz, r):
+    # Component-wise: reductions over a length-3 last axis are slow in numpy.
+    dx = np.abs(x) - hx
+    dy = np.abs(y) - hy
+    dz = np.abs(z) - hz
+    ox, oy, oz = np.maximum(dx, 0.0), np.maximum(dy, 0.0), np.maximum(dz, 0.0)
+    inside = np.minimum(np.maximum(dx, np.maximum(dy, dz)), 0.0)
+    return np.sqrt(ox * ox + oy * oy + oz * oz) + inside - r
 
 
 def _palm_box(shape: HandShape) -> tuple[np.ndarray, np.ndarray]:
@@ -515,15 +524,29 @@ def palm_sdf_canonical(q: np.ndarray, shape: HandShape) -> np.ndarray:
     ``palm_wrist_width / 2`` at the wrist edge; the taper slope is small (~0.1), so the
     field stays within ~0.5 % of a true distance (safe for sphere tracing).
     """
+    q = np.asarray(q, dtype=np.float64)
+    return _palm_xyz(q[:, 0], q[:, 1], q[:, 2], shape)
+
+
+def _palm_xyz(x, y, z, shape: HandShape):
     c, h = _palm_box(shape)
-    local = q - c
-    tpar = np.clip((local[:, 1] + h[1]) / (2 * h[1]), 0.0, 1.0)
-    hx = 0.5 * shape.palm_wrist_width + tpar * 0.5 * (shape.palm_width - shape.palm_wrist_width)
-    half = np.empty_like(local)
-    half[:, 0] = hx
-    half[:, 1] = h[1]
-    half[:, 2] = h[2]
-    return sd_round_box(local, half, shape.palm_rounding)
+    y = y - c[1]
+    tpar = np.clip((y + h[1]) / (2 * h[1]), 0.0, 1.0)
+    r = shape.palm_rounding
+    hx = 0.5 * shape.palm_wrist_width + tpar * (0.5 * (shape.palm_width - shape.palm_wrist_width)) - r
+    return _round_box_xyz(x - c[0], y, z - c[2], hx, h[1] - r, h[2] - r, r)
+
+
+def palm_sdf(points: np.ndarray, geom: HandGeometry) -> np.ndarray:
+    """Palm SDF (N,) metres at (N, 3) camera-space points of a posed hand."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    T, o = geom.to_camera, geom.origin
+    px, py, pz = p[:, 0] - o[0], p[:, 1] - o[1], p[:, 2] - o[2]
+    # Canonical coordinates q = T^T (p - o), component-wise.
+    qx = px * T[0, 0] + py * T[1, 0] + pz * T[2, 0]
+    qy = px * T[0, 1] + py * T[1, 1] + pz * T[2, 1]
+    qz = px * T[0, 2] + py * T[1, 2] + pz * T[2, 2]
+    return _palm_xyz(qx, qy, qz, geom.shape)
 
 
 _CHUNK = 32768
@@ -537,7 +560,7 @@ def hand_sdf_geometry(points: np.ndarray, geom: HandGeometry) -> np.ndarray:
     for s in range(0, len(pts), _CHUNK):
         p = pts[s:s + _CHUNK]
         fingers = round_cone_kernel(p[None, :, 0], p[None, :, 1], p[None, :, 2], P).min(axis=0)
-        palm = palm_sdf_canonical(geom.to_canonical(p), geom.shape)
+        palm = palm_sdf(p, geom)
         out[s:s + _CHUNK] = smin(palm, fingers, geom.shape.blend_k)
     return out
 
@@ -561,7 +584,7 @@ def hand_sdf_candidates(points: np.ndarray, geom: HandGeometry, cand: np.ndarray
         P = geom.cone_params[:, cand]
         q = p
     fingers = round_cone_kernel(q[None, :, 0], q[None, :, 1], q[None, :, 2], P).min(axis=0)
-    palm = palm_sdf_canonical(geom.to_canonical(p), geom.shape)
+    palm = palm_sdf(p, geom)
     return smin(palm, fingers.astype(np.float64), geom.shape.blend_k)
 
 

@@ -275,10 +275,12 @@ def render(scene: Scene, intr: Intrinsics, *, want_color: bool = True, want_norm
     need_n = want_color or want_normals
     zbuf = np.full((H, W), np.inf)
     ids = np.full((H, W), -1, dtype=np.int16)
-    nbuf = np.full((H, W, 3), np.nan) if need_n else None
+    nbuf = np.full((H, W, 3), np.nan, dtype=np.float32) if need_n else None
     objects = list(scene.primitives) + list(scene.hands)
     n_prim = len(scene.primitives)
     geoms = [h.geometry() for h in scene.hands]
+    ray_x = (np.arange(W, dtype=np.float64) - intr.cx) / intr.fx
+    ray_y = (np.arange(H, dtype=np.float64) - intr.cy) / intr.fy
 
     for k, obj in enumerate(objects):
         if k < n_prim:
@@ -289,23 +291,20 @@ def render(scene: Scene, intr: Intrinsics, *, want_color: bool = True, want_norm
         if box is None:
             continue
         i0, i1, j0, j1 = box
-        jj, ii = np.meshgrid(np.arange(j0, j1, dtype=np.float64), np.arange(i0, i1, dtype=np.float64))
-        dx = ((jj - intr.cx) / intr.fx).ravel()
-        dy = ((ii - intr.cy) / intr.fy).ravel()
+        shape = (i1 - i0, j1 - j0)
         zcur = zbuf[i0:i1, j0:j1].ravel()
         if k < n_prim:
+            dx = np.broadcast_to(ray_x[None, j0:j1], shape).ravel()
+            dy = np.broadcast_to(ray_y[i0:i1, None], shape).ravel()
             z, n = obj.intersect(dx, dy, zcur)
         else:
             z, n = _hand_hit(geoms[k - n_prim], intr, box, zcur)
-        z = np.where(z >= Z_NEAR, z, np.inf)
-        win = z < zcur
+        win = (z < zcur) & (z >= Z_NEAR)
         if not np.any(win):
             continue
-        sub_z = zbuf[i0:i1, j0:j1]
-        sub_id = ids[i0:i1, j0:j1]
-        w2 = win.reshape(sub_z.shape)
-        sub_z[w2] = z[win]
-        sub_id[w2] = k
+        w2 = win.reshape(shape)
+        zbuf[i0:i1, j0:j1][w2] = z[win]
+        ids[i0:i1, j0:j1][w2] = k
         if need_n:
             nbuf[i0:i1, j0:j1][w2] = n[win]
 
@@ -313,42 +312,34 @@ def render(scene: Scene, intr: Intrinsics, *, want_color: bool = True, want_norm
     depth = np.where(valid, zbuf, np.nan).astype(np.float32)
     lab_of = np.array([o.label for o in objects] + [0], dtype=np.uint8)
     labels = lab_of[ids]  # id -1 indexes the trailing 0
-    color = None
-    if want_color:
-        color = _shade(scene, objects, ids, nbuf, intr)
+    color = _shade(scene, objects, ids, nbuf, ray_x, ray_y) if want_color else None
     joints = {h.side: g.joints.copy() for h, g in zip(scene.hands, geoms, strict=True)}
     joints_uv = {s: intr.project(j) for s, j in joints.items()}
     return RenderResult(
-        depth=depth, labels=labels, color=color,
-        normals=nbuf.astype(np.float32) if (want_normals or want_color) else None,
+        depth=depth, labels=labels, color=color, normals=nbuf,
         object_ids=ids, joints=joints, joints_uv=joints_uv, intrinsics=intr,
     )
 
 
-def _shade(scene: Scene, objects, ids, nbuf, intr: Intrinsics) -> np.ndarray:
+def _shade(scene: Scene, objects, ids, nbuf, ray_x, ray_y) -> np.ndarray:
     """Blinn-Phong colour (uint8 RGB) per pixel from the visible object's colour and normal."""
-    H, W = ids.shape
-    out = np.zeros((H, W, 3), dtype=np.uint8)
-    m = ids >= 0
-    if not np.any(m):
-        return out
-    L = np.asarray(scene.light.direction)
+    f32 = np.float32
     lt = scene.light
-    albedo = np.array([np.asarray(o.color) * o.material.diffuse for o in objects])
-    spec = np.array([o.material.specular for o in objects])
-    shin = np.array([o.material.shininess for o in objects])
-    idx = ids[m].astype(np.intp)
-    n = nbuf[m]
-    ii, jj = np.nonzero(m)
-    v = -np.stack([(jj - intr.cx) / intr.fx, (ii - intr.cy) / intr.fy, np.ones(len(ii))], axis=1)
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    h = v + L
-    h /= np.linalg.norm(h, axis=1, keepdims=True)
-    ndl = np.clip(n @ L, 0.0, 1.0)
-    ndh = np.clip(np.einsum("ij,ij->i", n, h), 0.0, 1.0)
-    lit = albedo[idx] * (lt.ambient + lt.diffuse_intensity * ndl)[:, None]
-    highlight = 255.0 * lt.specular_intensity * spec[idx] * ndh ** shin[idx] * (ndl > 0)
-    rgb = np.clip(np.rint(lit + highlight[:, None]), 0, 255)
-    rgb = np.nan_to_num(rgb, nan=0.0)
-    out[m] = rgb.astype(np.uint8)
-    return out
+    Lx, Ly, Lz = (f32(v) for v in lt.direction)
+    # Per-object tables with a trailing all-zero entry that id -1 (no surface) indexes.
+    albedo = np.array([np.asarray(o.color) * o.material.diffuse for o in objects] + [[0.0, 0.0, 0.0]], dtype=f32)
+    spec = np.array([o.material.specular for o in objects] + [0.0], dtype=f32) * f32(255.0 * lt.specular_intensity)
+    shin = np.array([o.material.shininess for o in objects] + [1.0], dtype=f32)
+    rx = ray_x.astype(f32)[None, :]
+    ry = ray_y.astype(f32)[:, None]
+    inv = 1.0 / np.sqrt(rx * rx + ry * ry + f32(1.0))
+    hx, hy, hz = Lx - rx * inv, Ly - ry * inv, Lz - inv  # light + view direction (unnormalised)
+    hn = 1.0 / np.sqrt(hx * hx + hy * hy + hz * hz)
+    valid = ids >= 0
+    nx, ny, nz = (np.where(valid, nbuf[..., c], f32(0.0)) for c in range(3))
+    ndl = nx * Lx + ny * Ly + nz * Lz
+    ndh = np.clip((nx * hx + ny * hy + nz * hz) * hn, f32(0.0), f32(1.0))
+    highlight = np.where(ndl > 0, spec[ids] * ndh ** shin[ids], f32(0.0))
+    shade = f32(lt.ambient) + f32(lt.diffuse_intensity) * np.clip(ndl, f32(0.0), f32(1.0))
+    rgb = albedo[ids] * shade[..., None] + highlight[..., None]
+    return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
