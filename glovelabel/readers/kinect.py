@@ -193,8 +193,9 @@ class KinectRegistration:
         self.scale = self.out_w / color.width
         self.out_intrinsics = color.intrinsics.resized(self.out_w, self.out_h)
         self.rays, self.ray_ok = rays if rays is not None else depth_rays(depth)
-        self.R = color.R.astype(np.float32)
         self.t = color.t.astype(np.float32)
+        ray3 = np.concatenate([self.rays, np.ones((len(self.rays), 1), np.float32)], axis=1)
+        self.rotated_rays = [np.ascontiguousarray(c, dtype=np.float32) for c in (ray3 @ color.R.T.astype(np.float32)).T]
         # Splat footprint (pixels per side): one depth pixel covers this many output pixels.
         ratio = self.out_intrinsics.fx / depth.K[0, 0]
         self.footprint = max(1, math.ceil(ratio - 0.05))
@@ -206,21 +207,20 @@ class KinectRegistration:
     def to_color(self, pixel_index: np.ndarray, z_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Depth pixels (flat indices on the depth grid) at depth ``z_m`` (metres) ->
         (u, v) in output-grid pixels and z in metres in the colour camera."""
-        ray = self.rays[pixel_index]
-        p = np.empty((len(z_m), 3), dtype=np.float32)
-        p[:, 0] = ray[:, 0] * z_m
-        p[:, 1] = ray[:, 1] * z_m
-        p[:, 2] = z_m
-        pc = p @ self.R.T + self.t
-        zc = pc[:, 2]
+        # X_c = R (z * ray) + t = z * (R ray) + t, with R ray precomputed per depth pixel.
+        rr = self.rotated_rays
+        xc = rr[0][pixel_index] * z_m + self.t[0]
+        yc = rr[1][pixel_index] * z_m + self.t[1]
+        zc = rr[2][pixel_index] * z_m + self.t[2]
         if self.undistort:
             K = self.out_intrinsics
             with np.errstate(divide="ignore", invalid="ignore"):
-                u = K.fx * pc[:, 0] / zc + K.cx
-                v = K.fy * pc[:, 1] / zc + K.cy
+                inv = np.float32(1.0) / zc
+                u = np.float32(K.fx) * xc * inv + np.float32(K.cx)
+                v = np.float32(K.fy) * yc * inv + np.float32(K.cy)
             return u, v, zc
         with np.errstate(divide="ignore", invalid="ignore"):
-            xy = np.stack([pc[:, 0] / zc, pc[:, 1] / zc], axis=1).astype(np.float64)
+            xy = np.stack([xc / zc, yc / zc], axis=1).astype(np.float64)
         bad = ~((xy ** 2).sum(axis=1) < self.color_cam.metric_radius ** 2)
         d = distort(xy, self.color_cam.dist)
         K = self.color_cam.K
