@@ -1,7 +1,30 @@
-"""Command group (filled in by its owner). ``register(app)`` adds the commands to the CLI."""
+"""``glovelabel synth``: render a synthetic coloured-glove RGBD recording with ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 import typer
 
 
 def register(app: typer.Typer) -> None:
-    pass
+    @app.command("synth")
+    def synth(
+        out: Path = typer.Argument(..., help="Output recording, .mov or .mkv (also writes OUT.gt.h5 and "
+                                              "OUT.intrinsics.json beside it)."),
+        frames: int = typer.Option(90, "--frames", "-n", help="Number of frames (30 fps)."),
+        seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives identical files."),
+        scene: str = typer.Option("easy", "--scene", help="Scene preset: easy or hard."),
+        force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
+    ) -> None:
+        """Render a 640x480 30 fps synthetic recording of two gloved hands (colour H.264 + 16-bit
+        depth in mm) in the container layout of docs/formats/recording.md, with ground-truth
+        labels and joints in OUT.gt.h5."""
+        from glovelabel.synth.recording import synthesize
+
+        s = synthesize(out, frames, seed, scene, force=force, progress=not quiet)
+        if not quiet:
+            typer.echo(f"wrote {s['recording']} ({s['frames']} frames, {s['frames_per_s']:.2f} frames/s), "
+                       f"{s['gt']}, {s['intrinsics']}; hands visible: left {s['visible_fraction']['left']:.0%}, "
+                       f"right {s['visible_fraction']['right']:.0%}")

@@ -54,12 +54,15 @@ class MotionConfig:
 def catmull_rom(keys: np.ndarray, n: int, every: int) -> np.ndarray:
     """Sample a Catmull-Rom spline through ``keys`` (K, D), one key every ``every`` samples.
 
-    Returns (n, D); sample ``k * every`` equals ``keys[k]``. Needs K >= n / every + 1.
+    Returns (n, D); sample ``k * every`` equals ``keys[k]``. Needs (K - 1) * every >= n - 1.
     """
     keys = np.asarray(keys, dtype=np.float64)
     padded = np.concatenate([keys[:1], keys, keys[-1:]], axis=0)
     t = np.arange(n) / every
-    i = np.floor(t).astype(int)
+    if t[-1] > len(keys) - 1:
+        raise ValueError(f"catmull_rom: {len(keys)} keys cover {(len(keys) - 1) * every + 1} samples, not {n}")
+    # The last key itself is reached with u = 1 on the final segment.
+    i = np.minimum(np.floor(t).astype(int), len(keys) - 2)
     u = (t - i)[:, None]
     p0, p1, p2, p3 = padded[i], padded[i + 1], padded[i + 2], padded[i + 3]
     return 0.5 * ((2 * p1) + (-p0 + p2) * u + (2 * p0 - 5 * p1 + 4 * p2 - p3) * u ** 2

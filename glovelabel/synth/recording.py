@@ -54,9 +54,12 @@ _X264 = (("preset", "veryfast"), ("tune", "fastdecode"), ("crf", "18"), ("bf", "
 
 LAYOUTS = {
     # movflags=use_metadata_tags: without it the mov muxer drops custom container keys.
-    ".mov": ContainerLayout("mov", "libx264", _X264, "png", "gray16be", (("pred", "up"),),
+    # PNG without row prediction: on noisy SL depth it was both the smallest and the fastest
+    # to decode of none/sub/up/paeth (~400-650 depth frames/s on one core here).
+    ".mov": ContainerLayout("mov", "libx264", _X264, "png", "gray16be", (("pred", "none"),),
                             (("movflags", "use_metadata_tags"),)),
-    # FFV1 version 3, intra only (every frame a keyframe) with 4 slices so decoding threads.
+    # Matroska refuses PNG here. FFV1 version 3, intra only, 4 slices (so decoding can thread);
+    # it decodes at only ~100 depth frames/s on this machine, so .mov is the fast default.
     ".mkv": ContainerLayout("matroska", "libx264", _X264, "ffv1", "gray16le",
                             (("level", "3"), ("slices", "4"), ("g", "1"), ("context", "0")), ()),
 }
@@ -251,8 +254,80 @@ def open_recording(path: str | os.PathLike, intr: Intrinsics, fps: int, generato
         if gt is not None:
             gt.close(rec.n)
         json_tmp.write_text(intr.to_json() + "\n")
+        # mkstemp creates 0600 files; a recording should get the user's normal permissions.
+        mode = 0o666 & ~_umask()
+        for tmp in (rec_tmp, json_tmp, gt_tmp):
+            if tmp is not None:
+                os.chmod(tmp, mode)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def encode_depth_mm(depth_m: np.ndarray) -> np.ndarray:
     """float32 metres (NaN invalid) to the stored uint16 millimetres (0 invalid)."""
     return depth_to_uint16(depth_m, DEPTH_UNIT_M)
+
+
+def generator_string(scene: str, seed: int, n_frames: int) -> str:
+    """The ``generator`` metadata of a synthetic recording (parsed by tools/make_sample.py)."""
+    from glovelabel import __version__
+
+    return f"glovelabel synth {__version__} scene={scene} seed={seed} frames={n_frames}"
+
+
+def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "easy", *, force: bool = False,
+               progress: bool = True, intr: Intrinsics | None = None) -> dict:
+    """Render a synthetic recording ``out`` (.mov/.mkv) with ``.gt.h5`` and ``.intrinsics.json``.
+
+    ``intr`` defaults to 640x480 (``scene.DEFAULT_INTRINSICS``). Returns a summary dict (paths,
+    frames, per-hand visible fractions, seconds). Raises InputError / ConfigError for bad input
+    before anything is written.
+    """
+    import time
+
+    from glovelabel.errors import ConfigError
+    from glovelabel.synth.scene import DEFAULT_INTRINSICS, FPS, PRESETS, SyntheticSequence
+
+    if n_frames < 1:
+        raise ConfigError(f"--frames must be at least 1, got {n_frames}")
+    if scene not in PRESETS:
+        raise ConfigError(f"unknown --scene {scene!r} (choose from: {', '.join(PRESETS)})")
+    if seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed}")
+    paths = check_output(out, force)
+    intr = intr or DEFAULT_INTRINSICS
+    seq = SyntheticSequence(scene, seed, n_frames, intr, FPS)
+    gen = generator_string(scene, seed, n_frames)
+    vis = {"left": 0, "right": 0}
+    t0 = time.perf_counter()
+    with open_recording(paths["recording"], intr, FPS, gen, gt_frames=n_frames, gt_attrs=_gt_attrs(seq)) as (rec, gt):
+        with _progress(progress) as bar:
+            task = bar.add_task(f"synth {paths['recording'].name}", total=n_frames)
+            for f in seq:
+                rec.write(f.color, encode_depth_mm(f.depth))
+                gt.write(f.index, f.labels, f.joints, f.visible, f.timestamp, f.glove_hsv, f.light)
+                for s in vis:
+                    vis[s] += int(f.visible[s])
+                bar.advance(task)
+    secs = time.perf_counter() - t0
+    return {"recording": str(paths["recording"]), "gt": str(paths["gt"]), "intrinsics": str(paths["intrinsics"]),
+            "frames": n_frames, "scene": scene, "seed": seed, "generator": gen, "seconds": secs,
+            "frames_per_s": n_frames / secs if secs > 0 else float("inf"),
+            "visible_fraction": {s: v / n_frames for s, v in vis.items()}}
+
+
+def _gt_attrs(seq) -> dict:
+    from glovelabel import __version__
+
+    return {"version": __version__, **seq.attrs()}
+
+
+def _progress(enabled: bool):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                    disable=not enabled, transient=False)
