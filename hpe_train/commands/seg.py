@@ -35,6 +35,8 @@ def register(app: typer.Typer) -> None:
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
         force: bool = typer.Option(False, "--force", help="Start over even if --out already has a checkpoint."),
         workers: int = typer.Option(2, "--workers", min=0, help="DataLoader worker processes per training process."),
+        cache: bool = typer.Option(False, "--cache",
+                                   help="Keep resized frames in RAM after epoch 1 (~154 KB/frame; use with --workers 0)."),
         seed: int = typer.Option(0, "--seed", help="Seed of initialisation, shuffling, augmentation and split."),
         device: str = typer.Option("auto", "--device", help="auto (CUDA if present), cpu, cuda or cuda:N."),
         size: str = typer.Option("320x240", "--size", help="Network input WxH in pixels (multiples of 16)."),
@@ -62,7 +64,7 @@ def register(app: typer.Typer) -> None:
         cfg = TrainConfig(data=tuple(map(str, data)), out=str(out), model=model, epochs=epochs, batch_size=batch_size,
                           lr=lr, betas=(beta1, beta2), val_recordings=tuple(val_recordings or ()),
                           val_fraction=val_fraction, include_unreviewed=include_unreviewed, augment=augment,
-                          workers=workers, seed=seed, device=device, size=wh)
+                          workers=workers, seed=seed, device=device, size=wh, cache=cache)
         summary = run_train(cfg, resume=resume, force=force, progress=not quiet)
         best = summary["best"]
         if summary["is_main"]:

@@ -36,6 +36,20 @@ def normalize_depth(depth_m: np.ndarray, d_min: float = DEPTH_MIN_M, d_max: floa
     return np.where(inside, (d - d_min) / (d_max - d_min), -1.0).astype(np.float32)
 
 
+def _nearest(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Nearest-neighbour resize to ``size`` = (width, height); integer downscales are a strided
+    slice (the pixels cv2's INTER_NEAREST picks, without its thread pool)."""
+    import cv2
+
+    h, w = img.shape[:2]
+    W, H = size
+    if (w, h) == (W, H):
+        return img
+    if w % W == 0 and h % H == 0 and w // W == h // H:
+        return np.ascontiguousarray(img[:: h // H, :: w // W])
+    return cv2.resize(img, size, interpolation=cv2.INTER_NEAREST)
+
+
 def resize_depth(depth_m: np.ndarray, size: tuple[int, int], mode: str = "nearest") -> np.ndarray:
     """Resize HxW depth (metres, NaN invalid) to ``size`` = (width, height) pixels.
 
@@ -47,7 +61,7 @@ def resize_depth(depth_m: np.ndarray, size: tuple[int, int], mode: str = "neares
     if depth_m.shape[::-1] == tuple(size):
         return depth_m.astype(np.float32, copy=False)
     if mode == "nearest":
-        return cv2.resize(depth_m.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
+        return _nearest(depth_m.astype(np.float32, copy=False), size)
     if mode == "area":
         valid = np.isfinite(depth_m)
         filled = np.where(valid, depth_m, 0).astype(np.float32)
@@ -60,11 +74,7 @@ def resize_depth(depth_m: np.ndarray, size: tuple[int, int], mode: str = "neares
 
 def resize_labels(labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Nearest-neighbour resize of HxW uint8 labels to ``size`` = (width, height)."""
-    import cv2
-
-    if labels.shape[::-1] == tuple(size):
-        return labels
-    return cv2.resize(labels, size, interpolation=cv2.INTER_NEAREST)
+    return _nearest(labels, size)
 
 
 def discover_shards(paths: Sequence[str | os.PathLike]) -> list[Path]:
@@ -188,11 +198,17 @@ class SegDataset(torch.utils.data.Dataset):
     Item k: ``x`` float32 (1, H, W) depth normalised by eq. (1), ``y`` int64 (H, W) labels, at
     ``size`` = (W, H) pixels (default 320x240). With ``augment`` set, frame k in epoch e gets
     the transform drawn from ``default_rng([seed, e, k])``: a function of (seed, epoch, index)
-    only, so resumed and multi-worker runs see exactly the same samples."""
+    only, so resumed and multi-worker runs see exactly the same samples.
+
+    ``cache=True`` keeps each frame, resized, in memory after its first read (stored depth
+    units, uint16: 154 KB per 320x240 frame with labels), so later epochs skip the HDF5 read
+    and decompression; each DataLoader worker holds its own cache, so use it with workers=0
+    or persistent workers."""
 
     def __init__(self, shards, refs: Sequence[FrameRef], size: tuple[int, int] = DEFAULT_SIZE,
                  augment: AugmentParams | None = None, seed: int = 0,
-                 depth_range_m: tuple[float, float] = (DEPTH_MIN_M, DEPTH_MAX_M), depth_resize: str = "nearest"):
+                 depth_range_m: tuple[float, float] = (DEPTH_MIN_M, DEPTH_MAX_M), depth_resize: str = "nearest",
+                 cache: bool = False):
         self.shards = list(shards)
         self.refs = list(refs)
         self.size = tuple(size)
@@ -201,6 +217,7 @@ class SegDataset(torch.utils.data.Dataset):
         self.depth_range_m = tuple(depth_range_m)
         self.depth_resize = depth_resize
         self.epoch = 0
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, float]] | None = {} if cache else None
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -212,7 +229,19 @@ class SegDataset(torch.utils.data.Dataset):
         """Frame k resized but not augmented or normalised: depth (H, W) metres, labels (H, W)."""
         r = self.refs[k]
         s = self.shards[r.shard]
-        return resize_depth(s.depth(r.frame), self.size, self.depth_resize), resize_labels(s.labels(r.frame), self.size)
+        if self.depth_resize != "nearest":
+            return resize_depth(s.depth(r.frame), self.size, self.depth_resize), resize_labels(s.labels(r.frame),
+                                                                                               self.size)
+        hit = self._cache.get(k) if self._cache is not None else None
+        if hit is None:
+            # Nearest-neighbour resizing commutes with the unit conversion, so it runs on the stored
+            # uint16 and the cache holds the compact form.
+            hit = (_nearest(s.depth_raw(r.frame), self.size), resize_labels(s.labels(r.frame), self.size),
+                   s.depth_unit_m)
+            if self._cache is not None:
+                self._cache[k] = hit
+        raw, labels, unit = hit
+        return np.where(raw > 0, raw.astype(np.float32) * np.float32(unit), np.float32(np.nan)), labels
 
     def __getitem__(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         depth, labels = self.raw(k)

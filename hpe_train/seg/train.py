@@ -54,6 +54,7 @@ class TrainConfig:
     size: tuple[int, int] = DEFAULT_SIZE  # (width, height) pixels fed to the network
     depth_range_m: tuple[float, float] = (DEPTH_MIN_M, DEPTH_MAX_M)
     depth_resize: str = "nearest"
+    cache: bool = False  # keep resized frames in memory (with workers=0)
     augment_params: AugmentParams = field(default_factory=AugmentParams)
 
     def to_dict(self) -> dict:
@@ -95,11 +96,12 @@ def build_datasets(cfg: TrainConfig):
     split = split_by_recording(shards, cfg.val_recordings, cfg.val_fraction, cfg.seed)
     train_refs = select_frames(shards, cfg.include_unreviewed, split.train)
     train_ds = SegDataset(shards, train_refs, cfg.size, cfg.augment_params if cfg.augment else None, cfg.seed,
-                          cfg.depth_range_m, cfg.depth_resize)
+                          cfg.depth_range_m, cfg.depth_resize, cache=cfg.cache)
     val_ds = None
     if split.val:
         val_refs = select_frames(shards, cfg.include_unreviewed, split.val)
-        val_ds = SegDataset(shards, val_refs, cfg.size, None, cfg.seed, cfg.depth_range_m, cfg.depth_resize)
+        val_ds = SegDataset(shards, val_refs, cfg.size, None, cfg.seed, cfg.depth_range_m, cfg.depth_resize,
+                            cache=cfg.cache)
     return shards, train_ds, val_ds, split
 
 

@@ -128,3 +128,21 @@ def test_bad_inputs(tmp_path, blob_shards, make_shard):
     big = make_shard(tmp_path / "big.h5", "big", 2, 0, h=64, w=80)
     with pytest.raises(TrainingError, match="different resolutions"):
         open_shards(blob_shards + [big])
+
+
+def test_cache_gives_identical_items(blob_shards):
+    shards = open_shards(blob_shards)
+    refs = select_frames(shards)
+    plain = SegDataset(shards, refs, size=(32, 24), augment=AugmentParams(), seed=1)
+    cached = SegDataset(shards, refs, size=(32, 24), augment=AugmentParams(), seed=1, cache=True)
+    for epoch in (0, 1):
+        plain.set_epoch(epoch)
+        cached.set_epoch(epoch)
+        for k in (0, 7, 23):
+            a, b = plain[k], cached[k]
+            assert (a[0] == b[0]).all() and (a[1] == b[1]).all()
+    assert len(cached._cache) == 3
+    # The uint16 fast path equals resizing the float depth in metres.
+    d, _ = plain.raw(4)
+    r = refs[4]
+    np.testing.assert_array_equal(d, resize_depth(shards[r.shard].depth(r.frame), (32, 24)))
