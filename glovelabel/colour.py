@@ -302,7 +302,8 @@ class ProposalParams:
     peak_halfwidth: int = 8  #: hue half-width of the window around a peak for component search
     min_area_frac: float = 0.002  #: smallest glove blob as a fraction of the image area
     max_peaks: int = 6  #: hue peaks examined
-    frames: int = 5  #: frames used for the hue histogram (the first N given)
+    hand_area_m2: tuple[float, float] = (0.0005, 0.06)  #: plausible metric area of a glove blob, m^2
+    frames: int = 8  #: frames used (the first N given; ingest samples them over the first 2 s)
     grabcut_frames: int = 3  #: of those, frames on which GrabCut refines each glove's pixels
 
 
@@ -313,12 +314,15 @@ class _Candidate:
     chroma: float  # mean chroma S*V/255 of those blobs (0..255)
     centroid_x: float  # mean column of the largest blob on the first frame with it, pixels
     rects: tuple  # per frame: (x, y, w, h) of the largest blob or None
+    motion: float  # 1 - mean IoU of the blob between consecutive frames (0 = static)
+    presence: float  # fraction of frames with a blob
 
     @property
     def score(self) -> float:
         # chroma dominates: skin, shirts and tables can be large but are far less chromatic
-        # than dyed gloves; sqrt(area) still prefers a hand-sized blob to a speck
-        return self.chroma ** 2 * np.sqrt(self.area)
+        # than dyed gloves; sqrt(area) still prefers a hand-sized blob to a speck; hands move
+        # and coloured furniture does not, so a static blob counts half
+        return self.chroma ** 2 * np.sqrt(self.area) * (0.5 + min(self.motion, 0.5)) * self.presence
 
 
 def _chroma_ok(hsv: np.ndarray, chroma_min: int) -> np.ndarray:
@@ -340,26 +344,48 @@ def _smooth_circular(hist: np.ndarray, sigma: float = 2.0) -> np.ndarray:
     return np.convolve(padded, k / k.sum(), mode="valid")
 
 
-def _largest_component(mask_u8: np.ndarray, ksize: int = 5) -> tuple[int, tuple | None, float, np.ndarray | None]:
+def _glove_component(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tuple[float, float] | None,
+                     area_m2: tuple[float, float], min_px: float,
+                     ksize: int = 5) -> tuple[int, tuple | None, float, np.ndarray | None]:
+    """The largest blob whose metric area (from depth and focal lengths) is hand-sized.
+
+    Without depth or focal lengths: simply the largest blob. Returns (pixels, rect, centroid
+    column, mask) or (0, None, 0, None).
+    """
     m = cv2.medianBlur(mask_u8, ksize)
     n, lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
-    if n <= 1:
-        return 0, None, 0.0, None
-    i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    x, y, w, h, a = (int(v) for v in stats[i])
-    return a, (x, y, w, h), float(cents[i][0]), lab == i
+    order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA])
+    for i in order:
+        a = int(stats[i, cv2.CC_STAT_AREA])
+        if a < min_px:
+            break
+        blob = lab == i
+        if depth is not None and focal_px is not None:
+            z = depth[blob]
+            z = z[np.isfinite(z)]
+            if len(z) == 0:
+                continue
+            # each pixel covers (z/fx) x (z/fy) m^2 at its depth
+            a_m2 = float(np.median(z)) ** 2 * a / (focal_px[0] * focal_px[1])
+            if not area_m2[0] <= a_m2 <= area_m2[1]:
+                continue
+        x, y, w, h = (int(v) for v in stats[i, :4])
+        return a, (x, y, w, h), float(cents[i][0]), blob
+    return 0, None, 0.0, None
 
 
 def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | None] | None = None, *,
                   params: ProposalParams = ProposalParams(), left_hue: float | None = None,
                   swap: bool = False, source: str | os.PathLike | None = None,
                   depth_min_m: float = DEPTH_MIN_M, depth_max_m: float = DEPTH_MAX_M,
-                  grabcut: bool = True) -> ColourModel:
+                  grabcut: bool = True, focal_px: tuple[float, float] | None = None) -> ColourModel:
     """Find the two glove colours without user input (see docs/adr/0003-auto-labelling.md).
 
     1. Hue histogram of chromatic pixels (S*V/255 >= ``chroma_min``) with valid depth on
        the first frames.
-    2. For each hue peak, the largest connected blob of its pixels; the peak's score is
+    2. For each hue peak, the largest connected blob of its pixels that is hand-sized
+       (metric area in ``hand_area_m2``, from depth and ``focal_px`` = (fx, fy) in pixels;
+       skipped without them, e.g. a coloured board is too big); the peak's score is
        mean chroma squared times sqrt(blob area), so a dyed glove beats larger but duller
        skin, shirts and furniture, and a hand-sized blob beats scattered specks. The two
        best peaks at least ``min_separation`` apart are the gloves.
@@ -390,18 +416,23 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
         if any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands):
             continue
         rng = HSVRange((pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180, 0, 255, 0, 255)
-        areas, chromas, rects, cx = [], [], [], None
-        for hsv, ok in zip(hsvs, oks, strict=True):
+        areas, chromas, rects, cx, ious, prev = [], [], [], None, [], None
+        for hsv, ok, dep in zip(hsvs, oks, deps, strict=True):
             m = rng.mask_u8(hsv)
             m[~(ok & _chroma_ok(hsv, params.chroma_min))] = 0
-            a, r, c, blob = _largest_component(m)
+            a, r, c, blob = _glove_component(m, dep, focal_px, params.hand_area_m2, min_area)
             rects.append(r if a >= min_area else None)
             if a >= min_area:
                 areas.append(a)
                 chromas.append(float((hsv[..., 1][blob].astype(np.float64) * hsv[..., 2][blob]).mean() / 255.0))
                 cx = c if cx is None else cx
+                if prev is not None:
+                    ious.append(np.count_nonzero(prev & blob) / max(1, np.count_nonzero(prev | blob)))
+                prev = blob
         if cx is not None:
-            cands.append(_Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), cx, tuple(rects)))
+            motion = 1.0 - float(np.mean(ious)) if ious else 0.5
+            cands.append(_Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), cx, tuple(rects),
+                                    motion, len(areas) / len(hsvs)))
     cands.sort(key=lambda c: -c.score)
     chosen: list[_Candidate] = []
     for c in cands:

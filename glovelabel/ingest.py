@@ -167,12 +167,21 @@ def read_frames(rec, indices: Sequence[int]) -> list:
     return [got[i] for i in want if i in got]
 
 
-def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Callable[[str], None]) -> ColourModel:
-    """Colour model from --model, from GrabCut rectangles on the seed frames, or proposed."""
+#: The automatic proposal samples its frames over this many source frames (2 s at 30 fps),
+#: so moving gloves can be told from static coloured clutter.
+PROPOSAL_SPAN = 60
+
+
+def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Callable[[str], None],
+                start: int = 0) -> ColourModel:
+    """Colour model from --model, from GrabCut rectangles on the seed frames, or proposed
+    automatically from ``seed.proposal.frames`` frames spread over the first 2 s after ``start``."""
     if seed.model_file:
         model = ColourModel.load(seed.model_file)
         return model.swapped() if seed.swap else model
-    frames_idx = seed.seed_frames if seed.left_rect is not None else tuple(range(seed.proposal.frames))
+    step = max(1, PROPOSAL_SPAN // seed.proposal.frames)
+    frames_idx = seed.seed_frames if seed.left_rect is not None else \
+        tuple(range(start, start + step * seed.proposal.frames, step))
     frames = read_frames(rec, frames_idx)
     if not frames:
         raise RecordingError(path, f"no frames decoded at seed frame indices {list(frames_idx)}")
@@ -197,7 +206,8 @@ def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Calla
     else:
         model = propose_model([f.color for f in frames], [f.depth for f in frames], params=seed.proposal,
                               left_hue=seed.left_hue, swap=seed.swap, source=path,
-                              depth_min_m=params.depth_min_m, depth_max_m=params.depth_max_m)
+                              depth_min_m=params.depth_min_m, depth_max_m=params.depth_max_m,
+                              focal_px=(rec.intrinsics.fx, rec.intrinsics.fy))
         model = ColourModel(model.left, model.right, {**model.provenance, **prov})
         log(f"auto colour model: LEFT hue {model.provenance['hues']['left']:.0f}, RIGHT hue "
             f"{model.provenance['hues']['right']:.0f} ({model.provenance['left_right_rule']})")
@@ -348,7 +358,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         out_dir = Path(opts.out_dir) if opts.out_dir else Path.cwd() / f"{rid}.shards"
         if out_dir.exists() and not out_dir.is_dir():
             raise InputError(out_dir, "output path exists and is not a directory")
-        model = build_model(path, rec, seed, params, log)
+        model = build_model(path, rec, seed, params, log, start=opts.start)
         sha = source_sha256(path)
         sparams = shard_params(opts, model)
 
