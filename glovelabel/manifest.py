@@ -117,7 +117,7 @@ def read_manifest(path: str | os.PathLike) -> list[Path]:
         p = Path(e["file"])
         p = p if p.is_absolute() else path.parent / p
         if not p.exists():
-            raise ShardError(p, f"listed in {path} but missing")
+            raise ShardError(p, f"listed in {path} but missing (rebuild it: glovelabel manifest {path.parent})")
         out.append(p)
     return out
 
@@ -125,15 +125,15 @@ def read_manifest(path: str | os.PathLike) -> list[Path]:
 def expand_shard_paths(paths_or_dirs: Iterable[str | os.PathLike]) -> list[Path]:
     """Shard file paths from files, directories and manifest files; sorted, duplicates removed.
 
-    A directory with a ``manifest.json`` yields the shards the manifest lists; one without
-    yields every ``*.h5`` beneath it. Raises :class:`ShardError` if nothing is found.
+    A directory yields every ``*.h5`` beneath it (a stale manifest can then never hide a
+    shard); a ``*.json`` manifest yields exactly the shards it lists, so a fixed dataset is
+    named by its manifest file. Raises :class:`ShardError` if nothing is found.
     """
     found: dict[Path, Path] = {}
     args = [Path(p) for p in paths_or_dirs]
     for p in args:
         if p.is_dir():
-            m = p / MANIFEST_NAME
-            items = read_manifest(m) if m.is_file() else _glob_shards(p)
+            items = _glob_shards(p)
             if not items:
                 raise ShardError(p, "no shards (*.h5) found in this directory")
         elif p.suffix == ".json":

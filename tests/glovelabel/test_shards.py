@@ -286,10 +286,14 @@ def test_manifest_and_load_shards(tmp_path):
     assert m["shards"][0]["subject_id"] == "alice" and len(m["shards"][0]["sha256"]) == 64
     out = write_manifest(ds)
     assert out == ds / MANIFEST_NAME
-    # A directory with a manifest yields exactly its listed shards, also via the manifest file.
+    # The manifest file names exactly its shards; the directory names all of them.
     _write(ds / "extra.h5", _frames(1))
-    assert [p.name for p in expand_shard_paths([ds])] == ["b.h5", "a.h5"]
+    assert [p.name for p in expand_shard_paths([out])] == ["b.h5", "a.h5"]
+    assert [p.name for p in expand_shard_paths([ds])] == ["b.h5", "extra.h5", "a.h5"]
     assert [p.name for p in expand_shard_paths([out, ds / "extra.h5", ds / "b.h5"])] == ["b.h5", "extra.h5", "a.h5"]
+    (ds / "b.h5").unlink()
+    with pytest.raises(ShardError, match="listed in .*manifest.json but missing"):
+        load_shards(out)
     (tmp_path / "empty").mkdir()
     with pytest.raises(ShardError, match="no shards"):
         load_shards(tmp_path / "empty")
