@@ -153,7 +153,10 @@ def export_frames(items: Sequence[ExportItem], out_dir: str | os.PathLike, fmt: 
     else:
         sub = {"depth": out / "images", "labels": out / "masks"}
     for d in sub.values():
-        d.mkdir(parents=True, exist_ok=True)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError, PermissionError) as e:
+            raise InputError(d, f"cannot create output folder ({e.strerror or type(e).__name__})") from None
     rows = []
     counts = {s.label: 0 for s in Status}
     from rich.console import Console
