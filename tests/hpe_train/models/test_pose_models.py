@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -180,11 +182,30 @@ def test_unknown_activation_is_a_config_error():
         build_crossinfomobilenet(head=BneckSpec(5, 288, 112, False, "XX", 1))
 
 
+def test_a_few_adam_steps_fit_a_fixed_batch(batch):
+    """The network is trainable end to end: joint error on one fixed batch drops within 15 steps."""
+    torch.manual_seed(3)
+    model = create_model("crossinfomobilenet-64").train()
+    target = torch.rand((2, 21, 3), generator=torch.Generator().manual_seed(4)) - 0.5
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(15):
+        out = model(batch)
+        loss = torch.nn.functional.mse_loss(out["joints"], target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert all(math.isfinite(v) for v in losses)
+    assert losses[-1] < 0.5 * losses[0], losses
+
+
 @pytest.mark.slow
-def test_onnx_export_matches_torch(models, batch, tmp_path):
+@pytest.mark.parametrize("name", ["crossinfonet", "crossinfomobilenet-640"])
+def test_onnx_export_matches_torch(models, batch, tmp_path, name):
     onnxruntime = pytest.importorskip("onnxruntime")
-    model = models["crossinfomobilenet-640"].eval()
-    path = tmp_path / "cim.onnx"
+    model = models[name].eval()
+    path = tmp_path / f"{name}.onnx"
     names = list(SHAPES)
     torch.onnx.export(model, (batch,), str(path), input_names=["depth"], output_names=names,
                       dynamic_axes={"depth": {0: "batch"}, **{n: {0: "batch"} for n in names}},
