@@ -61,7 +61,7 @@ class PoseCropDataset:
     def __getitem__(self, index: int) -> dict:
         si, fi = self.locate(index)
         shard = self.shards[si]
-        depth = shard.depth_mm(fi)
+        depth = shard.depth_raw(fi)
         com = shard.com[fi].astype(np.float64)
         cube, angle = self.cube_mm, 0.0
         if self.augment:
@@ -70,7 +70,7 @@ class PoseCropDataset:
             com = com + np.asarray(a.offset_mm)
             cube *= a.scale
             angle = a.angle_deg
-        img, info = crop_depth(depth, com, shard.intrinsics, cube, angle)
+        img, info = crop_depth(depth, com, shard.intrinsics, cube, angle, unit_mm=shard.depth_unit_m * 1000.0)
         joints = shard.joints[fi]
         return {
             "depth": img[None],

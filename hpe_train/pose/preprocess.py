@@ -41,11 +41,13 @@ def center_of_mass(depth_mm: np.ndarray, intr: Intrinsics, cube_mm: float = CUBE
     return np.array([x.mean(), y.mean(), z.mean()], np.float64)
 
 
+_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)
+
+
 def cube_bbox(com_mm: np.ndarray, cube_mm: float, intr: Intrinsics) -> tuple[float, float, float, float]:
     """Bounding box (u0, v0, u1, v1) in pixels of the projected 8 corners of the cube around the CoM."""
-    h = cube_mm / 2
-    offs = np.array([[sx, sy, sz] for sx in (-h, h) for sy in (-h, h) for sz in (-h, h)])
-    uv = intr.project(np.asarray(com_mm, np.float64)[None, :] + offs)
+    p = np.asarray(com_mm, np.float64)[None, :] + _CORNERS * (cube_mm / 2)
+    uv = intr.project(p)
     return float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max())
 
 
@@ -135,19 +137,23 @@ def _apply_inverse(affine: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ inv[:2, :2].T + inv[:2, 2]
 
 
-def crop_depth(depth_mm: np.ndarray, com_mm: np.ndarray, intr: Intrinsics, cube_mm: float = CUBE_MM,
-               angle_deg: float = 0.0, out_px: int = CROP_PX) -> tuple[np.ndarray, CropInfo]:
+def crop_depth(depth: np.ndarray, com_mm: np.ndarray, intr: Intrinsics, cube_mm: float = CUBE_MM,
+               angle_deg: float = 0.0, out_px: int = CROP_PX, unit_mm: float = 1.0) -> tuple[np.ndarray, CropInfo]:
     """Crop + normalise one frame: (out_px, out_px) float32 in [-1, 1] and its :class:`CropInfo`.
 
-    Nearest-neighbour sampling: interpolating depth would invent surfaces between the hand
-    and the invalid background.
+    ``depth``: (H, W) float32 mm, or the raw uint16 of a shard with ``unit_mm`` mm per step (the
+    warp then runs on uint16 and only the 96x96 crop is converted). Nearest-neighbour sampling:
+    interpolating depth would invent surfaces between the hand and the invalid background.
     """
     import cv2
 
     com_mm = np.asarray(com_mm, np.float64)
     a = crop_affine(com_mm, cube_mm, intr, angle_deg, out_px)
-    crop = cv2.warpAffine(depth_mm, a, (out_px, out_px), flags=cv2.INTER_NEAREST,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    crop = cv2.warpAffine(depth, a, (out_px, out_px), flags=cv2.INTER_NEAREST,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    crop = crop.astype(np.float32)
+    if unit_mm != 1.0:
+        crop *= np.float32(unit_mm)
     return normalise_depth(crop, float(com_mm[2]), cube_mm), CropInfo(com_mm, float(cube_mm), a, float(angle_deg), intr)
 
 

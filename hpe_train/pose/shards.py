@@ -129,8 +129,7 @@ class PoseShard:
             self.com = f["com"][()]
             self.gesture = f["gesture"][()]
             self.frame = f["frame"][()]
-        self._f = None
-        self._pid = None
+        self._f = self._depth = self._pid = None
 
     def _open(self):
         import h5py
@@ -155,27 +154,28 @@ class PoseShard:
     def __len__(self) -> int:
         return self.n
 
+    def depth_raw(self, i: int) -> np.ndarray:
+        """Frame ``i`` as stored: (H, W) uint16 in units of ``depth_unit_m``, 0 = invalid."""
+        # h5py handles must not cross a fork: reopen in each DataLoader worker.
+        if self._f is None or self._pid != os.getpid():
+            self._f = self._open()
+            self._depth = self._f["depth"]
+            self._pid = os.getpid()
+        return self._depth[i]
+
     def depth_mm(self, i: int) -> np.ndarray:
         """Frame ``i`` as (H, W) float32 millimetres, 0 = invalid."""
-        import os as _os
-
-        # h5py handles must not cross a fork: reopen in each DataLoader worker.
-        if self._f is None or self._pid != _os.getpid():
-            self._f = self._open()
-            self._pid = _os.getpid()
-        raw = self._f["depth"][i]
-        return raw.astype(np.float32) * np.float32(self.depth_unit_m * 1000.0)
+        return self.depth_raw(i).astype(np.float32) * np.float32(self.depth_unit_m * 1000.0)
 
     def __getstate__(self):
         d = dict(self.__dict__)
-        d["_f"] = None
-        d["_pid"] = None
+        d["_f"] = d["_depth"] = d["_pid"] = None
         return d
 
     def close(self) -> None:
         if self._f is not None:
             self._f.close()
-            self._f = None
+            self._f = self._depth = None
 
 
 def validate_shard(path: str | os.PathLike) -> ShardInfo:
