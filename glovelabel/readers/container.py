@@ -52,9 +52,10 @@ def stream_tags(stream) -> dict[str, str]:
 
 
 def stream_role(stream) -> str | None:
-    """'color' / 'depth' / None from the stream's title or handler_name."""
+    """'color' / 'depth' / None from the stream's title, name or handler_name (Matroska
+    keeps ``title``; QuickTime files carry ``name`` / ``handler_name`` instead)."""
     tags = stream_tags(stream)
-    for key in ("title", "handler_name"):
+    for key in ("title", "name", "handler_name"):
         name = tags.get(key, "").strip().lower()
         if name in ("depth", "depthvideohandler") or name.startswith("depth"):
             return "depth"
