@@ -82,12 +82,12 @@ class UpConvCat(nn.Module):
 
 
 class HeatmapBranch(nn.Module):
-    """Refiner heatmap sub-branch kept as in CrossInfoNet: 1x1 conv + ReLU, 3x3 conv to
+    """Refiner heatmap sub-branch kept as in CrossInfoNet: 1x1 conv + BN + ReLU, 3x3 conv to
     ``n_maps`` at 12x12, 2x bilinear upscale to 24x24."""
 
     def __init__(self, in_chs: int, width: int, n_maps: int):
         super().__init__()
-        self.conv1 = ConvNormAct(in_chs, width, 1, norm_layer=None, act_layer=nn.ReLU)
+        self.conv1 = ConvNormAct(in_chs, width, 1, act_layer=nn.ReLU)
         self.conv2 = nn.Conv2d(width, n_maps, 3, padding=1)
         self.up = nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False)
 
