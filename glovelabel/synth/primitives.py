@@ -380,7 +380,7 @@ def obb_interval(dx, dy, c, half, R) -> tuple[np.ndarray, np.ndarray]:
     return tn, tf
 
 
-def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=48, secant_below=2e-3,
+def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=40, secant_below=2e-3,
                  with_index=False):
     """March camera rays from z-depth ``z0`` on ``sdf`` (metres) until ``|sdf| < eps``.
 
@@ -389,7 +389,8 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=48, 
     tracing, safe for a 1-Lipschitz field); within ``secant_below`` metres it is a secant
     step on the last two samples, clamped to 4 sphere steps, which converges superlinearly
     on oblique surfaces where plain sphere tracing crawls. Rays still unconverged after
-    ``max_iter`` steps count as hits only if ``|sdf| < accept``. With ``with_index`` the field
+    ``max_iter`` steps count as hits if ``|sdf| < accept``; the others (crawling past a
+    near miss) are scanned at <= 1 mm spacing for a sign change and refined there. With ``with_index`` the field
     is called as ``sdf(points, ray_indices)`` (for per-ray candidate sets). Returns z (inf = miss).
     """
     n = len(dx)
@@ -424,8 +425,56 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=48, 
         conv = np.abs(s) < eps
         hit[active[conv]] = True
         active = active[~conv & (za < zmax[active])]
-    hit[active] |= np.abs(last[active]) < accept
+    ok = np.abs(last[active]) < accept
+    hit[active[ok]] = True
+    rest = active[~ok]
+    if rest.size:
+        # Rays that crawl past a near-miss (a grazing silhouette in front of the real hit)
+        # would need hundreds of tiny sphere steps: scan them instead, at most 1 mm apart.
+        # Start 10 mm back: a clamped secant step (<= 8 mm) may have overshot into the surface.
+        back = np.maximum(z[rest] - 0.01, z0[rest])
+        zr, found = _scan_for_crossing(sdf, with_index, rest, dx[rest], dy[rest], back, zmax[rest], eps)
+        z[rest] = zr
+        hit[rest] = found
     return np.where(hit & (z < zmax) & (z > 0), z, np.inf)
+
+
+def _scan_for_crossing(sdf, with_index, idx, dx, dy, z_start, z_end, eps, n_samples=106, max_span=0.106,
+                       n_refine=30):
+    """First sign change of ``sdf`` on each ray between ``z_start`` and ``z_end`` (capped to
+    ``max_span`` metres), refined by Illinois regula falsi. Returns (z, found)."""
+    n = len(idx)
+    span = np.minimum(z_end - z_start, max_span)
+    span = np.where(np.isfinite(span) & (span > 0), span, 0.0)
+    t = np.linspace(0.0, 1.0, n_samples)
+    zs = z_start[:, None] + span[:, None] * t[None, :]  # (n, S)
+    pts = np.stack([dx[:, None] * zs, dy[:, None] * zs, zs], axis=-1).reshape(-1, 3)
+    vals = (sdf(pts, np.repeat(idx, n_samples)) if with_index else sdf(pts)).reshape(n, n_samples)
+    inside = vals <= 0
+    found = inside.any(axis=1) & (span > 0)
+    first = np.argmax(inside, axis=1)
+    z_out = np.full(n, np.inf)
+    rows = np.flatnonzero(found & (first > 0))
+    z_out[found & (first == 0)] = z_start[found & (first == 0)]
+    if rows.size == 0:
+        return z_out, found
+    a, b = zs[rows, first[rows] - 1], zs[rows, first[rows]]
+    fa, fb = vals[rows, first[rows] - 1], vals[rows, first[rows]]
+    side = np.zeros(rows.size)
+    r_idx = idx[rows]
+    for _ in range(n_refine):
+        c = b - fb * (b - a) / (fb - fa)
+        p = np.stack([dx[rows] * c, dy[rows] * c, c], axis=1)
+        fc = sdf(p, r_idx) if with_index else sdf(p)
+        pos = fc > 0
+        # Illinois: halve the stale end's value when the same end is kept twice.
+        a, fa, b, fb = (np.where(pos, c, a), np.where(pos, fc, np.where(side > 0, fa * 0.5, fa)),
+                        np.where(pos, b, c), np.where(pos, np.where(side < 0, fb * 0.5, fb), fc))
+        side = np.where(pos, -1.0, 1.0)
+        if np.all(np.abs(fc) < eps):
+            break
+    z_out[rows] = c
+    return z_out, found
 
 
 def traced_hit(sdf, dx, dy, z0, z_max, normal_eps: float = 1e-4):

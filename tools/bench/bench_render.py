@@ -127,14 +127,16 @@ def main() -> None:
     rb = render(b, k320, want_color=False)
     nb = naive_hand_depth(b, k320)
     both = np.isfinite(rb.depth) & np.isfinite(nb)
-    agree = float(np.nanmax(np.abs(rb.depth[both] - nb[both]))) * 1000 if both.any() else float("nan")
+    diff = np.abs(rb.depth[both] - nb[both]) * 1000 if both.any() else np.array([np.nan])
+    # On grazing silhouette rays a 1e-6 m SDF tolerance allows mm along the ray: report the p99 too.
+    agree = f"p99 {np.percentile(diff, 99):.4f} mm, max {diff.max():.3f} mm"
     print(f"A  640x480 two hands + scene + colour : {ms_a:7.1f} ms   (target <= 300 ms) "
           f"{'OK' if ms_a <= 300 else 'SLOW'}")
     print(f"B  320x240 one hand, depth only       : {ms_b:7.1f} ms   (target <= 100 ms) "
           f"{'OK' if ms_b <= 100 else 'SLOW'}")
     print(f"   baseline: plain sphere tracing of B: {ms_naive:7.1f} ms   -> renderer is {ms_naive / ms_b:.1f}x faster;"
           f" hand pixels {int((rb.labels > 0).sum())} vs {int(np.isfinite(nb).sum())},"
-          f" max depth difference {agree:.3f} mm")
+          f" depth difference {agree}")
     print(f"C  hand_sdf, 1e6 points               : {ms_c:7.1f} ms   ({1000.0 / ms_c:.2f} M points/s)")
 
 

@@ -245,3 +245,27 @@ def test_candidate_cone_sdf_equals_full_sdf_near_the_surface():
     np.testing.assert_allclose(sub[near], full[near], atol=1e-12)
     fast = hand_sdf_candidates(p, geom, lists, fast=True)
     np.testing.assert_allclose(fast[near], full[near], atol=1e-6)
+
+
+def test_no_pixel_misses_a_hand_its_ray_passes_through():
+    # A pose with fingers crossing in front of each other at grazing angles: rays that skim
+    # one finger (a near miss) before hitting another must still find the second one.
+    th = np.array([0.0287, 0.0589, 0.3414, 0.152, 0.59, 0.6962, 0.1365, 0.3126, 0.7159, 0.9011, 0.3417, 0.2389,
+                   0.8218, 0.585, 0.4766, 0.2562, 0.0727, 0.0179, 0.58, 0.1911, 0.9755, 0.1075, 0.4521, 0.3947,
+                   0.2323, 0.7488])
+    intr = INTR.scaled(2.0)
+    r = render(Scene((HandInstance(th, side="right"),), ()), intr, want_color=False)
+    m = r.labels == 2
+    geom = hand_geometry(th, side="right")
+    # Every unlabelled pixel enclosed by the hand or touching it: sample its ray densely.
+    from scipy import ndimage
+
+    check = (ndimage.binary_fill_holes(m) | ndimage.binary_dilation(m, iterations=2)) & ~m
+    ci, cj = np.nonzero(check)
+    assert len(ci) > 500
+    zj = geom.joints[:, 2]
+    zs = np.arange(zj.min() - 0.03, zj.max() + 0.03, 5e-4)
+    rays = np.stack([(cj - intr.cx) / intr.fx, (ci - intr.cy) / intr.fy, np.ones(len(ci))], axis=1)
+    d = hand_sdf_geometry((rays[:, None, :] * zs[None, :, None]).reshape(-1, 3), geom).reshape(len(ci), -1)
+    # 0.5 mm sampling slack: a chord thinner than the 0.5 mm sample spacing may be skipped.
+    assert d.min(axis=1).min() > -5e-4
