@@ -48,6 +48,8 @@ adds at most k/4 = 2.5 mm of material).
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -204,17 +206,17 @@ def _scale_nested(v, s):
 # ----------------------------------------------------------------------------- parameters
 
 def _rot_x(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
+    c, s = math.cos(a), math.sin(a)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 def _rot_y(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
+    c, s = math.cos(a), math.sin(a)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
+    c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
@@ -244,10 +246,6 @@ def _to_unit(deg: float, lo: float, hi: float) -> float:
     return (deg - lo) / (hi - lo)
 
 
-def _from_unit(u, lo: float, hi: float):
-    return lo + np.asarray(u) * (hi - lo)
-
-
 def theta_from(position=(0.0, 0.0, 0.5), rotation_deg=(0.0, 0.0, 0.0), fingers_deg=None) -> np.ndarray:
     """Build ``theta`` from physical values.
 
@@ -275,39 +273,37 @@ def rest_pose(position=(0.0, 0.0, 0.5)) -> np.ndarray:
     return theta_from(position)
 
 
+_LIMITS = np.asarray(JOINT_LIMITS_DEG, dtype=np.float64).reshape(20, 2)
+_LO_DEG = np.concatenate([[ROTATION_RANGE_DEG[0]] * 3, _LIMITS[:, 0]])
+_SPAN_DEG = np.concatenate([[ROTATION_RANGE_DEG[1] - ROTATION_RANGE_DEG[0]] * 3, _LIMITS[:, 1] - _LIMITS[:, 0]])
+
+
+def _degrees_of(t: np.ndarray) -> np.ndarray:
+    """(23,) degrees (rotation 3, fingers 20) of an already clipped theta."""
+    return _LO_DEG + t[3:] * _SPAN_DEG
+
+
 def theta_to_degrees(theta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(position metres (3,), rotation degrees (3,), finger angles degrees (5, 4)) after clipping."""
     t = clip_theta(theta)
-    rot = _from_unit(t[3:6], *ROTATION_RANGE_DEG)
-    fing = np.empty((5, 4))
-    for f in range(5):
-        for j in range(4):
-            fing[f, j] = _from_unit(t[6 + 4 * f + j], *JOINT_LIMITS_DEG[f][j])
-    return t[0:3].copy(), rot, fing
+    deg = _degrees_of(t)
+    return t[0:3].copy(), deg[:3], deg[3:].reshape(5, 4)
+
+
+def _rotation_from_deg(rot_deg: np.ndarray) -> np.ndarray:
+    a, b, c = np.deg2rad(rot_deg)
+    return _rot_z(c) @ _rot_y(b) @ _rot_x(a) @ R_CANON
 
 
 def global_rotation(theta) -> np.ndarray:
     """3x3 rotation taking the canonical hand frame to camera space (no mirroring)."""
-    _, rot, _ = theta_to_degrees(theta)
-    a, b, c = np.deg2rad(rot)
-    return _rot_z(c) @ _rot_y(b) @ _rot_x(a) @ R_CANON
+    return _rotation_from_deg(_degrees_of(clip_theta(theta))[:3])
 
 
 # ----------------------------------------------------------------------------- kinematics
 
-def _rot_axis(axis: np.ndarray, ang: float) -> np.ndarray:
-    """Rodrigues rotation about unit ``axis`` by ``ang`` radians."""
-    x, y, z = axis
-    c, s = np.cos(ang), np.sin(ang)
-    C = 1.0 - c
-    return np.array([
-        [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-        [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-        [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
-    ])
-
-
-def _base_frames(shape: HandShape) -> list[np.ndarray]:
+@functools.lru_cache(maxsize=64)
+def _base_frames(shape: HandShape) -> tuple[np.ndarray, ...]:
     """Rest frames (columns lateral l, distal d, palmar n; l x d = n) of the five base joints."""
     frames = []
     for f in range(4):
@@ -321,7 +317,9 @@ def _base_frames(shape: HandShape) -> list[np.ndarray]:
     n /= np.linalg.norm(n)
     lat = np.cross(d, n)
     frames.append(np.stack([lat, d, n], axis=1))
-    return frames
+    for fr in frames:
+        fr.flags.writeable = False  # cached and shared between calls
+    return tuple(frames)
 
 
 @dataclass(frozen=True, eq=False)
@@ -371,19 +369,18 @@ def hand_geometry(theta, shape: HandShape | None = None, side: str = "left") -> 
     t = clip_theta(theta)
     shape = HandShape.default() if shape is None else shape
     _check_side(side)
-    _, _, fing = theta_to_degrees(t)
-    fing = np.deg2rad(fing)
+    deg = _degrees_of(t)
+    fing = np.deg2rad(deg[3:]).reshape(5, 4)
 
     joints = np.zeros((N_JOINTS, 3))
     rots = np.zeros((15, 3, 3))
     ends = np.zeros((15, 3))
     frames = _base_frames(shape)
-    ex, ez = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
     for f in range(5):
         flex0, abd, flex1, flex2 = fing[f]
         # Abduction about the palmar axis (negative angle moves distal towards +lateral),
         # then flexion about the (abducted) lateral axis, which tilts distal towards palmar.
-        R = frames[f] @ _rot_axis(ez, -abd) @ _rot_axis(ex, flex0)
+        R = frames[f] @ _rot_z(-abd) @ _rot_x(flex0)
         p = np.asarray(shape.base_positions[f], dtype=np.float64)
         j0 = 1 + 4 * f
         joints[j0] = p
@@ -393,7 +390,7 @@ def hand_geometry(theta, shape: HandShape | None = None, side: str = "left") -> 
             joints[j0 + s_ + 1] = p
             ends[3 * f + s_] = p
             if flex_next is not None:
-                R = R @ _rot_axis(ex, flex_next)
+                R = R @ _rot_x(flex_next)
     # The last cone of each finger stops short of the tip so the tip joint is just inside.
     radii = np.asarray(shape.joint_radii, dtype=np.float64)
     starts = np.array([joints[1 + 4 * f + s_] for f in range(5) for s_ in range(3)])
@@ -403,7 +400,7 @@ def hand_geometry(theta, shape: HandShape | None = None, side: str = "left") -> 
         b = 3 * f + 2
         ends[b] = ends[b] - rots[b][:, 1] * (1.0 - _TIP_INSET) * rb[b]
 
-    to_cam = global_rotation(t) @ (_MIRROR if side == "right" else np.eye(3))
+    to_cam = _rotation_from_deg(deg[:3]) @ (_MIRROR if side == "right" else np.eye(3))
     origin = t[0:3].copy()
     cone_a = origin + starts @ to_cam.T
     cone_b = origin + ends @ to_cam.T
