@@ -27,7 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
-from glovelabel.atomic import write_bytes, write_text
+from glovelabel.atomic import write_text
 from glovelabel.errors import InputError
 from glovelabel.shards import Shard, Status
 
@@ -135,15 +135,35 @@ def _depth_mm(raw: np.ndarray, unit_m: float) -> np.ndarray:
 def _png(img: np.ndarray) -> bytes:
     import cv2
 
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    # zlib level 1 with a fixed PNG row filter: adaptive filtering costs 2-4x the CPU for no
+    # gain on depth/labels (filter NONE is smallest there) and ~5 % on colour (SUB).
+    flt = cv2.IMWRITE_PNG_FILTER_SUB if img.ndim == 3 else cv2.IMWRITE_PNG_FILTER_NONE
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, flt])
     if not ok:
         raise InputError(None, "PNG encoding failed")
     return buf.tobytes()
 
 
+def _write_png(path: Path, img: np.ndarray) -> None:
+    """Encode and write atomically (temp name + rename); durability comes from one final sync."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_bytes(_png(img))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def export_frames(items: Sequence[ExportItem], out_dir: str | os.PathLike, fmt: str = "png", *,
-                  force: bool = False, progress: bool = True) -> ExportResult:
-    """Write ``items`` (from :func:`select_frames`) to ``out_dir`` in format ``fmt``."""
+                  force: bool = False, progress: bool = True, workers: int = 2) -> ExportResult:
+    """Write ``items`` (from :func:`select_frames`) to ``out_dir`` in format ``fmt``.
+
+    Frames are read here (h5py) and encoded and written by ``workers`` threads (OpenCV and
+    file writes release the GIL); every file is renamed into place only when complete.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     import cv2
 
     out = Path(out_dir)
@@ -162,22 +182,36 @@ def export_frames(items: Sequence[ExportItem], out_dir: str | os.PathLike, fmt: 
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    def job(it: ExportItem, depth: np.ndarray, labels: np.ndarray, color: np.ndarray | None) -> None:
+        _write_png(sub["depth"] / f"{it.name}.png", depth)
+        _write_png(sub["labels"] / f"{it.name}.png", labels)
+        if color is not None:
+            _write_png(sub["color"] / f"{it.name}.png", cv2.cvtColor(color, cv2.COLOR_RGB2BGR))
+
     cols = (TextColumn("export"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*cols, console=Console(stderr=True), disable=not progress, transient=True) as bar:
+    with Progress(*cols, console=Console(stderr=True), disable=not progress, transient=True) as bar, \
+            ThreadPoolExecutor(max(1, workers), thread_name_prefix="export") as pool:
         task = bar.add_task("export", total=len(items))
+        pending = []
         for it in items:
             s = it.shard
             depth = _depth_mm(s.depth_raw(it.index), s.depth_unit_m)
             labels = s.labels(it.index)
             if fmt == "handseg":
                 labels = HANDSEG_LABEL_LUT[labels]
-            write_bytes(sub["depth"] / f"{it.name}.png", _png(depth))
-            write_bytes(sub["labels"] / f"{it.name}.png", _png(labels))
-            if fmt == "png" and s.has_color:
-                write_bytes(sub["color"] / f"{it.name}.png", _png(cv2.cvtColor(s.color(it.index), cv2.COLOR_RGB2BGR)))
+            color = s.color(it.index) if fmt == "png" and s.has_color else None
+            pending.append(pool.submit(job, it, depth, labels, color))
             rows.append((it.name, it.recording, it.source_frame, it.status.label))
             counts[it.status.label] += 1
+            # Bounded look-ahead keeps memory flat and surfaces a write error promptly.
+            while len(pending) > 4 * workers:
+                pending.pop(0).result()
+                bar.advance(task)
+        for f in pending:
+            f.result()
             bar.advance(task)
+    if hasattr(os, "sync"):
+        os.sync()  # one flush for all images instead of an fsync per file
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["name", "recording", "frame", "status"])

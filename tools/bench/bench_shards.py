@@ -4,9 +4,10 @@ Frames are the five real Redwood RGB-D frames (data/real/open3d-rgbd, 640x480, d
 with the sensor's own noise) cycled, with blob labels; without that folder, smooth synthetic
 frames are used. Cycling is harmless: every frame is its own chunk, compressed on its own.
 
-Prints, per setting: frames/s written (append + close), MiB per frame, random-read frames/s
-for depth+labels (what training reads) and for depth+labels+colour (what review reads), and
-the ratio of each write rate to the default setting measured in the same run.
+Prints, per setting: frames/s written (append + close) in wall and CPU time, MiB per frame,
+random-read frames/s for depth+labels (what training reads) and for depth+labels+colour (what
+review reads), the ratio of each CPU write rate to the default setting measured in the same
+run, and then `glovelabel export` rates (png, handseg) from the default shard.
 
     .venv/bin/python tools/bench/bench_shards.py [--frames 300] [--reads 200]
 """
@@ -25,7 +26,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from glovelabel.camera import Intrinsics  # noqa: E402
-from glovelabel.shards import DEFAULT_COMPRESSION, ShardMeta, ShardWriter, open_shard  # noqa: E402
+from glovelabel.export import export_frames, select_frames  # noqa: E402
+from glovelabel.shards import DEFAULT_COMPRESSION, ShardMeta, ShardWriter, Status, open_shard  # noqa: E402
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "open3d-rgbd" / "redwood"
 H, W = 480, 640
@@ -115,7 +117,19 @@ def main() -> None:
             tag = " (default)" if (comp, cf) == (DEFAULT_COMPRESSION, "jpeg") else ""
             print(f"{comp:>11} {cf:>6} {fps:10.0f} {cpu_fps:8.0f} {cpu_fps / base:9.2f} {size:9.3f} {r_dl:13.0f} "
                   f"{r_dlc:15.0f}{tag}")
-            p.unlink()
+            if tag:
+                default_path = p.with_name("default.h5")
+                p.rename(default_path)
+            else:
+                p.unlink()
+        for fmt in ("png", "handseg"):
+            out = Path(tmp) / f"export-{fmt}"
+            n = min(args.frames, 100)
+            items = select_frames([open_shard(default_path)], [Status.UNREVIEWED], fmt)[:n]
+            t0, c0 = time.perf_counter(), time.process_time()
+            export_frames(items, out, fmt, progress=False)
+            print(f"export {fmt:>7}: {n / (time.perf_counter() - t0):.0f} frames/s wall, "
+                  f"{n / (time.process_time() - c0):.0f} per CPU-second (PNG encode in 2 threads)")
 
 
 if __name__ == "__main__":
