@@ -381,7 +381,7 @@ def obb_interval(dx, dy, c, half, R) -> tuple[np.ndarray, np.ndarray]:
 
 
 def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=40, secant_below=2e-3,
-                 with_index=False):
+                 with_index=False, z_min=0.0):
     """March camera rays from z-depth ``z0`` on ``sdf`` (metres) until ``|sdf| < eps``.
 
     ``z0`` must lie in front of the surface (inf = no hit); rays stop as misses past
@@ -391,7 +391,9 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=40, 
     on oblique surfaces where plain sphere tracing crawls. Rays still unconverged after
     ``max_iter`` steps count as hits if ``|sdf| < accept``; the others (crawling past a
     near miss) are scanned at <= 1 mm spacing for a sign change and refined there. With ``with_index`` the field
-    is called as ``sdf(points, ray_indices)`` (for per-ray candidate sets). Returns z (inf = miss).
+    is called as ``sdf(points, ray_indices)`` (for per-ray candidate sets). Rays stepping back
+    in front of ``z_min`` (they started inside a surface cut by the near plane) are dropped
+    as misses. Returns z (inf = miss).
     """
     n = len(dx)
     z = np.where(np.isfinite(z0), z0, np.inf)
@@ -424,7 +426,7 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=40, 
         last[active] = s
         conv = np.abs(s) < eps
         hit[active[conv]] = True
-        active = active[~conv & (za < zmax[active])]
+        active = active[~conv & (za < zmax[active]) & (za > z_min)]
     ok = np.abs(last[active]) < accept
     hit[active[ok]] = True
     rest = active[~ok]
@@ -436,7 +438,7 @@ def sphere_trace(sdf, dx, dy, z0, z_max, *, eps=1e-6, accept=1e-4, max_iter=40, 
         zr, found = _scan_for_crossing(sdf, with_index, rest, dx[rest], dy[rest], back, zmax[rest], eps)
         z[rest] = zr
         hit[rest] = found
-    return np.where(hit & (z < zmax) & (z > 0), z, np.inf)
+    return np.where(hit & (z < zmax) & (z > z_min), z, np.inf)
 
 
 def _scan_for_crossing(sdf, with_index, idx, dx, dy, z_start, z_end, eps, n_samples=106, max_span=0.106,

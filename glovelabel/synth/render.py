@@ -253,7 +253,7 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
     def sdf(p, idx):
         return sdf_lists(p, lists[:, idx], counts[idx])
 
-    zl = sphere_trace(sdf, dx, dy, np.maximum(z0[live], Z_NEAR), zlim[live], with_index=True)
+    zl = sphere_trace(sdf, dx, dy, np.maximum(z0[live], Z_NEAR), zlim[live], with_index=True, z_min=Z_NEAR)
     ok = np.flatnonzero(np.isfinite(zl))
     if ok.size:
         p = np.stack([dx[ok] * zl[ok], dy[ok] * zl[ok], zl[ok]], axis=1)
