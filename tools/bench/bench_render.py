@@ -66,16 +66,22 @@ def scene_b() -> Scene:
     return Scene((HandInstance(th, side="left"),), ())
 
 
-def best_ms(fn, repeat: int) -> float:
-    """Best CPU time of this process per call, ms (CPU time, not wall time, because the
-    machine is shared: other processes inflate wall time but not our own CPU time)."""
+WALL: dict = {}
+
+
+def best_ms(fn, repeat: int, name: str = "") -> float:
+    """Best CPU time of this process per call, ms. CPU time rather than wall time because the
+    machine may be shared: other processes inflate wall time but hardly our own CPU time. The
+    best wall time is kept in ``WALL[name]`` for reference."""
     fn()  # warm-up
-    times = []
+    cpu, wall = [], []
     for _ in range(repeat):
-        t = time.process_time()
+        t, w = time.process_time(), time.perf_counter()
         fn()
-        times.append(time.process_time() - t)
-    return 1000.0 * min(times)
+        cpu.append(time.process_time() - t)
+        wall.append(time.perf_counter() - w)
+    WALL[name] = 1000.0 * min(wall)
+    return 1000.0 * min(cpu)
 
 
 def naive_hand_depth(scene: Scene, intr: Intrinsics) -> np.ndarray:
@@ -117,12 +123,12 @@ def main() -> None:
     args = ap.parse_args()
     a, b = scene_a(), scene_b()
     k320 = K640.scaled(0.5)
-    ms_a = best_ms(lambda: render(a, K640, want_color=True), args.repeat)
-    ms_b = best_ms(lambda: render(b, k320, want_color=False), args.repeat)
-    ms_naive = best_ms(lambda: naive_hand_depth(b, k320), max(1, args.repeat // 2))
+    ms_a = best_ms(lambda: render(a, K640, want_color=True), args.repeat, "A")
+    ms_b = best_ms(lambda: render(b, k320, want_color=False), args.repeat, "B")
+    ms_naive = best_ms(lambda: naive_hand_depth(b, k320), max(1, args.repeat // 2), "naive")
     th = np.asarray(b.hands[0].theta)
     pts = np.random.default_rng(0).uniform(-0.12, 0.12, (1_000_000, 3)) + [0.0, -0.05, 0.5]
-    ms_c = best_ms(lambda: hand_sdf(pts, th), max(1, args.repeat // 2))
+    ms_c = best_ms(lambda: hand_sdf(pts, th), max(1, args.repeat // 2), "C")
 
     rb = render(b, k320, want_color=False)
     nb = naive_hand_depth(b, k320)
@@ -130,9 +136,10 @@ def main() -> None:
     diff = np.abs(rb.depth[both] - nb[both]) * 1000 if both.any() else np.array([np.nan])
     # On grazing silhouette rays a 1e-6 m SDF tolerance allows mm along the ray: report the p99 too.
     agree = f"p99 {np.percentile(diff, 99):.4f} mm, max {diff.max():.3f} mm"
-    print(f"A  640x480 two hands + scene + colour : {ms_a:7.1f} ms   (target <= 300 ms) "
+    print("CPU ms per frame, single thread (best of runs; wall time in brackets)")
+    print(f"A  640x480 two hands + scene + colour : {ms_a:7.1f} ms [{WALL['A']:.0f}]  (target <= 300 ms) "
           f"{'OK' if ms_a <= 300 else 'SLOW'}")
-    print(f"B  320x240 one hand, depth only       : {ms_b:7.1f} ms   (target <= 100 ms) "
+    print(f"B  320x240 one hand, depth only       : {ms_b:7.1f} ms [{WALL['B']:.0f}]  (target <= 100 ms) "
           f"{'OK' if ms_b <= 100 else 'SLOW'}")
     print(f"   baseline: plain sphere tracing of B: {ms_naive:7.1f} ms   -> renderer is {ms_naive / ms_b:.1f}x faster;"
           f" hand pixels {int((rb.labels > 0).sum())} vs {int(np.isfinite(nb).sum())},"
