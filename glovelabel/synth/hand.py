@@ -590,7 +590,8 @@ def nearest_cones(points: np.ndarray, geom: HandGeometry, cand: np.ndarray, n: i
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if cand.shape[0] <= n:
         return cand
-    d = round_cone_kernel(p[None, :, 0], p[None, :, 1], p[None, :, 2], geom.cone_params[:, cand])
+    q = p.astype(np.float32)
+    d = round_cone_kernel(q[None, :, 0], q[None, :, 1], q[None, :, 2], geom.cone_params32[:, cand])
     best = np.argsort(d, axis=0, kind="stable")[:n]
     return np.take_along_axis(cand, best, axis=0)
 

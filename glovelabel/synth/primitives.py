@@ -316,10 +316,12 @@ def _ellipsoid_hit(dx, dy, z_max, c, radii, R):
     return z, n
 
 
-def capsule_interval(dx, dy, a, b, r) -> tuple[np.ndarray, np.ndarray]:
+def capsule_interval(dx, dy, a, b, r, want_exit: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """(entry z, exit z) of camera rays through the capsule a-b of radius ``r``; inf = miss.
 
-    IQ's capIntersect (cylinder body, else the end sphere on that side) for both roots.
+    IQ's capIntersect (cylinder body, else the end sphere on that side) for both roots;
+    ``want_exit=False`` skips the exit (returned as None) and clamps nothing: a ray that
+    starts inside gets a finite entry <= 0, so ``isfinite(entry)`` is the hit test.
     """
     inv = 1.0 / np.sqrt(dx * dx + dy * dy + 1.0)
     rdx, rdy, rdz = dx * inv, dy * inv, inv
@@ -337,7 +339,7 @@ def capsule_interval(dx, dy, a, b, r) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(invalid="ignore"):
         sq = np.sqrt(h)
     out = []
-    for sgn in (-1.0, 1.0):
+    for sgn in ((-1.0, 1.0) if want_exit else (-1.0,)):
         t = (-B + sgn * sq) / A
         y = baoa + t * bard
         body = (h >= 0) & (y > 0) & (y < baba)
@@ -352,6 +354,8 @@ def capsule_interval(dx, dy, a, b, r) -> tuple[np.ndarray, np.ndarray]:
             tc = -bb + sgn * np.sqrt(hh)
         t_all = np.where(body, t, np.where((h >= 0) & (hh > 0), tc, np.inf))
         out.append(t_all * rdz)  # distance along the unit ray -> z-depth
+    if not want_exit:
+        return out[0], None
     entry, exit_ = out
     miss = ~np.isfinite(entry) | ~np.isfinite(exit_) | (exit_ <= 0)
     entry = np.where(miss, np.inf, np.maximum(entry, 0.0))

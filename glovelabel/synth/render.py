@@ -205,7 +205,7 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
         if g is None:
             continue
         sl, dxs, dys = g
-        near = np.isfinite(capsule_interval(dxs, dys, a, b, R + reach)[0])
+        near = np.isfinite(capsule_interval(dxs, dys, a, b, R + reach, want_exit=False)[0])
         if not near.any():
             continue
         cm = cand[m][sl].reshape(-1)
@@ -259,7 +259,11 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
         p = np.stack([dx[ok] * zl[ok], dy[ok] * zl[ok], zl[ok]], axis=1)
         # Central differences (eq. 5) with eps = 0.1 mm only see cones within 2 eps of the
         # nearest one; the two nearest cover the ties where consecutive phalanges meet.
-        rows = nearest_cones(p, geom, lists[:, ok], 2)
+        rows = lists[:2, ok].copy()
+        many = np.flatnonzero(counts[ok] > 2)  # rays with <= 2 candidates need no search
+        if many.size:
+            kk = int(counts[ok][many].max())
+            rows[:, many] = nearest_cones(p[many], geom, lists[:kk, ok[many]], 2)
         probe_rows = np.tile(rows, (1, 6))  # sdf_normals_fn probes 6 offsets per point, offset-major
         normals[live[ok]] = sdf_normals_fn(lambda q: hand_sdf_candidates(q, geom, probe_rows, fast=True), p)
     z[live] = zl
