@@ -6,18 +6,19 @@
 #   hpe-train seg train (each variant, auto labels = unreviewed frames) -> seg eval on the
 #   TEST_RECORDINGS held-out recordings against the renderer's ground truth -> seg compare.
 # Usage: bash tools/train_seg.sh 8 16 32 64        (make train-seg VARIANTS="8 16 32 64")
-# Sizing (env): RECORDINGS=10 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=20 SCENE=easy WORKERS=1 THREADS=2
+# Sizing (env): RECORDINGS=8 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=20 SCENE=easy THREADS=2
 #   DATA=datasets/synth-seg RUNS=runs/seg DATA_ONLY=1 (stop after the shards) TRAIN_ARGS="..." (extra).
 # Everything already made is reused, so a rerun after a kill continues where it stopped.
+# The body is one { ... } block so bash parses it whole: editing the file mid-run is harmless.
+{
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-RECORDINGS=${RECORDINGS:-10}
+RECORDINGS=${RECORDINGS:-8}
 TEST_RECORDINGS=${TEST_RECORDINGS:-2}
 FRAMES=${FRAMES:-100}
 EPOCHS=${EPOCHS:-20}
 SCENE=${SCENE:-easy}
-WORKERS=${WORKERS:-1}
 THREADS=${THREADS:-2}
 DATA=${DATA:-datasets/synth-seg}
 RUNS=${RUNS:-runs/seg}
@@ -43,7 +44,7 @@ for ((i = 0; i < RECORDINGS; i++)); do
     read -r k left right < <($PY -m hpe_train.seg.synthdata rects "$DATA/rec/$rec.gt.h5")
     echo "== ingest $rec -> $side (seed frame $k: left $left, right $right)"
     $GL ingest "$mkv" -o "$DATA/$side/$rec" --recording-id "$rec" --subject synth \
-      --left "$left" --right "$right" --seed-frames "$k" --color-format none >/dev/null
+      --left "$left" --right "$right" --seed-frames "$k" --refine depth --color-format none >/dev/null
   fi
   if [ "$side" = test-auto ] && ! ls "$DATA/test/$rec"/*.h5 >/dev/null 2>&1; then
     $PY -m hpe_train.seg.synthdata gt-shards "$DATA/test-auto/$rec" "$DATA/rec/$rec.gt.h5" "$DATA/test/$rec"
@@ -59,9 +60,10 @@ for c in "${VARIANTS[@]}"; do
     resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
     echo "== train handseg-$c ($EPOCHS epochs) -> $run"
     # Auto labels are unreviewed frames: --include-unreviewed. One training recording is held out
-    # for validation / best.pt; the test recordings are never seen in training.
+    # for validation / best.pt; the test recordings are never seen in training. The frames fit in
+    # RAM (--cache), so later epochs skip HDF5 decoding and no worker processes are needed.
     $HT seg train --data "$DATA/train" --model "handseg-$c" --out "$run" --epochs "$EPOCHS" \
-      --include-unreviewed --val-fraction "$(awk "BEGIN{print 1/$n_train}")" --workers "$WORKERS" \
+      --include-unreviewed --val-fraction "$(awk "BEGIN{print 1/$n_train}")" --workers 0 --cache \
       --threads "$THREADS" "${resume[@]}" ${TRAIN_ARGS:-}
   fi
   echo "== eval handseg-$c on held-out recordings (ground-truth labels)"
@@ -69,3 +71,5 @@ for c in "${VARIANTS[@]}"; do
   $HT seg report "$run" --force >/dev/null
 done
 $HT seg compare "${runs[@]}" --out "$RUNS/compare" --force
+exit
+}

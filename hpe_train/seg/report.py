@@ -84,8 +84,9 @@ def plot_scores(raw: SegScores, post: SegScores, path: Path, title: str) -> None
         ax.set_title(metric if metric != "f1" else "F1")
         ax.set_ylim(0, 1.08)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(loc="lower left", fontsize=8)
-    fig.suptitle(title)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, -0.06))
+    fig.suptitle(title, y=1.02)
     _save_fig(fig, path)
 
 
@@ -189,8 +190,9 @@ def write_comparison(rows: list[dict], out: str | Path, force: bool = False) -> 
             ax.set_title(f"{hand} hand")
             ax.set_ylim(0, 1.08)
             ax.grid(axis="y", alpha=0.3)
-        axes[0].legend(loc="lower left", fontsize=8)
-        fig.suptitle(f"{title} of left & right hand segmentation")
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, -0.06))
+        fig.suptitle(f"{title} of left & right hand segmentation", y=1.02)
         _save_fig(fig, out / f"{metric}.png")
     md = ["# HandSeg variant comparison (thesis Table 1, Figures 5-7)", "",
           "Scores: one global confusion matrix per run over its held-out test frames; raw argmax "

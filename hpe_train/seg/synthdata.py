@@ -35,24 +35,36 @@ def _open_gt(gt_path: str | Path):
 
 
 def seed_rectangles(gt_path: str | Path, min_pixels: int = 800, margin_px: int = 4) -> tuple[int, str, str]:
-    """First frame where each glove covers >= ``min_pixels`` pixels, and the two glove
-    bounding boxes as "X,Y,W,H" strings (pixels at the recording resolution, ``margin_px`` added)."""
+    """The frame that shows both gloves best (largest smaller glove area, with >= ``min_pixels``
+    each and non-overlapping boxes, so each rectangle holds one glove colour), and the two
+    glove bounding boxes there as "X,Y,W,H" strings (pixels at the recording resolution,
+    ``margin_px`` added): what a user would draw for GrabCut seeding."""
     with _open_gt(gt_path) as f:
         lab = f["labels"]
         h, w = lab.shape[1:]
+        best = None
         for i in range(lab.shape[0]):
             frame = lab[i]
-            rects = []
+            boxes, areas = [], []
             for k in (1, 2):
                 ys, xs = np.nonzero(frame == k)
+                areas.append(len(xs))
                 if len(xs) < min_pixels:
                     break
-                x0, y0 = max(int(xs.min()) - margin_px, 0), max(int(ys.min()) - margin_px, 0)
-                x1, y1 = min(int(xs.max()) + margin_px, w - 1), min(int(ys.max()) + margin_px, h - 1)
-                rects.append(f"{x0},{y0},{x1 - x0 + 1},{y1 - y0 + 1}")
-            if len(rects) == 2:
-                return i, rects[0], rects[1]
-    raise InputError(gt_path, f"no frame shows both gloves with >= {min_pixels} pixels")
+                boxes.append((max(int(xs.min()) - margin_px, 0), max(int(ys.min()) - margin_px, 0),
+                              min(int(xs.max()) + margin_px, w - 1), min(int(ys.max()) + margin_px, h - 1)))
+            if len(boxes) < 2:
+                continue
+            (a0, b0, a1, b1), (c0, d0, c1, d1) = boxes
+            if a0 <= c1 and c0 <= a1 and b0 <= d1 and d0 <= b1:
+                continue  # boxes overlap: each would contain some of the other glove
+            if best is None or min(areas) > best[0]:
+                best = (min(areas), i, boxes)
+    if best is None:
+        raise InputError(gt_path, f"no frame shows both gloves apart with >= {min_pixels} pixels each")
+    _, i, boxes = best
+    rects = [f"{x0},{y0},{x1 - x0 + 1},{y1 - y0 + 1}" for x0, y0, x1, y1 in boxes]
+    return i, rects[0], rects[1]
 
 
 def write_gt_shards(shard_dir: str | Path, gt_path: str | Path, out_dir: str | Path, force: bool = False) -> list[Path]:

@@ -24,13 +24,17 @@ def _gt_file(path, labels):
     return path
 
 
-def test_seed_rectangles_first_frame_with_both_gloves(tmp_path):
-    lab = np.zeros((3, 48, 64), np.uint8)
+def test_seed_rectangles_best_frame_with_both_gloves_apart(tmp_path):
+    lab = np.zeros((4, 48, 64), np.uint8)
     lab[0, 10:20, 5:15] = 1  # frame 0: left only
-    lab[1, 10:20, 5:15] = 1
-    lab[1, 30:40, 40:60] = 2
+    lab[1, 10:20, 5:15] = 1  # frame 1: both, right glove small
+    lab[1, 30:38, 40:50] = 2
+    lab[2, 10:20, 5:15] = 1  # frame 2: both, larger, apart -> chosen
+    lab[2, 30:40, 40:60] = 2
+    lab[3, 10:30, 5:40] = 1  # frame 3: larger still, but the boxes overlap
+    lab[3, 25:45, 30:60] = 2
     gt = _gt_file(tmp_path / "g.h5", lab)
-    assert seed_rectangles(gt, min_pixels=50, margin_px=1) == (1, "4,9,12,12", "39,29,22,12")
+    assert seed_rectangles(gt, min_pixels=50, margin_px=1) == (2, "4,9,12,12", "39,29,22,12")
     with pytest.raises(InputError, match="no frame shows both"):
         seed_rectangles(gt, min_pixels=1000)
 
