@@ -29,7 +29,7 @@ _ZIP_MAGIC = b"PK\x03\x04"
 
 def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | None = None,
                    depth_scale: float | None = None, intrinsics_file: str | os.PathLike | None = None,
-                   registration: str = "auto", scale: float = 1.0) -> Recording:
+                   registration: str = "auto", scale: float = 1.0, prefetch: int | None = None) -> Recording:
     """Open an RGBD recording of any supported format; raises RecordingError if it cannot.
 
     ``intrinsics``: "fx,fy,cx,cy" (pixels at colour resolution) or an Intrinsics, used only
@@ -39,6 +39,7 @@ def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | No
     ``color`` (common grid = colour camera), ``depth`` (colour resampled to the depth
     grid; .r3d, folders, containers with smaller aligned depth), ``color-raw`` (Kinect:
     keep the distorted colour image). ``scale`` in (0, 1]: shrink the common grid.
+    ``prefetch``: frames decoded ahead in a background thread (default 4; 0 = none).
     """
     path = Path(path)
     if not path.exists():
@@ -74,4 +75,8 @@ def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | No
                                  f"{', '.join(CONTAINER_SUFFIXES)})")
     if scale != 1.0:
         rec.set_scale(scale)
+    if prefetch is not None:
+        if prefetch < 0:
+            raise RecordingError(path, f"prefetch must be >= 0, got {prefetch}")
+        rec.prefetch = int(prefetch)
     return rec

@@ -22,6 +22,10 @@ from glovelabel.errors import ConfigError, RecordingError
 #: How many leading frames must all lack valid depth before a recording is rejected.
 DEPTH_CHECK_FRAMES = 5
 
+#: Default read-ahead: decoding (FFmpeg, OpenCV, LZFSE release the GIL) overlaps with the
+#: caller's labelling on the other core. Small, so memory stays at a few frames.
+DEFAULT_PREFETCH = 4
+
 #: Registration choices shared by all readers (``auto`` = the format's documented default).
 REGISTRATIONS = ("auto", "color", "depth", "color-raw")
 
@@ -81,6 +85,8 @@ class Recording(ABC):
         self._closed = False
         #: (width, height) the native common grid is resized to (the ``scale`` option), or None.
         self._resize_to: tuple[int, int] | None = None
+        #: Frames decoded ahead in a background thread (0 = decode in the caller's thread).
+        self.prefetch = DEFAULT_PREFETCH
 
     # -- the public iterator -------------------------------------------------------------
     def frames(self, start: int = 0, end: int | None = None, every: int = 1) -> Iterator[Frame]:
@@ -97,6 +103,8 @@ class Recording(ABC):
         it = self._frames(start, end, every)
         if self._resize_to is not None:
             it = self._resized(it, *self._resize_to)
+        if self.prefetch > 0:
+            it = prefetched(it, self.prefetch)
         return self._checked(it)
 
     def set_scale(self, scale: float) -> None:
@@ -147,6 +155,56 @@ class Recording(ABC):
         i = getattr(self, "intrinsics", None)
         size = f"{i.width}x{i.height}" if i else "?"
         return f"<{type(self).__name__} {self.path} {size} fps={self.fps} n_frames={self.n_frames}>"
+
+
+def prefetched(it: Iterator[Frame], depth: int) -> Iterator[Frame]:
+    """Run ``it`` in a daemon thread, ``depth`` items ahead; errors re-raise in the caller.
+
+    Closing the returned generator (``break`` in a for loop) stops the thread, which closes
+    ``it`` in its own thread so its ``finally`` blocks (closing the container) still run.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        try:
+            for item in it:
+                if not put((item, None)):
+                    break
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer, which re-raises it
+            put((None, e))
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
+            put((done, None))
+
+    thread = threading.Thread(target=work, name="glovelabel-reader", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item, err = q.get()
+            if err is not None:
+                raise err
+            if item is done:
+                return
+            yield item
+    finally:
+        stop.set()
+        thread.join()
 
 
 def decode_only(recording: Recording, start: int = 0, end: int | None = None, every: int = 1) -> DecodeStats:

@@ -47,7 +47,11 @@ def _images(d: Path) -> list[Path]:
 
 def _read_list(path: Path) -> list[tuple[float, str]]:
     out = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise RecordingError(path, f"cannot read the frame list ({e})") from None
+    for n, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue

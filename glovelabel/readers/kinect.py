@@ -237,9 +237,11 @@ class KinectRegistration:
         idx = np.flatnonzero((flat > 0) & self.ray_ok)
         z = flat[idx].astype(np.float32) * np.float32(0.001)
         u, v, zc = self.to_color(idx, z)
-        ok = np.isfinite(u) & np.isfinite(v) & (zc > 0)
-        u, v, zc = u[ok], v[ok], zc[ok]
         k = self.footprint
+        w, h = self.out_w, self.out_h
+        # Range check before the integer cast: far-off projections must not wrap around.
+        ok = (zc > 0) & (u > -k) & (u < w + k) & (v > -k) & (v < h + k)
+        u, v, zc = u[ok], v[ok], zc[ok]
         # The k x k pixels whose centres lie within k/2 of the point on each axis: even k
         # starts at floor(u) - (k/2 - 1), odd k is centred on the nearest pixel.
         if k % 2 == 0:
@@ -248,7 +250,6 @@ class KinectRegistration:
         else:
             base_u = np.rint(u).astype(np.int32) - k // 2
             base_v = np.rint(v).astype(np.int32) - k // 2
-        w, h = self.out_w, self.out_h
         buf = np.full(w * h, np.inf, dtype=np.float32)
         for dv in range(k):
             for du in range(k):

@@ -16,14 +16,14 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import RecordingError
-from glovelabel.readers.base import check_registration
-from glovelabel.readers.container import ContainerRecording, pix_fmt
+from glovelabel.readers.base import Frame, check_registration, select
+from glovelabel.readers.container import ContainerRecording, open_av, pix_fmt
 
 #: Bytes at the end of the file searched for the intrinsics JSON.
 TAIL_BYTES = 1 << 20
@@ -92,12 +92,10 @@ class RGBDMp4Recording(ContainerRecording):
             "registration": "none (depth and colour halves share one grid)",
         })
 
-    def _frames(self, start: int, end: int | None, every: int):
+    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
         import av
 
-        from glovelabel.readers.base import Frame, select
-
-        container = av.open(str(self.path))
+        container = open_av(self.path)
         try:
             s = container.streams[self._color_index]
             s.thread_type = "AUTO"

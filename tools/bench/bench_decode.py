@@ -5,12 +5,15 @@ COLOR + FFV1 gray16le depth (mm) titled DEPTH, 300 frames at 30 fps, of a moving
 scene. Then, in the same run:
   baseline  PyAV alone: demux + decode both streams + to_ndarray (rgb24 / uint16)
   reader    glovelabel.readers decode_only(): the same plus pts pairing, depth -> float32
-            metres with NaN, the all-invalid-depth check (what ingest pays before labelling)
-and prints frames/s for each and reader/baseline. If the real Azure Kinect sample is present
+            metres with NaN, the all-invalid-depth check (what ingest pays before labelling),
+            with the default background decode thread and with it off (prefetch=0)
+  + label   the reader feeding a stand-in for ingest's per-frame labelling (HSV, two
+            thresholds, median blur, connected components), prefetch on and off
+and prints frames/s for each and the ratios. If the real Azure Kinect sample is present
 it also times the Kinect registration step (depth 640x576 -> colour 1280x720 and 640x360). Ingest's target is >= 150 frames/s
 end-to-end at 640x480 on the 2-core dev machine, so the reader must stay well above it.
 
-    .venv/bin/python tools/bench/bench_decode.py [--frames 300] [--repeat 3] [--json]
+    .venv/bin/python tools/bench/bench_decode.py [--frames 300] [--repeat 3] [--depth-codec ffv1|png] [--json]
 """
 
 from __future__ import annotations
@@ -70,6 +73,27 @@ def baseline(path: Path) -> int:
     return n
 
 
+def label_like(frame) -> None:
+    """Roughly the per-frame OpenCV work of colour labelling (DESIGN §4)."""
+    import cv2
+
+    hsv = cv2.cvtColor(frame.color, cv2.COLOR_RGB2HSV)
+    for lo, hi in (((50, 100, 50), (70, 255, 255)), ((140, 100, 50), (160, 255, 255))):
+        cv2.connectedComponentsWithStats(cv2.medianBlur(cv2.inRange(hsv, lo, hi), 5))
+    np.isfinite(frame.depth).sum()
+
+
+def reader_pass(rec, prefetch: int, consume=None) -> int:
+    rec.prefetch = prefetch
+    if consume is None:
+        return decode_only(rec).n_frames
+    n = 0
+    for f in rec.frames():
+        consume(f)
+        n += 1
+    return n
+
+
 def best_of(fn, repeat: int) -> tuple[float, int]:
     best, n = float("inf"), 0
     for _ in range(repeat):
@@ -107,34 +131,45 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--repeat", type=int, default=3, help="passes per measurement; the fastest counts")
+    ap.add_argument("--depth-codec", choices=("ffv1", "png"), default="ffv1",
+                    help="ffv1 -> .mkv (the Matroska layout), png -> .mov (the QuickTime layout)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.mkv"
+        path = Path(tmp) / ("bench.mkv" if args.depth_codec == "ffv1" else "bench.mov")
         frames = list(make_frames(args.frames))
         t0 = time.perf_counter()
         write_rgbd_container(path, [c for c, _ in frames], [d for _, d in frames], fps=30,
-                             intrinsics=Intrinsics(525.0, 525.0, 319.5, 239.5, W, H), depth_unit_m=0.001)
+                             intrinsics=Intrinsics(525.0, 525.0, 319.5, 239.5, W, H), depth_unit_m=0.001,
+                             depth_codec=args.depth_codec)
         write_s = time.perf_counter() - t0
         size_mb = path.stat().st_size / 1e6
         tb, nb = best_of(lambda: baseline(path), args.repeat)
         rec = open_recording(path)
-        tr, nr = best_of(lambda: decode_only(rec).n_frames, args.repeat)
-        te, ne = best_of(lambda: decode_only(rec, every=2).n_frames, args.repeat)
+        default_prefetch = rec.prefetch
+        tr, nr = best_of(lambda: reader_pass(rec, default_prefetch), args.repeat)
+        t0_, n0 = best_of(lambda: reader_pass(rec, 0), args.repeat)
+        tl, nl = best_of(lambda: reader_pass(rec, default_prefetch, label_like), args.repeat)
+        tl0, nl0 = best_of(lambda: reader_pass(rec, 0, label_like), args.repeat)
     res = {
-        "file": f"{W}x{H} H.264 + FFV1 gray16le, {args.frames} frames, {size_mb:.1f} MB (written in {write_s:.1f} s)",
-        "baseline_fps": nb / tb, "reader_fps": nr / tr, "reader_every2_fps_source": 2 * ne / te,
-        "reader_over_baseline": (nr / tr) / (nb / tb), "frames": nr,
+        "file": f"{W}x{H} H.264 + {args.depth_codec.upper()} depth, {args.frames} frames, {size_mb:.1f} MB "
+                f"(written in {write_s:.1f} s)",
+        "baseline_fps": nb / tb, "reader_fps": nr / tr, "reader_no_prefetch_fps": n0 / t0_,
+        "reader_over_baseline": (nr / tr) / (nb / tb),
+        "label_fps": nl / tl, "label_no_prefetch_fps": nl0 / tl0, "frames": nr,
         "kinect_register_ms": kinect_register_ms(),
     }
     if args.json:
         print(json.dumps(res, indent=2))
         return
     print(res["file"])
-    print(f"baseline (PyAV decode + to_ndarray): {res['baseline_fps']:7.1f} frames/s")
-    print(f"reader decode_only():                {res['reader_fps']:7.1f} frames/s "
+    print(f"baseline (PyAV decode + to_ndarray):  {res['baseline_fps']:7.1f} frames/s")
+    print(f"reader decode_only, prefetch on:      {res['reader_fps']:7.1f} frames/s "
           f"({res['reader_over_baseline']:.2f}x baseline)")
-    print(f"reader every=2 (source frames/s):    {res['reader_every2_fps_source']:7.1f}")
+    print(f"reader decode_only, prefetch off:     {res['reader_no_prefetch_fps']:7.1f} frames/s")
+    print(f"reader + label-like work, prefetch on:  {res['label_fps']:7.1f} frames/s "
+          f"({res['label_fps'] / res['label_no_prefetch_fps']:.2f}x prefetch off: "
+          f"{res['label_no_prefetch_fps']:.1f})")
     for grid, ms in (res["kinect_register_ms"] or {}).items():
         print(f"Azure Kinect registration to {grid}: {ms:6.1f} ms/frame")
 

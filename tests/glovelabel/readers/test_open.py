@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from glovelabel.errors import ConfigError, RecordingError
@@ -70,3 +71,34 @@ def test_scale_option(container_factory):
     assert (rec.intrinsics.width, rec.intrinsics.height) == (32, 24)
     assert rec.intrinsics.fx == pytest.approx(30.0)
     assert rec.source_info["scale"] == 0.5
+
+
+def test_prefetch_thread_propagates_errors_and_stops(container_factory):
+    import threading
+
+    from glovelabel.readers.base import Frame
+
+    before = threading.active_count()
+    rec = open_recording(container_factory(n=8))
+    assert rec.prefetch > 0
+    # Breaking out early stops the decode thread (and closes the container in it).
+    for f in rec.frames():
+        assert isinstance(f, Frame)
+        break
+    assert threading.active_count() == before
+    # Same frames with and without the thread.
+    on = [(f.index, float(np.nansum(f.depth))) for f in rec.frames()]
+    off = [(f.index, float(np.nansum(f.depth))) for f in open_recording(rec.path, prefetch=0).frames()]
+    assert on == off and len(on) == 8
+
+    def broken(start, end, every):
+        yield from list(type(rec)._frames(rec, start, end, every))[:6]
+        raise RecordingError(rec.path, "boom")
+
+    rec._frames = broken
+    got = []
+    with pytest.raises(RecordingError, match="boom"):
+        for f in rec.frames():
+            got.append(f.index)
+    assert got == [0, 1, 2, 3, 4, 5]
+    assert threading.active_count() == before
