@@ -216,3 +216,33 @@ def test_onnx_export_matches_torch(models, batch, tmp_path, name):
         ref = model(batch)
     for key in names:
         torch.testing.assert_close(torch.from_numpy(got[key]), ref[key], rtol=1e-4, atol=1e-4)
+
+
+def test_hswish_is_thesis_equation_9():
+    from hpe_train.models.blocks import HSwish
+
+    x = torch.linspace(-5, 5, 101)
+    torch.testing.assert_close(HSwish()(x), x * torch.clamp(x + 3, 0, 6) / 6)
+
+
+def test_se_widths_follow_mobilenetv3_rounding():
+    from hpe_train.models.blocks import make_divisible
+
+    # exp/4 for the MobileNetV3-Small expansions 16, 96, 240, 120, 144, 288, 576
+    assert [make_divisible(e / 4) for e in (16, 96, 240, 120, 144, 288, 576)] == [8, 24, 64, 32, 40, 72, 144]
+
+
+def test_blocks_shapes_and_shortcuts():
+    from hpe_train.models.blocks import InvertedResidual, ResNetBottleneck
+
+    x = torch.randn(2, 24, 12, 12)
+    same = InvertedResidual(24, 88, 24, 3, 1)
+    down = InvertedResidual(24, 96, 40, 5, 2, se=True, act_layer=torch.nn.Hardswish)
+    assert same.has_residual and not down.has_residual
+    assert isinstance(InvertedResidual(16, 16, 16).expand, torch.nn.Identity)
+    assert tuple(same(x).shape) == (2, 24, 12, 12) and tuple(down(x).shape) == (2, 40, 6, 6)
+    proj = ResNetBottleneck(24, 16, 64, stride=2)
+    pool = ResNetBottleneck(24, 8, 24, stride=2)
+    assert isinstance(proj.shortcut, torch.nn.Sequential) and isinstance(pool.shortcut, torch.nn.MaxPool2d)
+    assert tuple(proj(x).shape) == (2, 64, 6, 6) and tuple(pool(x).shape) == (2, 24, 6, 6)
+    assert (pool(x) >= 0).all()  # ResNet-v1 applies the activation after the addition
