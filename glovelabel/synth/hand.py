@@ -142,12 +142,12 @@ class HandShape:
     thumb_lift_deg: float = 12.0
     #: Palm width at the knuckles and at the wrist (x extent), metres.
     palm_width: float = 0.080
-    palm_wrist_width: float = 0.062
+    palm_wrist_width: float = 0.056
     #: Palm y extent from ``palm_y0`` (just proximal of the wrist) to the knuckle line.
     palm_y0: float = -0.006
     palm_length: float = 0.093
     palm_thickness: float = 0.025
-    palm_rounding: float = 0.008
+    palm_rounding: float = 0.009
     #: Smooth-min blend radius between phalanges and palm, metres.
     blend_k: float = 0.010
 
@@ -517,20 +517,27 @@ def _palm_box(shape: HandShape) -> tuple[np.ndarray, np.ndarray]:
 def palm_sdf_canonical(q: np.ndarray, shape: HandShape) -> np.ndarray:
     """Palm SDF (metres) at (N, 3) canonical-frame points: a rounded box tapering to the wrist.
 
-    The half width shrinks linearly from ``palm_width / 2`` at the knuckle edge to
-    ``palm_wrist_width / 2`` at the wrist edge; the taper slope is small (~0.1), so the
-    field stays within ~0.5 % of a true distance (safe for sphere tracing).
+    The half width is ``palm_width / 2`` over the distal 45 % and narrows along a quarter
+    sine (the thesis deforms its palm box with trigonometric functions too) to
+    ``palm_wrist_width / 2`` at the wrist edge. The steepest slope is ~0.3, so the field's
+    gradient stays below ~1.05: close enough to a distance for sphere tracing.
     """
     q = np.asarray(q, dtype=np.float64)
     return _palm_xyz(q[:, 0], q[:, 1], q[:, 2], shape)
 
 
+#: Fraction of the palm length (from the wrist edge) over which the palm narrows.
+_PALM_TAPER_FRACTION = 0.55
+
+
 def _palm_xyz(x, y, z, shape: HandShape):
     c, h = _palm_box(shape)
     y = y - c[1]
-    tpar = np.clip((y + h[1]) / (2 * h[1]), 0.0, 1.0)
+    # Full width over the distal 45 %, then a quarter-sine narrowing to the wrist edge.
+    tpar = np.clip((y + h[1]) / (2 * h[1] * _PALM_TAPER_FRACTION), 0.0, 1.0)
     r = shape.palm_rounding
-    hx = 0.5 * shape.palm_wrist_width + tpar * (0.5 * (shape.palm_width - shape.palm_wrist_width)) - r
+    hx = 0.5 * shape.palm_wrist_width + np.sin(0.5 * np.pi * tpar) * (
+        0.5 * (shape.palm_width - shape.palm_wrist_width)) - r
     return _round_box_xyz(x - c[0], y, z - c[2], hx, h[1] - r, h[2] - r, r)
 
 
