@@ -19,7 +19,7 @@ from glovelabel.camera import Intrinsics
 def write_rgbd_container(path: Path, colors: Iterable[np.ndarray], depths_mm: Iterable[np.ndarray], *,
                          fps: int = 30, intrinsics: Intrinsics | None = None, depth_unit_m: float | None = None,
                          color_codec: str = "libx264", depth_codec: str = "ffv1", titles: bool = True,
-                         extra_depth: Iterable[np.ndarray] = ()) -> Path:
+                         extra_depth: Iterable[np.ndarray] = (), gop: int | None = None) -> Path:
     """Write a colour (yuv420p) + gray16le depth container (format from the suffix).
 
     ``colors``: uint8 HxWx3 RGB frames; ``depths_mm``: uint16 HxW frames (one per colour
@@ -41,6 +41,8 @@ def write_rgbd_container(path: Path, colors: Iterable[np.ndarray], depths_mm: It
         cs.width, cs.height, cs.pix_fmt = w, h, "yuv420p"
         if color_codec == "libx264":
             cs.options = {"preset": "ultrafast", "crf": "18"}
+        if gop is not None:
+            cs.gop_size = gop
         ds = c.add_stream(depth_codec, rate=fps)
         dh, dw = depths[0].shape
         ds.width, ds.height, ds.pix_fmt = dw, dh, "gray16le" if depth_codec != "png" else "gray16be"

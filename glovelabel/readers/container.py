@@ -32,6 +32,8 @@ from glovelabel.readers.base import (
 )
 
 GRAY16 = ("gray16le", "gray16be")
+#: frames(start=N) seeks instead of decoding from the beginning when N is at least this.
+SEEK_MIN_FRAMES = 60
 #: Pairing tolerance when the frame rate is unknown, seconds.
 DEFAULT_PAIR_TOLERANCE_S = 0.02
 
@@ -88,6 +90,25 @@ class ContainerRecording(Recording):
         return 0.5 / self.fps if self.fps else DEFAULT_PAIR_TOLERANCE_S
 
     def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+        if start >= SEEK_MIN_FRAMES and self.fps is not None:
+            it = self._decode(start, end, every, seek=True)
+            try:
+                frame = next(it)
+            except StopIteration:
+                frame = None
+            if frame is not None and frame.index == self._first_selected(start, end, every):
+                self.source_info["seeks"] = self.source_info.get("seeks", 0) + 1
+                yield frame
+                yield from it
+                return
+            it.close()  # the seek landed after the start (or found nothing): decode from 0
+        yield from self._decode(start, end, every, seek=False)
+
+    @staticmethod
+    def _first_selected(start: int, end: int | None, every: int) -> int | None:
+        return start if end is None or start < end else None
+
+    def _decode(self, start: int, end: int | None, every: int, seek: bool) -> Iterator[Frame]:
         import av
 
         container = open_av(self.path)
@@ -101,7 +122,14 @@ class ContainerRecording(Recording):
             cq: deque = deque()  # (colour ordinal, time s, frame)
             dq: deque = deque()  # (time s, frame)
             c_ord = 0
-            t0: float | None = None
+            # Time zero is the colour stream's start, so numbering is the same with or without a seek.
+            t0: float | None = float(cs.start_time * cs.time_base) if cs.start_time is not None else None
+            if seek:
+                if t0 is None or self.fps is None:
+                    return
+                # Land on the keyframe before the frame ahead of `start`; decode forward from it.
+                target = t0 + (start - 1) / self.fps
+                container.seek(int(target / cs.time_base), stream=cs, backward=True, any_frame=False)
             packets = container.demux(cs, ds)
             while True:
                 try:

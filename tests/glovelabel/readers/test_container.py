@@ -161,3 +161,19 @@ def test_truncated_container_yields_what_it_can(container_factory, tmp_path):
     got = list(open_recording(cut).frames())
     assert 1 <= len(got) < 8
     assert all(np.isfinite(f.depth).any() for f in got)
+
+
+@pytest.mark.parametrize("name", ["long.mkv", "long.mov"])
+def test_seek_to_a_late_start_gives_the_same_frames(container_factory, name):
+    path = container_factory(name, n=90, gop=10)
+    rec = open_recording(path, prefetch=0)
+    ref = {f.index: f for f in rec.frames(start=60)}  # decoded from 0 would be the same set
+    assert sorted(ref) == list(range(60, 90))
+    assert rec.source_info.get("seeks") == 1
+    full = {f.index: f for f in open_recording(path, prefetch=0).frames() if f.index >= 60}
+    assert sorted(full) == sorted(ref)
+    for i in (60, 61, 75, 89):
+        np.testing.assert_array_equal(ref[i].depth, full[i].depth)
+        assert ref[i].timestamp == pytest.approx(full[i].timestamp)
+        assert np.abs(ref[i].color.astype(int) - full[i].color).max() <= 2
+    assert [f.index for f in rec.frames(start=70, end=80, every=4)] == [70, 74, 78]
