@@ -38,8 +38,8 @@ SDF
 ---
 Each phalanx is Inigo Quilez's exact rounded cone between consecutive joints (the distal
 one ends just short of the tip joint, so that the tip joint lies 0.2 tip radii inside the
-finger end); the palm is a rounded box whose width tapers linearly from the knuckles to
-the wrist. The fifteen phalanges are joined with an exact ``min`` (so neighbouring fingers
+finger end); the palm is a rounded box whose width narrows along a quarter sine from the
+knuckles to the wrist. The fifteen phalanges are joined with an exact ``min`` (so neighbouring fingers
 do not web together) and that union with the palm by the polynomial smooth minimum
 ``smin(a, b, k) = min(a, b) - h^2 k / 4, h = max(k - |a - b|, 0) / k`` with
 ``k = HandShape.blend_k`` (10 mm by default: it fills the knuckle and thenar creases and
@@ -433,7 +433,10 @@ def forward_kinematics(theta, shape: HandShape | None = None, side: str = "left"
 # ----------------------------------------------------------------------------- SDF primitives
 
 def smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
-    """Polynomial smooth minimum (IQ): ``min(a, b) - h^2 k / 4``, h = max(k - |a-b|, 0) / k."""
+    """Polynomial smooth minimum (IQ): ``min(a, b) - h^2 k / 4``, h = max(k - |a-b|, 0) / k.
+
+    ``a``, ``b`` distances and ``k`` the blend radius, all in the same unit (metres here).
+    """
     if k <= 0:
         return np.minimum(a, b)
     h = np.maximum(k - np.abs(a - b), 0.0) / k
