@@ -182,3 +182,16 @@ def test_sdf_handles_many_points_in_chunks():
     assert d.shape == (100_000,) and np.all(np.isfinite(d))
     np.testing.assert_array_equal(d[:1000], hand_sdf(p[:1000], th))
     assert (d < 0).mean() > 0.005  # some of the box is inside the hand
+
+
+def test_sampled_shapes_are_valid_hands():
+    rng = np.random.default_rng(10)
+    for k in range(30):
+        shape = HandShape.sample(rng, variation=0.12)
+        th = _random_thetas(1, seed=100 + k)[0]
+        geo = hand_geometry(th, shape)
+        seg = np.linalg.norm(geo.cone_b - geo.cone_a, axis=1)
+        assert np.all(geo.cone_ra > 0.004) and np.all(geo.cone_rb > 0.004)
+        assert np.all(np.abs(geo.cone_ra - geo.cone_rb) < seg)  # the rounded-cone SDF's validity condition
+        assert np.all(hand_sdf(geo.joints, th, shape) < 0)
+        assert 0.06 < shape.palm_width < 0.10 and shape.palm_wrist_width < shape.palm_width
