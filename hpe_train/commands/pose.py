@@ -41,7 +41,7 @@ _H = {
     "data": "Folder of pose shards (from `hpe-train import-msra`).",
     "model": "Registered pose model (see `hpe-train profile --list`).",
     "epochs": "Training epochs.",
-    "batch_size": "Batch size (summed over DDP processes: each gets its share of every batch count).",
+    "batch_size": "Global batch size (under torchrun each process takes batch/processes).",
     "lr": "Adam learning rate.",
     "weight_decay": "Adam weight decay.",
     "lr_decay": "Learning-rate factor applied after every epoch (ExponentialLR).",

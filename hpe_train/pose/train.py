@@ -211,8 +211,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
             write_json(out / "config.json", {"tool_version": __version__, **cfg.to_dict(),
                                              "train_subject_list": tr_names, "test_subject_list": te_names})
         logger = engine.MetricLogger(out, enabled=ctx.is_main, resume_step=start if start else None)
-        loader = engine.make_loader(fit_ds, cfg.batch_size, shuffle=True, ctx=ctx, workers=cfg.workers,
-                                    seed=cfg.seed, drop_last=len(fit_ds) > cfg.batch_size * ctx.world_size)
+        # --batch-size is the global batch (thesis: 128 = 2 GPUs x 64): each rank takes its share.
+        per_rank = max(1, cfg.batch_size // ctx.world_size)
+        loader = engine.make_loader(fit_ds, per_rank, shuffle=True, ctx=ctx, workers=cfg.workers,
+                                    seed=cfg.seed, drop_last=len(fit_ds) > cfg.batch_size)
         for epoch in range(start, cfg.epochs):
             engine.set_epoch(loader, epoch)
             model.train()

@@ -12,6 +12,7 @@ CrossInfoMobileNet at ~0.6 ms/sample (thesis, GTX 1070).
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -87,29 +88,33 @@ def main() -> None:
         hm_ms = (time.perf_counter() - t) / 500 * 1e3
         print(f"parts: shard read {read_ms:.3f} ms, crop+normalise {crop_ms:.3f} ms, heatmaps {hm_ms:.3f} ms")
 
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for i in idx:
             ds[int(i)]
-        single = len(idx) / (time.perf_counter() - t)
-        print(f"single process: {single:.0f} crops/s")
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        single = len(idx) / wall
+        print(f"single process: {single:.0f} crops/s wall, {len(idx) / cpu:.0f} crops per CPU-second")
 
-        loader = torch.utils.data.DataLoader(ds, batch_size=128, shuffle=True, num_workers=2,
-                                             persistent_workers=True, prefetch_factor=4)
+        # Workers are joined when the iterator is dropped, so their CPU time shows up in
+        # RUSAGE_CHILDREN: on a shared machine that gives the rate two free cores would reach.
+        loader = torch.utils.data.DataLoader(ds, batch_size=128, shuffle=True, num_workers=2, prefetch_factor=4)
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         it = iter(loader)
         next(it)  # worker start-up is not throughput
         t = time.perf_counter()
         got = 0
-        for _ in range(args.batches):
-            try:
-                b = next(it)
-            except StopIteration:
-                it = iter(loader)
-                b = next(it)
-            got += len(b["depth"])
-        loader_rate = got / (time.perf_counter() - t)
-        print(f"DataLoader, 2 workers, batch 128, augmentation on: {loader_rate:.0f} crops/s "
-              f"({loader_rate / single:.2f}x single process; target >= 3000)")
-
+        for _ in range(min(args.batches, len(loader) - 1)):
+            got += len(next(it)["depth"])
+        loader_wall = time.perf_counter() - t
+        del it
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        child_cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+        rate = got / loader_wall
+        per_core = (got + 128) / max(child_cpu, 1e-9) * 2  # 2 workers, each on its own core
+        print(f"DataLoader, 2 workers, batch 128, augmentation on: {rate:.0f} crops/s wall "
+              f"({rate / single:.2f}x single process); {per_core:.0f} crops/s on 2 free cores "
+              f"(from worker CPU time); target >= 3000")
+        print(f"machine load: wall/CPU of the single-process pass = {wall / cpu:.1f}x")
 
 if __name__ == "__main__":
     main()
