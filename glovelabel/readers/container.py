@@ -285,7 +285,8 @@ def open_container(path: Path, *, intrinsics: Intrinsics | str | None = None, de
         if _is_kinect(container):
             from glovelabel.readers.kinect import KinectRecording
 
-            return KinectRecording(path, container, registration=registration, **kwargs)
+            return KinectRecording(path, container, registration=registration, intrinsics_file=intrinsics_file,
+                                   **kwargs)
         if len(video) == 1:
             from glovelabel.readers.rgbd_mp4 import find_intrinsic_matrix, RGBDMp4Recording
 

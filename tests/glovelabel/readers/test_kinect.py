@@ -187,3 +187,45 @@ def test_raw_colour_and_half_grid(kinect_path, rec, frame):
     assert half.intrinsics.fx == pytest.approx(rec.intrinsics.fx / 2)
     assert np.isfinite(g.depth[100:250, 350:500]).mean() > 0.97  # 1x1 splat is dense at this scale
     assert abs(np.nanmedian(g.depth) - np.nanmedian(frame.depth)) < 0.05
+
+
+def _rewrite_without_attachment(src, dst, depth_mode="NFOV_UNBINNED"):
+    """The real capture re-muxed as a k4a-like file without calibration.json (MJPEG + FFV1)."""
+    from fractions import Fraction
+
+    import av
+
+    with av.open(str(src)) as c:
+        rgb = next(c.decode(video=0)).to_ndarray(format="rgb24")
+    with av.open(str(src)) as c:
+        dep = next(c.decode(video=1)).to_ndarray()
+    with av.open(str(dst), "w") as out:
+        cs = out.add_stream("mjpeg", rate=30)
+        cs.width, cs.height, cs.pix_fmt = 1280, 720, "yuvj422p"
+        cs.metadata["title"], cs.metadata["K4A_COLOR_MODE"] = "COLOR", "MJPG_720P"
+        ds = out.add_stream("ffv1", rate=30)
+        ds.width, ds.height, ds.pix_fmt = 640, 576, "gray16le"
+        ds.metadata["title"], ds.metadata["K4A_DEPTH_MODE"] = "DEPTH", depth_mode
+        for s, fr in ((cs, av.VideoFrame.from_ndarray(rgb, format="rgb24")),
+                      (ds, av.VideoFrame.from_ndarray(dep, format="gray16le"))):
+            fr.pts, fr.time_base = 0, Fraction(1, 30)
+            for p in list(s.encode(fr)) + list(s.encode(None)):
+                out.mux(p)
+    return dst
+
+
+def test_missing_calibration_attachment(tmp_path, kinect_path, real_data, frame):
+    from glovelabel.errors import RecordingError
+
+    path = _rewrite_without_attachment(kinect_path, tmp_path / "nocal.mkv")
+    with pytest.raises(RecordingError, match="without the calibration.json attachment") as e:
+        open_recording(path)
+    assert str(path) in str(e.value)
+    cal = real_data / "azure-kinect-pyk4a" / "calibration.json"
+    f = next(iter(open_recording(path, intrinsics_file=cal).frames()))
+    # Same depth samples, same calibration: the same registered image.
+    np.testing.assert_array_equal(np.isfinite(f.depth), np.isfinite(frame.depth))
+    np.testing.assert_allclose(f.depth, frame.depth, equal_nan=True)
+    bad = _rewrite_without_attachment(kinect_path, tmp_path / "mode.mkv", depth_mode="NFOV_4X4BINNED")
+    with pytest.raises(RecordingError, match="unsupported depth mode"):
+        open_recording(bad, intrinsics_file=cal)
