@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 SAMPLE = REPO / "datasets" / "sample" / "sample.mov"
-SCENE, SEED, FRAMES = "easy", 7, 90
+SCENE, SEED, FRAMES = "easy", 7, 75  # 2.5 s; 90 frames came to 5.6 MB, over the 5 MB to commit
 
 
 def up_to_date(path: Path, generator: str) -> bool:
@@ -44,12 +44,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--force", action="store_true", help="regenerate even if up to date")
     args = ap.parse_args(argv)
 
-    from glovelabel.synth.recording import generator_string, sidecar_paths, synthesize
+    from glovelabel.synth.recording import exit_cleanly_on_sigterm, generator_string, sidecar_paths, synthesize
 
     gen = generator_string(SCENE, SEED, FRAMES)
     if not args.force and up_to_date(SAMPLE, gen):
         print(f"{SAMPLE.relative_to(REPO)} is up to date ({gen})")
         return 0
+    exit_cleanly_on_sigterm()
     s = synthesize(SAMPLE, FRAMES, SEED, SCENE, force=True, progress=sys.stderr.isatty())
     sizes = {k: p.stat().st_size for k, p in sidecar_paths(SAMPLE).items()}
     print(f"wrote {SAMPLE.relative_to(REPO)}: {FRAMES} frames in {s['seconds']:.1f} s "

@@ -21,8 +21,9 @@ def register(app: typer.Typer) -> None:
         """Render a 640x480 30 fps synthetic recording of two gloved hands (colour H.264 + 16-bit
         depth in mm) in the container layout of docs/formats/recording.md, with ground-truth
         labels and joints in OUT.gt.h5."""
-        from glovelabel.synth.recording import synthesize
+        from glovelabel.synth.recording import exit_cleanly_on_sigterm, synthesize
 
+        exit_cleanly_on_sigterm()
         s = synthesize(out, frames, seed, scene, force=force, progress=not quiet)
         if not quiet:
             typer.echo(f"wrote {s['recording']} ({s['frames']} frames, {s['frames_per_s']:.2f} frames/s), "

@@ -50,7 +50,7 @@ class ContainerLayout:
 # x264: no B-frames (pts == dts, frame i of colour pairs with frame i of depth in decode order),
 # a keyframe every second for seeking, and fastdecode (no CABAC / deblocking) because ingest
 # must decode well above 150 frames/s on two cores.
-_X264 = (("preset", "veryfast"), ("tune", "fastdecode"), ("crf", "18"), ("bf", "0"), ("g", "30"))
+_X264 = (("preset", "veryfast"), ("tune", "fastdecode"), ("crf", "20"), ("bf", "0"), ("g", "30"))
 
 LAYOUTS = {
     # movflags=use_metadata_tags: without it the mov muxer drops custom container keys.
@@ -270,6 +270,17 @@ def _umask() -> int:
 def encode_depth_mm(depth_m: np.ndarray) -> np.ndarray:
     """float32 metres (NaN invalid) to the stored uint16 millimetres (0 invalid)."""
     return depth_to_uint16(depth_m, DEPTH_UNIT_M)
+
+
+def exit_cleanly_on_sigterm() -> None:
+    """Turn SIGTERM into SystemExit(143) so the temporary files of an interrupted write are removed."""
+    import signal
+    import sys
+
+    def _handler(signum, frame):  # noqa: ARG001 - signal handler signature
+        sys.exit(128 + signum)
+
+    signal.signal(signal.SIGTERM, _handler)
 
 
 def generator_string(scene: str, seed: int, n_frames: int) -> str:

@@ -256,7 +256,8 @@ class SyntheticSequence:
         self.layout = make_layout(np.random.default_rng([self.seed, _S_LAYOUT]), p)
         self.sensor = replace(p.sensor, focal_baseline_px_m=intr.fx * p.baseline_m,
                               max_shadow_px=int(np.ceil(p.sensor.max_shadow_px * intr.width / 640)),
-                              speckle_radius_px=p.sensor.speckle_radius_px * intr.width / 640)
+                              speckle_radius_px=p.sensor.speckle_radius_px * intr.width / 640,
+                              noise_block_px=max(1, round(p.sensor.noise_block_px * intr.width / 640)))
         if intr.width != 640:
             # Misregistration is a physical offset: scale it with the resolution.
             s = intr.width / 640

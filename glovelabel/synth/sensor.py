@@ -30,6 +30,7 @@ class SensorModel:
     focal_baseline_px_m: float = 26.0   # f ~ 525 px (640 wide) x b ~ 5 cm
     disparity_step_px: float = 1.0 / 16.0
     disparity_noise_px: float = 0.03
+    noise_block_px: int = 4              # SL depth comes from patch matching: errors are blocky
     min_range_m: float = DEPTH_MIN_M
     max_range_m: float = DEPTH_MAX_M
     shadow: bool = True
@@ -61,7 +62,12 @@ def quantise_depth(depth: np.ndarray, model: SensorModel, rng: np.random.Generat
     disp = np.zeros_like(d)
     disp[valid] = fb / d[valid]
     if model.disparity_noise_px > 0:
-        disp[valid] += rng.normal(0.0, model.disparity_noise_px, int(valid.sum())).astype(np.float32)
+        # One noise value per b x b block (patch-matching correlation), nearest-upsampled.
+        b = max(1, int(model.noise_block_px))
+        h, w = d.shape
+        coarse = rng.normal(0.0, model.disparity_noise_px, (-(-h // b), -(-w // b))).astype(np.float32)
+        noise = np.repeat(np.repeat(coarse, b, axis=0), b, axis=1)[:h, :w]
+        disp[valid] += noise[valid]
     if model.disparity_step_px > 0:
         step = np.float32(model.disparity_step_px)
         disp = np.round(disp / step) * step

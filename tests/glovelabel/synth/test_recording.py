@@ -203,3 +203,19 @@ def test_cli_full_resolution(tmp_path):
         assert c.streams.video[1].frames == 3
     with h5py.File(out.with_suffix(".gt.h5"), "r") as g:
         assert g["labels"].shape == (3, 480, 640)
+
+
+def test_cli_killed_with_sigterm_leaves_nothing(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "killed.mov"
+    p = subprocess.Popen([sys.executable, "-m", "glovelabel.cli", "synth", str(out), "--frames", "500", "-q"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not any(tmp_path.iterdir()) and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.1)  # wait until the temporary files exist
+    assert p.poll() is None, p.stderr.read()
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=60) == 143
+    assert list(tmp_path.iterdir()) == []
