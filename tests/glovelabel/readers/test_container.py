@@ -177,3 +177,39 @@ def test_seek_to_a_late_start_gives_the_same_frames(container_factory, name):
         assert ref[i].timestamp == pytest.approx(full[i].timestamp)
         assert np.abs(ref[i].color.astype(int) - full[i].color).max() <= 2
     assert [f.index for f in rec.frames(start=70, end=80, every=4)] == [70, 74, 78]
+
+
+def test_pairing_with_b_frames_late_and_missing_depth(tmp_path):
+    """H.264 with B-frames (decode order != presentation order); the depth stream starts one
+    frame late and lacks frame 10: every colour frame gets the depth of its own time."""
+    from fractions import Fraction
+
+    import av
+
+    path = tmp_path / "bf.mkv"
+    with av.open(str(path), "w") as c:
+        c.metadata["intrinsics"] = INTR.to_json()
+        cs = c.add_stream("libx264", rate=30)
+        cs.width, cs.height, cs.pix_fmt = W, H, "yuv420p"
+        cs.options = {"preset": "medium", "bf": "3"}
+        ds = c.add_stream("ffv1", rate=30)
+        ds.width, ds.height, ds.pix_fmt = W, H, "gray16le"
+        for i in range(20):
+            color, depth = scene(i)
+            frames = [(cs, av.VideoFrame.from_ndarray(color, format="rgb24"))]
+            if i >= 1 and i != 10:
+                frames.append((ds, av.VideoFrame.from_ndarray(depth, format="gray16le")))
+            for s, fr in frames:
+                fr.pts, fr.time_base = i, Fraction(1, 30)
+                for p in s.encode(fr):
+                    c.mux(p)
+        for s in (cs, ds):
+            for p in s.encode(None):
+                c.mux(p)
+    rec = open_recording(path)
+    got = list(rec.frames())
+    assert [f.index for f in got] == [i for i in range(1, 20) if i != 10]
+    for f in got:
+        assert np.nanmin(f.depth) == pytest.approx((500 + f.index) / 1000, abs=1e-6)  # the square's depth
+        assert f.timestamp == pytest.approx(f.index / 30, abs=1e-3)
+    assert rec.source_info["unpaired_color"] == 2
