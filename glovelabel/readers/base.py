@@ -36,8 +36,8 @@ class Frame:
 
     ``color`` is uint8 HxWx3 RGB; ``depth`` is float32 HxW metres with NaN invalid, on the
     same HxW grid as ``color``. ``index`` is the 0-based frame number in the recording's own
-    numbering (the colour stream's for containers); ``timestamp`` is seconds since the
-    recording's first frame.
+    numbering (containers: from the colour timestamp); ``timestamp`` is seconds since the
+    recording's start (the colour stream's for containers; NaN where a format has none).
     """
 
     index: int
@@ -93,8 +93,8 @@ class Recording(ABC):
         """Yield frames with source index in ``range(start, end, every)`` (end None = all).
 
         The first :data:`DEPTH_CHECK_FRAMES` frames are decoded before the first is yielded:
-        if none of them has a single valid depth pixel the recording is rejected with a
-        :class:`RecordingError` before the caller has consumed anything.
+        if none of them has a single valid depth pixel, or nothing in the range decodes at
+        all, a :class:`RecordingError` is raised before the caller has consumed anything.
         """
         if self._closed:
             raise RecordingError(self.path, "recording is closed")
@@ -125,11 +125,15 @@ class Recording(ABC):
             yield Frame(f.index, f.timestamp, color_to_grid(f.color, w, h), depth_to_color_grid(f.depth, w, h))
 
     def _checked(self, it: Iterator[Frame]) -> Iterator[Frame]:
+        skipped0 = self.n_skipped
         head: list[Frame] = []
         for frame in it:
             head.append(frame)
             if len(head) >= DEPTH_CHECK_FRAMES:
                 break
+        if not head and self.n_skipped > skipped0:
+            raise RecordingError(self.path, f"no frame could be decoded ({self.n_skipped - skipped0} undecodable "
+                                 "packets or frames skipped)")
         if head and not any(np.isfinite(f.depth).any() for f in head):
             raise RecordingError(self.path, f"depth is invalid (0 / NaN) everywhere in the first {len(head)} "
                                  "frame(s): wrong depth stream or depth unit?")

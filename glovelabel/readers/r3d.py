@@ -43,6 +43,9 @@ class R3DRecording(Recording):
             raise RecordingError(path, "not a Record3D .r3d file (not a zip archive, or truncated)") from None
         except OSError as e:
             raise RecordingError(path, f"cannot read ({e.strerror})") from None
+        if "metadata" not in self._zip.namelist():
+            self._zip.close()
+            raise RecordingError(path, "truncated .r3d: the metadata entry is missing")
         try:
             meta = json.loads(self._zip.read("metadata"))
             self._w, self._h = int(meta["w"]), int(meta["h"])
@@ -51,7 +54,7 @@ class R3DRecording(Recording):
             fps = meta.get("fps")
         except KeyError as e:
             self._zip.close()
-            raise RecordingError(path, f"truncated .r3d: metadata is missing or lacks {e}") from None
+            raise RecordingError(path, f"corrupt .r3d: metadata lacks {e}") from None
         except (ValueError, TypeError, zipfile.BadZipFile) as e:
             self._zip.close()
             raise RecordingError(path, f"corrupt .r3d metadata ({e})") from None

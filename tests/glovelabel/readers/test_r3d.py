@@ -45,7 +45,7 @@ def test_registration_depth_grid(tmp_path):
     np.testing.assert_array_equal(f.depth, truth["depths"][0])
 
 
-@pytest.mark.parametrize("skip,match", [(("metadata",), "metadata is missing"),
+@pytest.mark.parametrize("skip,match", [(("metadata",), "metadata entry is missing"),
                                         (("depth",), "lack rgbd/N.depth")])
 def test_truncated_archive_contents(tmp_path, skip, match):
     path = tmp_path / "t.r3d"
@@ -79,3 +79,10 @@ def test_zip_without_frames(tmp_path):
         z.writestr("metadata", '{"w": 4, "h": 4, "dw": 2, "dh": 2, "K": [1,0,0,0,1,0,2,2,1]}')
     with pytest.raises(RecordingError, match="no rgbd/N.jpg"):
         open_recording(path)
+
+
+def test_nothing_decodable_is_an_error(tmp_path):
+    path = tmp_path / "all_bad.r3d"
+    write_r3d(path, n=2, bad_depth=(0, 1))
+    with pytest.raises(RecordingError, match="no frame could be decoded"):
+        list(open_recording(path).frames())
