@@ -132,7 +132,8 @@ def test_clutter_close_in_hue_differs_in_saturation_or_value():
                 n_close += 1
             else:  # nasty: nearly the glove's hue, only moderately different S / V, inside R_D
                 assert dh <= 3.5 and 0.6 * g[1] < hsv[1] < 0.9 * g[1]
-                assert DEPTH_MIN_M < prim.center[2] < DEPTH_MAX_M if hasattr(prim, "center") else True
+                z = prim.center[2] if hasattr(prim, "center") else prim.a[2]  # capsules have ends a, b
+                assert DEPTH_MIN_M < z < DEPTH_MAX_M
         assert n_close == 2 * p.n_close_hue
 
 
