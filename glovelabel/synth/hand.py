@@ -308,11 +308,13 @@ def _base_frames(shape: HandShape) -> tuple[np.ndarray, ...]:
     frames = []
     for f in range(4):
         frames.append(_rot_z(-np.deg2rad(shape.splay_deg[f])))  # positive splay tilts +y towards +x
-    # Thumb: distal axis tilted radially by thumb_angle and lifted palmar by thumb_lift; its
-    # flexion axis is chosen so that flexing sweeps the thumb across the palm (opposition).
+    # Thumb: distal axis tilted radially by thumb_angle and lifted palmar by thumb_lift. Its
+    # flexion direction is mostly ulnar (15 deg palmar), so flexing sweeps the thumb across
+    # the palm and abduction lifts it out of the palm plane; with the flexion direction at
+    # 45 deg the tip could not come nearer than ~57 mm to the little finger's base (now 33 mm).
     ta, tl = np.deg2rad(shape.thumb_angle_deg), np.deg2rad(shape.thumb_lift_deg)
     d = np.array([np.sin(ta) * np.cos(tl), np.cos(ta) * np.cos(tl), np.sin(tl)])
-    towards = np.array([-1.0, 0.0, 1.0])  # ulnar and palmar
+    towards = np.array([-np.cos(np.deg2rad(15.0)), 0.0, np.sin(np.deg2rad(15.0))])
     n = towards - d * (towards @ d)
     n /= np.linalg.norm(n)
     lat = np.cross(d, n)
