@@ -269,3 +269,15 @@ def test_no_pixel_misses_a_hand_its_ray_passes_through():
     d = hand_sdf_geometry((rays[:, None, :] * zs[None, :, None]).reshape(-1, 3), geom).reshape(len(ci), -1)
     # 0.5 mm sampling slack: a chord thinner than the 0.5 mm sample spacing may be skipped.
     assert d.min(axis=1).min() > -5e-4
+
+
+def test_projected_joints_land_on_the_rendered_hand():
+    # Open hand facing the camera: every joint (tips included) lies inside the finger or palm
+    # it belongs to, so its projection must fall on a pixel of that hand, for either side.
+    for side, label in (("left", 1), ("right", 2)):
+        th = theta_from((0.01, 0.07, 0.5), (0, 0, 5), np.zeros((5, 4)))
+        r = render(Scene((HandInstance(th, side=side),), ()), INTR, want_color=False)
+        uv = np.rint(r.joints_uv[side]).astype(int)
+        assert np.all(r.labels[uv[:, 1], uv[:, 0]] == label)
+        # The depth there is in front of the joint centre (the surface faces the camera).
+        assert np.all(r.depth[uv[:, 1], uv[:, 0]] < r.joints[side][:, 2])
