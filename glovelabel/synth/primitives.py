@@ -54,6 +54,10 @@ class Material:
     specular: float = 0.05
     shininess: float = 16.0
 
+    def __post_init__(self):
+        if not (self.diffuse >= 0 and 0 <= self.specular <= 1 and self.shininess > 0):
+            raise ValueError(f"Material needs diffuse >= 0, specular in [0, 1], shininess > 0, got {self}")
+
 
 #: Knitted glove: matte.
 GLOVE = Material(diffuse=1.0, specular=0.03, shininess=8.0)
@@ -62,8 +66,15 @@ MATTE = Material(diffuse=1.0, specular=0.0, shininess=1.0)
 PLASTIC = Material(diffuse=1.0, specular=0.35, shininess=40.0)
 
 
+def _rgb(v, name: str) -> tuple[float, ...]:
+    c = _vec(v, 3, name)
+    if min(c) < 0 or max(c) > 255:
+        raise ValueError(f"{name} must be RGB in 0..255, got {v!r}")
+    return c
+
+
 def _common(obj, color, label) -> None:
-    object.__setattr__(obj, "color", _vec(color, 3, "color"))
+    object.__setattr__(obj, "color", _rgb(color, f"{type(obj).__name__}.color"))
     if not 0 <= int(label) <= 255:
         raise ValueError(f"label must be in 0..255, got {label}")
     object.__setattr__(obj, "label", int(label))

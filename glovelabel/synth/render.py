@@ -25,7 +25,7 @@ from glovelabel.camera import Intrinsics
 from glovelabel.synth.hand import DUMMY_CONE, N_CONES, HandGeometry, HandShape, hand_geometry
 from glovelabel.synth.hand import hand_sdf_candidates, nearest_cones, sdf_normals_fn
 from glovelabel.synth.hand import _palm_box
-from glovelabel.synth.primitives import GLOVE, PRIMITIVE_TYPES, Material, _vec, capsule_interval, obb_interval
+from glovelabel.synth.primitives import GLOVE, PRIMITIVE_TYPES, Material, _rgb, _vec, capsule_interval, obb_interval
 from glovelabel.synth.primitives import sphere_trace
 
 #: Nearest depth the camera renders, metres: surfaces closer than this are clipped.
@@ -48,7 +48,7 @@ class HandInstance:
         object.__setattr__(self, "theta", _vec(self.theta, 26, "HandInstance.theta"))
         if self.side not in ("left", "right"):
             raise ValueError(f"HandInstance.side must be 'left' or 'right', got {self.side!r}")
-        object.__setattr__(self, "glove_rgb", _vec(self.glove_rgb, 3, "HandInstance.glove_rgb"))
+        object.__setattr__(self, "glove_rgb", _rgb(self.glove_rgb, "HandInstance.glove_rgb"))
         label = (1 if self.side == "left" else 2) if self.label is None else int(self.label)
         if not 0 <= label <= 255:
             raise ValueError(f"HandInstance.label must be in 0..255, got {label}")

@@ -13,6 +13,7 @@ from glovelabel.synth import (
     HandInstance,
     HandShape,
     Light,
+    Material,
     Plane,
     RoundedCone,
     Scene,
@@ -213,6 +214,10 @@ def test_bad_scenes_are_rejected():
         Sphere((0, 0, 1), -0.1)
     with pytest.raises(ValueError, match="rotation"):
         Box((0, 0, 1), (0.1, 0.1, 0.1), rotation=np.eye(3) * 2)
+    with pytest.raises(ValueError, match="0..255"):
+        HandInstance(theta_from(), glove_rgb=(0, 300, 0))
+    with pytest.raises(ValueError, match="specular"):
+        Material(specular=2.0)
 
 
 def test_rendered_hand_normals_match_sdf_normals(two_hands):
