@@ -46,7 +46,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         paths = {}
         for scene, ext in (("easy", ".mov"), ("hard", ".mov"), ("easy", ".mkv")):
-            out = Path(d) / f"{scene}{ext}"
+            out = Path(d) / f"{scene}-{ext[1:]}{ext}"  # own stem: each gets its own .gt.h5
             s = synthesize(out, args.frames, 0, scene, progress=False)
             paths[(scene, ext)] = out
             mb = out.stat().st_size / 1e6
