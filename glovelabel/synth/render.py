@@ -166,8 +166,8 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
     s = geom.shape
     grow = 0.25 * s.blend_k + 1e-4
     reach = 2.0 * s.blend_k + 1e-4
-    cols = (np.arange(j0, j1, dtype=np.float64) - intr.cx) / intr.fx
-    rows = (np.arange(i0, i1, dtype=np.float64) - intr.cy) / intr.fy
+    ray_x = (np.arange(j0, j1, dtype=np.float64) - intr.cx) / intr.fx
+    ray_y = (np.arange(i0, i1, dtype=np.float64) - intr.cy) / intr.fy
     z0 = np.full((hb, wb), np.inf)
     z1 = np.zeros((hb, wb))
     cand = np.zeros((N_CONES, hb, wb), dtype=bool)
@@ -179,7 +179,7 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
         a0, a1, b0, b1 = max(r[0], i0) - i0, min(r[1], i1) - i0, max(r[2], j0) - j0, min(r[3], j1) - j0
         if a0 >= a1 or b0 >= b1:
             return None
-        dxs, dys = np.meshgrid(cols[b0:b1], rows[a0:a1])
+        dxs, dys = np.meshgrid(ray_x[b0:b1], ray_y[a0:a1])
         return (slice(a0, a1), slice(b0, b1)), dxs.ravel(), dys.ravel()
 
     def merge(sl, sel, e, x):
@@ -229,22 +229,22 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
     k = max(int(cl.sum(axis=0).max()), 1)
     order = np.argsort(~cl, axis=0, kind="stable")[:k]
     lists = np.where(np.take_along_axis(cl, order, axis=0), order, DUMMY_CONE)
-    jj, ii = np.meshgrid(cols, rows)
+    jj, ii = np.meshgrid(ray_x, ray_y)
     dx, dy = jj.ravel()[live], ii.ravel()[live]
 
     counts = np.maximum(cl.sum(axis=0), 1)
 
-    def sdf_lists(p, rows, c):
+    def sdf_lists(p, cones, c):
         # Rays differ a lot in how many cones they pass near (1 to ~9): evaluate buckets of
         # similar counts with just as many list rows, instead of padding all rays to the longest.
         if len(c) < 2048:
-            return hand_sdf_candidates(p, geom, rows[:int(c.max())], fast=True)
+            return hand_sdf_candidates(p, geom, cones[:int(c.max())], fast=True)
         out = np.empty(len(c))
         lo = 0
         for hi in (2, 3, 4, 6, k):
             sel = np.flatnonzero((c > lo) & (c <= hi))
             if sel.size:
-                out[sel] = hand_sdf_candidates(p[sel], geom, rows[:hi, sel], fast=True)
+                out[sel] = hand_sdf_candidates(p[sel], geom, cones[:hi, sel], fast=True)
             lo = hi
             if hi >= k:
                 break
@@ -259,13 +259,13 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
         p = np.stack([dx[ok] * zl[ok], dy[ok] * zl[ok], zl[ok]], axis=1)
         # Central differences (eq. 5) with eps = 0.1 mm only see cones within 2 eps of the
         # nearest one; the two nearest cover the ties where consecutive phalanges meet.
-        rows = lists[:2, ok].copy()
+        near2 = lists[:2, ok].copy()
         many = np.flatnonzero(counts[ok] > 2)  # rays with <= 2 candidates need no search
         if many.size:
             kk = int(counts[ok][many].max())
-            rows[:, many] = nearest_cones(p[many], geom, lists[:kk, ok[many]], 2)
-        probe_rows = np.tile(rows, (1, 6))  # sdf_normals_fn probes 6 offsets per point, offset-major
-        normals[live[ok]] = sdf_normals_fn(lambda q: hand_sdf_candidates(q, geom, probe_rows, fast=True), p)
+            near2[:, many] = nearest_cones(p[many], geom, lists[:kk, ok[many]], 2)
+        probe_cones = np.tile(near2, (1, 6))  # sdf_normals_fn probes 6 offsets per point, offset-major
+        normals[live[ok]] = sdf_normals_fn(lambda q: hand_sdf_candidates(q, geom, probe_cones, fast=True), p)
     z[live] = zl
     return z, normals
 
