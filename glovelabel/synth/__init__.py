@@ -25,6 +25,7 @@ from glovelabel.synth.hand import (
     hand_sdf_geometry,
     rest_pose,
     sdf_normals,
+    sdf_penalty,
     smin,
     theta_from,
     theta_to_degrees,
@@ -48,7 +49,7 @@ from glovelabel.synth.render import HandInstance, Light, RenderResult, Scene, re
 __all__ = [
     "FINGER_JOINTS", "FINGER_NAMES", "JOINT_LIMITS_DEG", "JOINT_NAMES", "N_DOF", "N_JOINTS", "PALM_JOINTS",
     "PARENTS", "HandGeometry", "HandShape", "clip_theta", "forward_kinematics", "global_rotation",
-    "hand_geometry", "hand_sdf", "hand_sdf_geometry", "rest_pose", "sdf_normals", "smin", "theta_from",
+    "hand_geometry", "hand_sdf", "hand_sdf_geometry", "rest_pose", "sdf_normals", "sdf_penalty", "smin", "theta_from",
     "theta_to_degrees", "GLOVE", "MATTE", "PLASTIC", "SKIN", "Box", "Capsule", "Ellipsoid", "Material",
     "Plane", "RoundedCone", "Sphere", "euler_rotation", "HandInstance", "Light", "RenderResult", "Scene",
     "render",

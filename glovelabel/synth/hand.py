@@ -616,6 +616,17 @@ def hand_sdf(points: np.ndarray, theta, shape: HandShape | None = None, side: st
     return hand_sdf_geometry(points, hand_geometry(theta, shape, side))
 
 
+def sdf_penalty(points: np.ndarray, theta, shape: HandShape | None = None, side: str = "left") -> float:
+    """Thesis eq. 6: mean |sdHand(theta, L_i)| in metres over a hand point cloud ``points`` (N, 3).
+
+    The PSO objective of §4.4; 0 when every point lies on the model's surface.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        raise ValueError("sdf_penalty: the point cloud is empty")
+    return float(np.mean(np.abs(hand_sdf(p, theta, shape, side))))
+
+
 def sdf_normals_fn(sdf, points: np.ndarray, eps: float = 1e-4) -> np.ndarray:
     """Unit outward normals (N, 3) of the field ``sdf`` by central differences (thesis eq. 5).
 

@@ -24,6 +24,7 @@ from glovelabel.synth import (
     hand_sdf_geometry,
     render,
     sdf_normals,
+    sdf_penalty,
     theta_from,
 )
 from glovelabel.synth.hand import DUMMY_CONE, hand_sdf_candidates, sd_round_cone
@@ -286,3 +287,21 @@ def test_projected_joints_land_on_the_rendered_hand():
         assert np.all(r.labels[uv[:, 1], uv[:, 0]] == label)
         # The depth there is in front of the joint centre (the surface faces the camera).
         assert np.all(r.depth[uv[:, 1], uv[:, 0]] < r.joints[side][:, 2])
+
+
+def test_eq6_penalty_is_zero_at_the_rendered_pose_and_grows_away_from_it(two_hands):
+    scene, r = two_hands
+    hand = scene.hands[0]
+    th = np.asarray(hand.theta)
+    cloud = INTR.backproject(r.depth)[r.labels == hand.label]
+    at_truth = sdf_penalty(cloud, th, hand.shape, hand.side)
+    assert at_truth < 2e-5
+    moved = th.copy()
+    moved[0] += 0.01  # 1 cm sideways
+    bent = th.copy()
+    bent[6:26:4] = np.clip(bent[6:26:4] + 0.3, 0, 1)  # every base joint flexed further
+    assert sdf_penalty(cloud, moved, hand.shape, hand.side) > 0.002
+    assert sdf_penalty(cloud, bent, hand.shape, hand.side) > 0.002
+    # The other side's model fits worse than the right one.
+    other = "right" if hand.side == "left" else "left"
+    assert sdf_penalty(cloud, th, hand.shape, other) > 10 * at_truth
