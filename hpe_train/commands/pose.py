@@ -53,6 +53,7 @@ _H = {
     "device": "auto (CUDA when present), cpu, cuda or cuda:N.",
     "threads": "torch CPU threads (0: torch's default).",
     "max_train_frames": "Use only this many evenly spaced training frames (0: all); for quick runs.",
+    "channels_last": "NHWC memory format (faster depthwise convolutions, ~1.45x on CPU).",
 }
 
 
@@ -83,6 +84,7 @@ def _register_pose(pose: typer.Typer) -> None:
         device: str = typer.Option("auto", help=_H["device"]),
         threads: int = typer.Option(0, min=0, help=_H["threads"]),
         max_train_frames: int = typer.Option(0, min=0, help=_H["max_train_frames"]),
+        channels_last: bool = typer.Option(True, help=_H["channels_last"]),
         resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.pt (same options)."),
         force: bool = typer.Option(False, "--force", help="Start over, replacing a run in OUT."),
         progress: bool = typer.Option(True, help="Show progress bars."),
@@ -97,7 +99,7 @@ def _register_pose(pose: typer.Typer) -> None:
                       train_subjects=tuple(_split(train_subjects) or ()), epochs=epochs, batch_size=batch_size,
                       lr=lr, weight_decay=weight_decay, lr_decay=lr_decay, heatmap_weight=heatmap_weight,
                       cube_mm=cube_mm, augment=augment, workers=workers, seed=seed, device=device,
-                      threads=threads, max_train_frames=max_train_frames)
+                      threads=threads, max_train_frames=max_train_frames, channels_last=channels_last)
         train(cfg, resume=resume, force=force, progress=progress, log=typer.echo)
 
     @pose.command("loo")
@@ -122,6 +124,7 @@ def _register_pose(pose: typer.Typer) -> None:
         device: str = typer.Option("auto", help=_H["device"] + " (in-process folds)"),
         threads: int = typer.Option(0, min=0, help=_H["threads"]),
         max_train_frames: int = typer.Option(0, min=0, help=_H["max_train_frames"]),
+        channels_last: bool = typer.Option(True, help=_H["channels_last"]),
         progress: bool = typer.Option(True, help="Show progress bars."),
     ) -> None:
         """Leave-one-subject-out: one model per held-out subject; finished folds are skipped, interrupted
@@ -131,7 +134,7 @@ def _register_pose(pose: typer.Typer) -> None:
         cfg = _config(data=str(data), out=str(out), model=model, epochs=epochs, batch_size=batch_size, lr=lr,
                       weight_decay=weight_decay, lr_decay=lr_decay, heatmap_weight=heatmap_weight,
                       cube_mm=cube_mm, augment=augment, workers=workers, seed=seed, device=device,
-                      threads=threads, max_train_frames=max_train_frames)
+                      threads=threads, max_train_frames=max_train_frames, channels_last=channels_last)
         states = run_loo(cfg, out, _split(subjects), fold_devices=_split(fold_devices), only_fold=fold,
                          progress=progress, log=typer.echo)
         left = [s for s, v in states.items() if v != "done"]

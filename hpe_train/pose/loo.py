@@ -45,7 +45,7 @@ def _plan(base: TrainConfig, subjects: list[str], run: Path) -> dict:
     p = run / PLAN
     if p.exists():
         old = json.loads(p.read_text())
-        keep = ("workers", "device", "threads", "epochs", "data")
+        keep = ("workers", "device", "threads", "epochs", "data", "channels_last")
         a = {k: v for k, v in old["config"].items() if k not in keep}
         b = {k: v for k, v in plan["config"].items() if k not in keep}
         if a != b or old["subjects"] != subjects:
@@ -68,6 +68,8 @@ def fold_args(base: TrainConfig, subject: str, run: Path, device: str) -> list[s
          "--no-progress"]
     if not base.augment:
         a.append("--no-augment")
+    if not base.channels_last:
+        a.append("--no-channels-last")
     return a
 
 
