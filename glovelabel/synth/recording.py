@@ -99,7 +99,7 @@ def check_output(path: str | os.PathLike, force: bool, with_gt: bool = True) -> 
 
 
 class RecordingWriter:
-    """Stream colour + depth frames into a recording (use :func:`open_recording`)."""
+    """Stream colour + depth frames into a recording (use :func:`create_recording`)."""
 
     def __init__(self, path: Path, suffix: str, intr: Intrinsics, fps: int, metadata: dict[str, str]):
         import av
@@ -221,7 +221,7 @@ def _atomic(path: Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def open_recording(path: str | os.PathLike, intr: Intrinsics, fps: int, generator: str,
+def create_recording(path: str | os.PathLike, intr: Intrinsics, fps: int, generator: str,
                    gt_frames: int | None = None, gt_attrs: dict | None = None,
                    extra_metadata: dict[str, str] | None = None):
     """Open a recording (and optionally its ground truth) for writing, atomically.
@@ -315,7 +315,7 @@ def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "e
     gen = generator_string(scene, seed, n_frames)
     vis = {"left": 0, "right": 0}
     t0 = time.perf_counter()
-    with open_recording(paths["recording"], intr, FPS, gen, gt_frames=n_frames, gt_attrs=_gt_attrs(seq)) as (rec, gt):
+    with create_recording(paths["recording"], intr, FPS, gen, gt_frames=n_frames, gt_attrs=_gt_attrs(seq)) as (rec, gt):
         with _progress(progress) as bar:
             task = bar.add_task(f"synth {paths['recording'].name}", total=n_frames)
             for f in seq:
