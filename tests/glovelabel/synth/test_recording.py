@@ -219,3 +219,20 @@ def test_cli_killed_with_sigterm_leaves_nothing(tmp_path):
     p.send_signal(signal.SIGTERM)
     assert p.wait(timeout=60) == 143
     assert list(tmp_path.iterdir()) == []
+
+
+def test_bundled_sample_is_consistent(repo_root):
+    sample = repo_root / "datasets" / "sample" / "sample.mov"
+    if not sample.exists():
+        pytest.skip("bundled sample not generated (make sample)")
+    with av.open(str(sample)) as c:
+        gen = c.metadata["generator"]
+        depth = [f.to_ndarray() for f in c.decode(c.streams.video[1])]
+    assert "scene=easy seed=7 frames=75" in gen and len(depth) == 75
+    with h5py.File(sample.with_suffix(".gt.h5"), "r") as g:
+        assert g.attrs["complete"] and g.attrs["generator"] == gen
+        labels = g["labels"][:]
+        assert g["visible_left"][:].all() and g["visible_right"][:].all()
+    for d, lab in zip(depth, labels, strict=True):
+        assert (d[lab != 0] > 0).all()
+        assert (lab == 1).sum() > 1000 and (lab == 2).sum() > 1000
