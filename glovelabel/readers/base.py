@@ -61,6 +61,7 @@ class DecodeStats:
 
     @property
     def fps(self) -> float:
+        """Frames per second of wall time."""
         return self.n_frames / self.seconds if self.seconds > 0 else float("inf")
 
 

@@ -67,6 +67,7 @@ def stream_role(stream) -> str | None:
 
 
 def pix_fmt(stream) -> str | None:
+    """The stream's decoder pixel format (e.g. 'gray16be'), or None."""
     try:
         return stream.codec_context.pix_fmt
     except Exception:  # a stream without a decoder: not video we can use

@@ -79,6 +79,7 @@ class CameraModel:
 
     @property
     def intrinsics(self) -> Intrinsics:
+        """The pinhole part (pixels at ``width`` x ``height``), distortion left out."""
         return Intrinsics.from_K(self.K, self.width, self.height)
 
 

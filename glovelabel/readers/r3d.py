@@ -125,5 +125,6 @@ class R3DRecording(Recording):
             yield Frame(i, self._timestamp(i), got[0], got[1])
 
     def close(self) -> None:
+        """Close the zip archive."""
         self._zip.close()
         super().close()

@@ -9,7 +9,8 @@ scene. Then, in the same run:
             with the default background decode thread and with it off (prefetch=0)
   + label   the reader feeding a stand-in for ingest's per-frame labelling (HSV, two
             thresholds, median blur, connected components), prefetch on and off
-and prints frames/s for each and the ratios. If the real Azure Kinect sample is present
+and prints frames/s for each and the ratios. Passes run one after another, so on a shared,
+loaded machine the ratios are noise: compare them on an otherwise idle machine. If the real Azure Kinect sample is present
 it also times the Kinect registration step (depth 640x576 -> colour 1280x720 and 640x360). Ingest's target is >= 150 frames/s
 end-to-end at 640x480 on the 2-core dev machine, so the reader must stay well above it.
 
