@@ -16,6 +16,8 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives identical files."),
         scene: str = typer.Option("easy", "--scene", help="Scene preset: easy or hard."),
         force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+        jobs: int = typer.Option(1, "--jobs", "-j", help="Render frames in this many processes "
+                                                         "(same output for any value)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
     ) -> None:
         """Render a 640x480 30 fps synthetic recording of two gloved hands (colour H.264 + 16-bit
@@ -24,7 +26,7 @@ def register(app: typer.Typer) -> None:
         from glovelabel.synth.recording import exit_cleanly_on_sigterm, synthesize
 
         exit_cleanly_on_sigterm()
-        s = synthesize(out, frames, seed, scene, force=force, progress=not quiet)
+        s = synthesize(out, frames, seed, scene, force=force, progress=not quiet, jobs=jobs)
         if not quiet:
             typer.echo(f"wrote {s['recording']} ({s['frames']} frames, {s['frames_per_s']:.2f} frames/s), "
                        f"{s['gt']}, {s['intrinsics']}; hands visible: left {s['visible_fraction']['left']:.0%}, "

@@ -291,12 +291,13 @@ def generator_string(scene: str, seed: int, n_frames: int) -> str:
 
 
 def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "easy", *, force: bool = False,
-               progress: bool = True, intr: Intrinsics | None = None) -> dict:
+               progress: bool = True, intr: Intrinsics | None = None, jobs: int = 1) -> dict:
     """Render a synthetic recording ``out`` (.mov/.mkv) with ``.gt.h5`` and ``.intrinsics.json``.
 
-    ``intr`` defaults to 640x480 (``scene.DEFAULT_INTRINSICS``). Returns a summary dict (paths,
-    frames, per-hand visible fractions, seconds). Raises InputError / ConfigError for bad input
-    before anything is written.
+    ``intr`` defaults to 640x480 (``scene.DEFAULT_INTRINSICS``). ``jobs`` > 1 renders frames in
+    that many worker processes (the output is identical: every frame has its own random
+    stream). Returns a summary dict (paths, frames, per-hand visible fractions, seconds).
+    Raises InputError / ConfigError for bad input before anything is written.
     """
     import time
 
@@ -309,6 +310,8 @@ def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "e
         raise ConfigError(f"unknown --scene {scene!r} (choose from: {', '.join(PRESETS)})")
     if seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
+    if not 1 <= jobs <= 64:
+        raise ConfigError(f"--jobs must be in 1..64, got {jobs}")
     paths = check_output(out, force)
     intr = intr or DEFAULT_INTRINSICS
     seq = SyntheticSequence(scene, seed, n_frames, intr, FPS)
@@ -318,7 +321,7 @@ def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "e
     with create_recording(paths["recording"], intr, FPS, gen, gt_frames=n_frames, gt_attrs=_gt_attrs(seq)) as (rec, gt):
         with _progress(progress) as bar:
             task = bar.add_task(f"synth {paths['recording'].name}", total=n_frames)
-            for f in seq:
+            for f in _frames(seq, jobs):
                 rec.write(f.color, encode_depth_mm(f.depth))
                 gt.write(f.index, f.labels, f.joints, f.visible, f.timestamp, f.glove_hsv, f.light)
                 for s in vis:
@@ -329,6 +332,45 @@ def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "e
             "frames": n_frames, "scene": scene, "seed": seed, "generator": gen, "seconds": secs,
             "frames_per_s": n_frames / secs if secs > 0 else float("inf"),
             "visible_fraction": {s: v / n_frames for s, v in vis.items()}}
+
+
+_WORKER_SEQ = None
+
+
+def _init_worker(preset: str, seed: int, n_frames: int, intr: Intrinsics, fps: int) -> None:
+    global _WORKER_SEQ
+    from glovelabel.synth.scene import SyntheticSequence
+
+    _WORKER_SEQ = SyntheticSequence(preset, seed, n_frames, intr, fps)
+
+
+def _render_in_worker(i: int):
+    return _WORKER_SEQ.frame(i)
+
+
+def _frames(seq, jobs: int):
+    """Frames of ``seq`` in order, rendered here (jobs == 1) or in ``jobs`` processes."""
+    if jobs <= 1:
+        yield from seq
+        return
+    import multiprocessing as mp
+    from collections import deque
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn, not fork: the parent holds open PyAV/HDF5 handles and maybe threads.
+    ex = ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                             initargs=(seq.preset.name, seq.seed, seq.n_frames, seq.intr, seq.fps))
+    try:
+        pending: deque = deque()
+        nxt = 0
+        while nxt < seq.n_frames or pending:
+            # A bounded window keeps memory flat and the output in frame order.
+            while nxt < seq.n_frames and len(pending) < 2 * jobs:
+                pending.append(ex.submit(_render_in_worker, nxt))
+                nxt += 1
+            yield pending.popleft().result()
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
 
 
 def _gt_attrs(seq) -> dict:

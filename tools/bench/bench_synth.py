@@ -8,6 +8,7 @@ Prints one line per figure; the .mkv (FFV1) depth decode is reported as a ratio 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -52,6 +53,13 @@ def main() -> int:
             mb = out.stat().st_size / 1e6
             print(f"synth {scene}{ext}: {s['frames_per_s']:.2f} frames/s at 640x480 "
                   f"({args.frames} frames, {mb / args.frames * 1000:.0f} KB/frame)")
+        # Parallel rendering: the same easy recording with 2 worker processes, as a ratio.
+        base = None
+        for jobs in (1, 2):
+            s = synthesize(Path(d) / f"jobs{jobs}.mov", args.frames, 0, "easy", progress=False, jobs=jobs)
+            base = base or s["frames_per_s"]
+            print(f"synth easy.mov --jobs {jobs}: {s['frames_per_s']:.2f} frames/s "
+                  f"({s['frames_per_s'] / base:.2f}x jobs 1, {os.cpu_count()} CPUs)")
         ref = None
         for (scene, ext), out in paths.items():
             fps = {w: decode_fps(out, w) for w in ("color", "depth", "both")}

@@ -116,6 +116,18 @@ def test_same_seed_same_content(rec, tmp_path):
         assert np.array_equal(g1["joints_left"][:], g2["joints_left"][:], equal_nan=True)
 
 
+def test_parallel_rendering_gives_the_same_recording(rec, tmp_path):
+    out, _, _ = rec
+    par = tmp_path / "par.mov"
+    synthesize(par, N, 1, "easy", progress=False, intr=SMALL, jobs=2)
+    for k in (0, 1):
+        for a, b in zip(_decode(out, k), _decode(par, k), strict=True):
+            assert np.array_equal(a, b)
+    with h5py.File(out.with_suffix(".gt.h5"), "r") as g1, h5py.File(par.with_suffix(".gt.h5"), "r") as g2:
+        assert np.array_equal(g1["labels"][:], g2["labels"][:])
+        assert np.array_equal(g1["joints_right"][:], g2["joints_right"][:], equal_nan=True)
+
+
 def test_mkv_layout(tmp_path):
     out = tmp_path / "take.mkv"
     synthesize(out, 2, 2, "hard", progress=False, intr=SMALL)
@@ -143,6 +155,8 @@ def test_bad_arguments_raise_before_writing(tmp_path):
         synthesize(tmp_path / "a.mov", 0, 1, "easy", progress=False, intr=SMALL)
     with pytest.raises(ConfigError, match="unknown --scene"):
         synthesize(tmp_path / "a.mov", 1, 1, "medium", progress=False, intr=SMALL)
+    with pytest.raises(ConfigError, match="--jobs"):
+        synthesize(tmp_path / "a.mov", 1, 1, "easy", progress=False, intr=SMALL, jobs=0)
     with pytest.raises(InputError, match="extension"):
         synthesize(tmp_path / "a.avi", 1, 1, "easy", progress=False, intr=SMALL)
     assert list(tmp_path.iterdir()) == []
