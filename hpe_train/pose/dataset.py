@@ -2,7 +2,8 @@
 
 Each item is a dict of numpy arrays (the default collate turns them into tensors):
 ``depth`` (1, 96, 96) float32 in [-1, 1]; ``joints`` (21, 3) float32 normalised by cube/2;
-``heatmaps`` (21, 24, 24) float32; ``joints_mm`` (21, 3) float32 ground truth in camera mm;
+``crop_px`` (21, 2) float32 crop pixels of the joints (the training loop builds the heatmaps
+from them on its device); ``heatmaps`` (21, 24, 24) only with ``with_heatmaps``; ``joints_mm`` (21, 3) float32 ground truth in camera mm;
 ``com_mm`` (3,) and ``cube_mm`` () of the crop (needed to map predictions back to mm);
 ``subject`` (int index into ``subjects``) and ``index`` (global sample number).
 """
@@ -25,7 +26,7 @@ class PoseCropDataset:
     """
 
     def __init__(self, shards: list[PoseShard], *, augment: bool = False, cube_mm: float = CUBE_MM,
-                 seed: int = 0, aug: AugmentConfig = AugmentConfig()):
+                 seed: int = 0, aug: AugmentConfig = AugmentConfig(), with_heatmaps: bool = False):
         if not shards:
             raise ValueError("no shards")
         self.shards = list(shards)
@@ -34,6 +35,7 @@ class PoseCropDataset:
         self.cube_mm = float(cube_mm)
         self.seed = int(seed)
         self.aug = aug
+        self.with_heatmaps = with_heatmaps
         self.epoch = 0
         sizes = np.array([len(s) for s in self.shards])
         self._offsets = np.concatenate([[0], np.cumsum(sizes)])
@@ -72,13 +74,17 @@ class PoseCropDataset:
             angle = a.angle_deg
         img, info = crop_depth(depth, com, shard.intrinsics, cube, angle, unit_mm=shard.depth_unit_m * 1000.0)
         joints = shard.joints[fi]
-        return {
+        q = info.crop_px(joints)
+        item = {
             "depth": img[None],
             "joints": info.to_normalised(joints),
-            "heatmaps": make_heatmaps(info.crop_px(joints)),
+            "crop_px": q.astype(np.float32),
             "joints_mm": joints.astype(np.float32),
             "com_mm": com.astype(np.float32),
             "cube_mm": np.float32(cube),
             "subject": si,
             "index": index,
         }
+        if self.with_heatmaps:
+            item["heatmaps"] = make_heatmaps(q)
+        return item

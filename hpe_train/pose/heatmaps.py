@@ -40,3 +40,25 @@ def heatmap_argmax(maps: np.ndarray) -> np.ndarray:
     j, h, w = maps.shape
     flat = maps.reshape(j, -1).argmax(1)
     return np.stack([flat % w, flat // w], axis=1)
+
+
+def make_heatmaps_torch(crop_px, crop_size: int = 96, hm_size: int = HM_PX):
+    """Batched :func:`make_heatmaps` on the training device: (B, J, 2) crop pixels -> (B, J, H, H).
+
+    Built in the training loop rather than in the loader so workers do not ship 48 kB of
+    mostly-zero maps per sample; identical to the NumPy version (same rounding, same kernel).
+    """
+    import torch
+    import torch.nn.functional as F
+
+    b, j, _ = crop_px.shape
+    hm = torch.round((crop_px.float() + 0.5) / (crop_size / hm_size) - 0.5).long()
+    inside = ((hm >= 0) & (hm < hm_size)).all(-1).reshape(-1)
+    maps = torch.zeros(b * j, hm_size * hm_size, device=crop_px.device)
+    flat = (hm[..., 1] * hm_size + hm[..., 0]).reshape(-1)
+    rows = torch.arange(b * j, device=crop_px.device)
+    maps[rows[inside], flat[inside]] = 1.0
+    k1 = torch.tensor([0.25, 0.5, 0.25], device=crop_px.device)
+    kernel = (k1[:, None] * k1[None, :]).view(1, 1, 3, 3)
+    out = F.conv2d(maps.view(b * j, 1, hm_size, hm_size), kernel, padding=1)
+    return out.view(b, j, hm_size, hm_size)

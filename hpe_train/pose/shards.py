@@ -3,7 +3,7 @@
 Layout (schema ``hpe_train.pose_shard``, version 1; documented in docs/formats/pose-shard.md):
 
 ``/depth``      (N, H, W) uint16, attr ``depth_unit_m`` (0.001 = mm), 0 = invalid; one frame per
-                chunk, gzip + shuffle, so reading one frame never reads the whole shard.
+                chunk, gzip level 1, so reading one frame never reads the whole shard.
 ``/joints``     (N, 21, 3) float32 mm, camera space x right, y down, z forward.
 ``/com``        (N, 3) float32 mm: centre of mass of the frame's valid depth (see preprocess).
 ``/gesture``    (N,) uint8 index into attr ``gesture_names``.
@@ -60,7 +60,7 @@ class PoseShardWriter:
         self.f = h5py.File(path, "w")
         h, w = intrinsics.height, intrinsics.width
         self.depth = self.f.create_dataset("depth", (self.n, h, w), np.uint16, chunks=(1, h, w),
-                                           compression="gzip", compression_opts=1, shuffle=True)
+                                           compression="gzip", compression_opts=1)
         self.depth.attrs["depth_unit_m"] = depth_unit_m
         self.joints = self.f.create_dataset("joints", (self.n, len(joint_names), 3), np.float32)
         self.com = self.f.create_dataset("com", (self.n, 3), np.float32)

@@ -177,6 +177,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
     from hpe_train.pose.baseline import MeanPose
     from hpe_train.pose.dataset import PoseCropDataset
     from hpe_train.pose.evaluate import PoseMetrics
+    from hpe_train.pose.heatmaps import make_heatmaps_torch
     from hpe_train.pose.loss import pose_loss
 
     ctx = engine.setup_distributed(cfg.device)
@@ -229,7 +230,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
                 x = b["depth"].to(ctx.device, non_blocking=True).contiguous(memory_format=fmt)
                 with engine.autocast(ctx):
                     y = model(x)
-                loss, _ = pose_loss(y, b["joints"].to(ctx.device), b["heatmaps"].to(ctx.device),
+                loss, _ = pose_loss(y, b["joints"].to(ctx.device), make_heatmaps_torch(b["crop_px"].to(ctx.device)),
                                     cfg.heatmap_weight)
                 engine.check_finite(loss, f"epoch {epoch + 1} step {step}")
                 opt.zero_grad(set_to_none=True)

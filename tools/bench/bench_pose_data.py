@@ -86,7 +86,7 @@ def main() -> None:
         for _ in range(500):
             make_heatmaps(q)
         hm_ms = (time.perf_counter() - t) / 500 * 1e3
-        print(f"parts: shard read {read_ms:.3f} ms, crop+normalise {crop_ms:.3f} ms, heatmaps {hm_ms:.3f} ms")
+        print(f"parts: shard read {read_ms:.3f} ms, crop+normalise {crop_ms:.3f} ms, heatmaps {hm_ms:.3f} ms (NumPy; training builds them on its device instead)")
 
         t, c = time.perf_counter(), time.process_time()
         for i in idx:

@@ -127,6 +127,21 @@ def test_heatmap_peak_location_and_blur():
     assert h[2, 23, 23] == pytest.approx(0.25)
 
 
+def test_torch_heatmaps_equal_numpy():
+    import torch
+
+    from hpe_train.pose.heatmaps import make_heatmaps_torch
+
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-10, 105, (4, 21, 2))
+    q[0, 0] = [0.0, 0.0]
+    q[0, 1] = [95.4, 95.4]
+    q[0, 2] = [5.5, 9.5]  # exactly between two heatmap pixels: both round half to even
+    t = make_heatmaps_torch(torch.from_numpy(q).float()).numpy()
+    for b in range(4):
+        np.testing.assert_allclose(t[b], make_heatmaps(q[b].astype(np.float32)), atol=1e-7)
+
+
 def test_augmentation_ranges():
     rng = np.random.default_rng(0)
     draws = [sample_augmentation(rng) for _ in range(2000)]
@@ -152,10 +167,13 @@ def test_dataset_items(pose_data):
     for i in (0, 30, 71):
         it = ds[i]
         assert it["depth"].shape == (1, 96, 96) and it["depth"].dtype == np.float32
-        assert it["joints"].shape == (21, 3) and it["heatmaps"].shape == (21, 24, 24)
+        assert it["joints"].shape == (21, 3) and it["crop_px"].shape == (21, 2) and "heatmaps" not in it
         assert all(np.isfinite(np.asarray(v, float)).all() for v in it.values())
         assert -1 <= it["depth"].min() and it["depth"].max() <= 1
         assert np.abs(it["joints"]).max() < 1.5
+    with_hm = PoseCropDataset(list(shards.values()), augment=True, seed=5, with_heatmaps=True)[30]
+    assert with_hm["heatmaps"].shape == (21, 24, 24)
+    np.testing.assert_array_equal(with_hm["heatmaps"], make_heatmaps(ds[30]["crop_px"]))
     a, b = ds[7], ds[7]
     np.testing.assert_array_equal(a["depth"], b["depth"])  # augmentation is a function of (seed, epoch, index)
     ds.set_epoch(1)
