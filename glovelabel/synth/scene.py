@@ -159,7 +159,7 @@ def make_layout(rng: np.random.Generator, preset: ScenePreset) -> Layout:
     zw = rng.uniform(*preset.wall_depth_m)
     wall_rgb = hsv_to_rgb((rng.uniform(0, 180), rng.uniform(5, 40), rng.uniform(140, 230)))
     table_rgb = hsv_to_rgb((rng.uniform(8, 25), rng.uniform(40, 140), rng.uniform(80, 180)))
-    table_y = rng.uniform(0.38, 0.5)
+    table_y = rng.uniform(0.3, 0.42)
     prims: list = [
         Plane(point=(0.0, 0.0, zw), normal=euler_rotation(rng.normal(0, 4), rng.normal(0, 12), 0) @ [0, 0, -1.0],
               color=wall_rgb, material=MATTE),
@@ -202,7 +202,10 @@ def _clutter(rng: np.random.Generator, rgb, table_y: float, z_wall: float, near:
     mat: Material = PLASTIC if rng.random() < 0.5 else MATTE
     s = rng.uniform(0.03, 0.09)
     if near or rng.random() < 0.6:
-        z = rng.uniform(0.9, 1.4) if not near else rng.uniform(0.75, 1.15)
+        # Far enough that the table top under it is in view (v < ~470 px at 640x480): a
+        # confuser below the image's edge tests nothing.
+        z_lo = max(0.8 if near else 0.9, 2.4 * (table_y - s))
+        z = rng.uniform(z_lo, max(z_lo + 0.05, 1.15 if near else 1.4))
         x = rng.uniform(-0.45, 0.45) * z
         kind = int(rng.integers(3))
         if kind == 0:

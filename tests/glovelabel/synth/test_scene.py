@@ -193,3 +193,15 @@ def test_shift_image_moves_colour():
     img[5, 5] = 255
     s = shift_image(img, 2, 1)
     assert s[6, 7, 0] == 255 and s[5, 5, 0] == 0
+
+
+def test_clutter_is_in_view():
+    # A confuser outside the image tests nothing: every clutter object's anchor must project inside.
+    for name in ("easy", "hard"):
+        for seed in range(6):
+            lay = SyntheticSequence(name, seed, 2, DEFAULT_INTRINSICS).layout
+            clutter = lay.static[len(lay.static) - len(lay.clutter_kinds):]
+            for prim in clutter:
+                c = np.asarray(prim.center if hasattr(prim, "center") else prim.a)
+                u, v = DEFAULT_INTRINSICS.project(c[None])[0]
+                assert 0 <= u < 640 and 0 <= v < 480, (name, seed, prim)
