@@ -250,3 +250,21 @@ def test_bundled_sample_is_consistent(repo_root):
     for d, lab in zip(depth, labels, strict=True):
         assert (d[lab != 0] > 0).all()
         assert (lab == 1).sum() > 1000 and (lab == 2).sum() > 1000
+
+
+def test_converter_snippet_from_the_format_doc(tmp_path):
+    # docs/formats/recording.md tells users to convert their own frames this way.
+    from glovelabel.camera import Intrinsics
+    from glovelabel.synth.recording import create_recording
+
+    intr = Intrinsics(100.0, 100.0, 31.5, 23.5, 64, 48)
+    rgb = np.full((48, 64, 3), (10, 200, 30), np.uint8)
+    depth_m = np.full((48, 64), 0.8, np.float32)
+    depth_m[:5] = np.nan
+    with create_recording(tmp_path / "out.mov", intr, 30, "my-converter 1.0") as (rec, gt):
+        assert gt is None
+        for _ in range(3):
+            rec.write(rgb, encode_depth_mm(depth_m))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.intrinsics.json", "out.mov"]
+    d = _decode(tmp_path / "out.mov", 1)
+    assert len(d) == 3 and (d[0][:5] == 0).all() and (d[0][5:] == 800).all()
