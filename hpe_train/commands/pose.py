@@ -89,7 +89,7 @@ def _register_pose(pose: typer.Typer) -> None:
         force: bool = typer.Option(False, "--force", help="Start over, replacing a run in OUT."),
         progress: bool = typer.Option(True, help="Show progress bars."),
     ) -> None:
-        """Train a pose model on pose shards and evaluate it (and the mean-pose baseline) on held-out subjects.
+        """Train a pose model on pose shards; evaluate it and the mean-pose baseline on held-out subjects.
 
         Multi-GPU: `torchrun --nproc_per_node N -m hpe_train.cli pose train ...` (DistributedDataParallel).
         """
@@ -127,8 +127,10 @@ def _register_pose(pose: typer.Typer) -> None:
         channels_last: bool = typer.Option(True, help=_H["channels_last"]),
         progress: bool = typer.Option(True, help="Show progress bars."),
     ) -> None:
-        """Leave-one-subject-out: one model per held-out subject; finished folds are skipped, interrupted
-        folds resume; writes OUT/report when every fold is done."""
+        """Leave-one-subject-out: one model per held-out subject (finished folds skipped, interrupted resumed).
+
+        Writes OUT/report when every fold is done.
+        """
         from hpe_train.pose.loo import run_loo
 
         cfg = _config(data=str(data), out=str(out), model=model, epochs=epochs, batch_size=batch_size, lr=lr,
@@ -165,8 +167,10 @@ def _register_pose(pose: typer.Typer) -> None:
         run: Path = typer.Argument(..., help="A finished `pose train` or `pose loo` run folder."),
         out: Path = typer.Option(None, help="Report folder (default: RUN/report)."),
     ) -> None:
-        """Write report.md, report.json and PNG figures (per subject, per joint, frames within threshold,
-        training curves) for a run, with the mean-pose baseline beside the network."""
+        """Write report.md, report.json and PNG figures for a run, the mean-pose baseline beside the network.
+
+        Figures: per-subject error, per-joint error, frames within 0-80 mm, training curves.
+        """
         from hpe_train.pose.report import write_report
 
         typer.echo(f"wrote {write_report(run, out or run / 'report')}")

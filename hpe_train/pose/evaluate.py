@@ -69,4 +69,4 @@ class PoseMetrics:
         c = self.compute()
         w = dict(zip(c["thresholds_mm"], c["frames_within"], strict=True))
         return (f"mean joint error {c['mean_error_mm']:.2f} mm over {c['frames']} frames; "
-                f"worst joint <= 20 mm in {100 * w[20.0]:.1f} % , <= 40 mm in {100 * w[40.0]:.1f} % of frames")
+                f"worst joint <= 20 mm in {100 * w[20.0]:.1f} %, <= 40 mm in {100 * w[40.0]:.1f} % of frames")

@@ -127,3 +127,15 @@ def test_cli_errors_one_line_exit_2(pose_data, tmp_path, args, msg):
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert msg in " ".join(r.stderr.split()) and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_evaluate_run_matches_training_eval(pose_data, tmp_path, tiny_model):
+    from hpe_train.pose.train import evaluate_run
+
+    s = train(cfg_for(pose_data, tmp_path / "e", tiny_model, epochs=1), progress=False, log=quiet)
+    r = evaluate_run(tmp_path / "e", device="cpu")
+    assert r["epoch"] == 1 and r["subjects"] == ["P2"]
+    assert r["network"]["mean_error_mm"] == pytest.approx(s["network"]["mean_error_mm"], rel=1e-5)
+    assert r["baseline"]["mean_error_mm"] == pytest.approx(s["baseline"]["mean_error_mm"], rel=1e-6)
+    other = evaluate_run(tmp_path / "e", subjects=["P0"], device="cpu")
+    assert other["network"]["frames"] == 24 and "P0" in other["text"]
