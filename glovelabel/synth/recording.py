@@ -232,6 +232,9 @@ def create_recording(path: str | os.PathLike, intr: Intrinsics, fps: int, genera
     Call :func:`check_output` before, to validate the path and refuse overwriting.
     """
     paths = sidecar_paths(path)
+    if paths["recording"].suffix.lower() not in LAYOUTS:
+        raise InputError(paths["recording"], f"unsupported recording extension {paths['recording'].suffix!r} "
+                                             "(use .mov or .mkv)")
     meta = {"intrinsics": intr.to_json(), "depth_unit_m": str(DEPTH_UNIT_M), "generator": generator}
     meta.update(extra_metadata or {})
     with contextlib.ExitStack() as stack:
