@@ -30,6 +30,11 @@ def register(app: typer.Typer) -> None:
                                                 "(0 = no validation; best.pt then follows the training loss)."),
         include_unreviewed: bool = typer.Option(False, "--include-unreviewed",
                                                 help="Also train on unreviewed (auto-labelled) frames."),
+        lr_schedule: str = typer.Option("constant", "--lr-schedule",
+                                        help="constant (thesis) or cosine (decays to 0 over --epochs)."),
+        class_weights: str = typer.Option("none", "--class-weights",
+                                          help="Cross-entropy class weights: none, auto (inverse sqrt pixel "
+                                               "frequency) or w_bg,w_left,w_right."),
         augment: bool = typer.Option(True, "--augment/--no-augment",
                                      help="Thesis augmentation: rotation ±45°, shift [-20,52]% W / ±20% H, flip."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
@@ -64,7 +69,8 @@ def register(app: typer.Typer) -> None:
         cfg = TrainConfig(data=tuple(map(str, data)), out=str(out), model=model, epochs=epochs, batch_size=batch_size,
                           lr=lr, betas=(beta1, beta2), val_recordings=tuple(val_recordings or ()),
                           val_fraction=val_fraction, include_unreviewed=include_unreviewed, augment=augment,
-                          workers=workers, seed=seed, device=device, size=wh, cache=cache)
+                          workers=workers, seed=seed, device=device, size=wh, cache=cache,
+                          class_weights=class_weights, lr_schedule=lr_schedule)
         summary = run_train(cfg, resume=resume, force=force, progress=not quiet)
         best = summary["best"]
         if summary["is_main"]:

@@ -21,6 +21,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -55,6 +56,8 @@ class TrainConfig:
     depth_range_m: tuple[float, float] = (DEPTH_MIN_M, DEPTH_MAX_M)
     depth_resize: str = "nearest"
     cache: bool = False  # keep resized frames in memory (with workers=0)
+    lr_schedule: str = "constant"  # "constant" (thesis) or "cosine" (decay to 0 over the epochs)
+    class_weights: str = "none"  # "none", "auto" (inverse sqrt pixel frequency) or "w0,w1,w2"
     augment_params: AugmentParams = field(default_factory=AugmentParams)
 
     def to_dict(self) -> dict:
@@ -72,9 +75,39 @@ def _check_config(cfg: TrainConfig) -> None:
         raise ConfigError(f"--val-fraction must be in [0, 1), got {cfg.val_fraction}")
     if not cfg.lr > 0:
         raise ConfigError(f"--lr must be positive, got {cfg.lr}")
+    parse_class_weights(cfg.class_weights)
+    if cfg.lr_schedule not in ("constant", "cosine"):
+        raise ConfigError(f"--lr-schedule must be constant or cosine, got {cfg.lr_schedule!r}")
     w, h = cfg.size
     if w % 16 or h % 16:
         raise ConfigError(f"network input size {w}x{h} must be a multiple of 16 in both directions")
+
+
+def parse_class_weights(text: str) -> tuple[float, float, float] | str | None:
+    """``"none"`` -> None, ``"auto"`` -> "auto", ``"1,5,5"`` -> (1.0, 5.0, 5.0); ConfigError otherwise."""
+    t = text.strip().lower()
+    if t in ("none", "auto"):
+        return None if t == "none" else "auto"
+    try:
+        w = tuple(float(v) for v in t.split(","))
+    except ValueError:
+        w = ()
+    if len(w) != 3 or not all(v > 0 for v in w):
+        raise ConfigError(f"--class-weights must be none, auto or three positive numbers like 1,5,5; got {text!r}")
+    return w
+
+
+def auto_class_weights(ds: SegDataset, max_frames: int = 200) -> tuple[float, float, float]:
+    """Inverse square-root pixel frequency of each class over up to ``max_frames`` evenly spaced
+    training frames (un-augmented), scaled so background has weight 1. The square root tempers
+    the ~30x imbalance of hand pixels so precision is not traded away wholesale for recall."""
+    idx = np.linspace(0, len(ds) - 1, min(max_frames, len(ds))).round().astype(int)
+    counts = np.zeros(3, np.int64)
+    for k in idx:
+        counts += np.bincount(ds.raw(int(k))[1].ravel(), minlength=3)[:3]
+    freq = np.maximum(counts, 1) / counts.sum()
+    w = 1.0 / np.sqrt(freq)
+    return tuple(float(v) for v in (w / w[0]))
 
 
 def _prepare_run_dir(cfg: TrainConfig, resume: bool, force: bool) -> Path:
@@ -153,13 +186,20 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
     model = engine.wrap_model(model, ctx)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas))
     scaler = engine.make_scaler(ctx)
+    # Stepped once per epoch; its state travels in the checkpoint, so resume keeps the curve.
+    sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs) if cfg.lr_schedule == "cosine"
+             else None)
     config = cfg.to_dict()
     config["train_data"] = train_ds.describe()
     config["val_data"] = val_ds.describe() if val_ds is not None else None
     config["world_size"] = ctx.world_size
+    weights = parse_class_weights(cfg.class_weights)
+    if weights == "auto":
+        weights = auto_class_weights(train_ds)
+    config["class_weights_used"] = list(weights) if weights else None
     start, best = 0, None
     if resume:
-        ck = engine.load_checkpoint(out / "last.pt", model=model, optimizer=opt, scaler=scaler,
+        ck = engine.load_checkpoint(out / "last.pt", model=model, optimizer=opt, scheduler=sched, scaler=scaler,
                                     map_location=ctx.device)
         if ck["config"].get("model") != cfg.model:
             raise TrainingError(f"{out / 'last.pt'}: run was trained as {ck['config'].get('model')!r}, "
@@ -172,7 +212,7 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
     log = engine.MetricLogger(out, enabled=ctx.is_main, resume_step=start if resume else None)
     loader = engine.make_loader(train_ds, cfg.batch_size, shuffle=True, ctx=ctx, workers=cfg.workers,
                                 seed=cfg.seed, drop_last=len(train_ds) >= cfg.batch_size * ctx.world_size)
-    loss_fn = nn.CrossEntropyLoss()
+    loss_fn = nn.CrossEntropyLoss(weight=torch.tensor(weights, device=ctx.device) if weights else None)
     show = progress and ctx.is_main
     t_run = time.perf_counter()
     bar = _Bar(show, cfg.epochs, start, len(loader))
@@ -196,10 +236,13 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
                 n_seen += len(x)
                 bar.step(epoch, loss.item())
             dt = time.perf_counter() - t0
+            lr_now = opt.param_groups[0]["lr"]
+            if sched is not None:
+                sched.step()
             stats = torch.tensor([total, n_seen], dtype=torch.float64)
             engine.all_reduce_sum(stats, ctx)
             train_metrics = {"loss": stats[0].item() / max(stats[1].item(), 1), "seconds": dt,
-                             "samples_per_s": stats[1].item() / dt}
+                             "samples_per_s": stats[1].item() / dt, "lr": lr_now}
             log.log(epoch + 1, "train", train_metrics)
             val_metrics = {}
             if val_ds is not None:
@@ -213,10 +256,11 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
                         "criterion": "val hand_f1" if val_ds is not None else "-train loss", **val_metrics}
             if ctx.is_main:
                 metrics = {"train": train_metrics, "val": val_metrics}
-                engine.save_checkpoint(out / "last.pt", model=model, optimizer=opt, scaler=scaler, epoch=epoch + 1,
+                engine.save_checkpoint(out / "last.pt", model=model, optimizer=opt, scheduler=sched, scaler=scaler,
+                                       epoch=epoch + 1,
                                        config=config, metrics=metrics, best=best)
                 if improved:
-                    engine.save_checkpoint(out / "best.pt", model=model, optimizer=opt, scaler=scaler,
+                    engine.save_checkpoint(out / "best.pt", model=model, optimizer=opt, scheduler=sched, scaler=scaler,
                                            epoch=epoch + 1, config=config, metrics=metrics, best=best)
             bar.epoch_done(epoch, train_metrics["loss"], val_metrics.get("hand_f1"))
             engine.barrier(ctx)

@@ -52,14 +52,27 @@ def test_refuses_to_overwrite_and_resume_needs_checkpoint(trained, blob_shards, 
     assert "nothing to resume" in capsys.readouterr().err
 
 
-def test_resume_equals_uninterrupted(tmp_path, blob_shards):
-    common = ["--val-recordings", "rec-b", "--seed", "4"]
+def test_resume_equals_uninterrupted(tmp_path, blob_shards, monkeypatch):
+    # The cosine schedule and auto class weights must survive the restart too.
+    common = ["--val-recordings", "rec-b", "--seed", "4", "--lr-schedule", "cosine", "--class-weights", "auto"]
     assert _train(blob_shards[:2], tmp_path / "full", "--epochs", "2", *common) == 0
-    assert _train(blob_shards[:2], tmp_path / "cut", "--epochs", "1", *common) == 0
+    import hpe_train.seg.train as tr
+
+    def killed(self, epoch, *a):  # a Ctrl-C right after epoch 1's checkpoints were written
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(tr._Bar, "epoch_done", killed)
+        assert _train(blob_shards[:2], tmp_path / "cut", "--epochs", "2", *common) == 130
+    assert load_checkpoint(tmp_path / "cut" / "last.pt", restore_rng=False)["epoch"] == 1
     assert _train(blob_shards[:2], tmp_path / "cut", "--epochs", "2", "--resume", *common) == 0
-    a = load_checkpoint(tmp_path / "full" / "last.pt", restore_rng=False)["model_state"]
-    b = load_checkpoint(tmp_path / "cut" / "last.pt", restore_rng=False)["model_state"]
+    ca = load_checkpoint(tmp_path / "full" / "last.pt", restore_rng=False)
+    cb = load_checkpoint(tmp_path / "cut" / "last.pt", restore_rng=False)
+    a, b = ca["model_state"], cb["model_state"]
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert ca["scheduler_state"]["last_epoch"] == cb["scheduler_state"]["last_epoch"] == 2
+    w = ca["config"]["class_weights_used"]
+    assert w[0] == 1.0 and w[1] > 1 and w[2] > 1  # hands are rarer than background
 
 
 def test_user_errors_exit_2_one_line(tmp_path, make_shard, blob_shards, capsys):
@@ -77,6 +90,15 @@ def test_user_errors_exit_2_one_line(tmp_path, make_shard, blob_shards, capsys):
     assert _train([tmp_path / "bad.h5"], tmp_path / "r4") == 2
     assert "bad.h5" in capsys.readouterr().err
     assert not (tmp_path / "r2").exists() or not (tmp_path / "r2" / "last.pt").exists()
+
+
+def test_bad_options_exit_2(tmp_path, blob_shards, capsys):
+    assert _train(blob_shards, tmp_path / "r", "--class-weights", "1,2") == 2
+    assert "--class-weights" in capsys.readouterr().err
+    assert _train(blob_shards, tmp_path / "r", "--lr-schedule", "step") == 2
+    assert _train(blob_shards, tmp_path / "r", "--size", "100x50") == 2
+    assert "multiple of 16" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "last.pt").exists()
 
 
 def test_nan_loss_keeps_previous_checkpoint(tmp_path, blob_shards, monkeypatch):
