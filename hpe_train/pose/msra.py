@@ -366,6 +366,14 @@ def import_msra(root: str | os.PathLike, out_dir: str | os.PathLike, subjects: l
             raise InputError(root / s, f"--y-convention {y_convention} contradicts the data, which fits "
                                        f"y {fit.convention} ({fit.err_up_px:.1f} px up / {fit.err_down_px:.1f} px down)")
         fits[s] = fit
+    # A subject lacking a gesture the others have is almost always an incomplete copy.
+    sets = {s: {g.gesture for g in fs} for s, fs in scanned.items()}
+    union = set().union(*sets.values())
+    for s in subjects:
+        missing = [g for g in GESTURES if g in union and g not in sets[s]]
+        if missing:
+            has = next(o for o in subjects if missing[0] in sets[o])
+            raise InputError(root / s / missing[0], f"gesture folder missing (present for {has})")
     conventions = sorted({f.convention for f in fits.values()})
     for c in conventions:
         log(f"y convention: {c}" + ("" if len(conventions) == 1 else

@@ -178,3 +178,16 @@ def test_imports_synthetic_msra_both_conventions(tmp_path):
     vs, us = np.nonzero(d > 0)
     uv = s.intrinsics.project(s.joints[0]).mean(0)
     assert np.hypot(uv[0] - us.mean(), uv[1] - vs.mean()) < 0.75 * np.sqrt(len(us) / np.pi)
+
+
+def test_missing_gesture_folder_is_refused(tmp_path, msra_writer):
+    import shutil
+
+    msra_writer(tmp_path / "m", subjects=("P0", "P1"), gestures=("1", "IP"), frames=2)
+    shutil.rmtree(tmp_path / "m" / "P1" / "IP")
+    r = cli("import-msra", tmp_path / "m", "-o", tmp_path / "out")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"{tmp_path / 'm' / 'P1' / 'IP'}: gesture folder missing (present for P0)" in " ".join(r.stderr.split())
+    # Importing only the complete subject is fine.
+    assert cli("import-msra", tmp_path / "m", "-o", tmp_path / "out", "--subjects", "P0",
+               "--no-progress").returncode == 0
