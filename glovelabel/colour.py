@@ -298,12 +298,13 @@ class ProposalParams:
     """Knobs of the automatic glove-colour proposal (HSV units, pixels of the colour image)."""
 
     chroma_min: int = 60  #: minimum chroma S*V/255 of candidate glove pixels (0..255)
+    glove_chroma_min: float = 75.0  #: minimum mean chroma of a glove blob (skin and clothes are ~60-70)
     min_separation: float = 20.0  #: minimum hue distance of the two gloves (OpenCV units, 20 = 40 deg)
     peak_halfwidth: int = 8  #: hue half-width of the window around a peak for component search
     min_area_frac: float = 0.002  #: smallest glove blob as a fraction of the image area
     max_peaks: int = 6  #: hue peaks examined
     hand_area_m2: tuple[float, float] = (0.0005, 0.06)  #: plausible metric area of a glove blob, m^2
-    frames: int = 8  #: frames used (the first N given; ingest samples them over the first 2 s)
+    frames: int = 8  #: frames used (the first N given; ingest samples them over the first 5 s)
     grabcut_frames: int = 3  #: of those, frames on which GrabCut refines each glove's pixels
 
 
@@ -429,7 +430,7 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
                 if prev is not None:
                     ious.append(np.count_nonzero(prev & blob) / max(1, np.count_nonzero(prev | blob)))
                 prev = blob
-        if cx is not None:
+        if cx is not None and np.mean(chromas) >= params.glove_chroma_min:
             motion = 1.0 - float(np.mean(ious)) if ious else 0.5
             cands.append(_Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), cx, tuple(rects),
                                     motion, len(areas) / len(hsvs)))

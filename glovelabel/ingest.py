@@ -167,15 +167,16 @@ def read_frames(rec, indices: Sequence[int]) -> list:
     return [got[i] for i in want if i in got]
 
 
-#: The automatic proposal samples its frames over this many source frames (2 s at 30 fps),
-#: so moving gloves can be told from static coloured clutter.
-PROPOSAL_SPAN = 60
+#: The automatic proposal samples its frames over this many source frames (5 s at 30 fps),
+#: so moving gloves can be told from static coloured clutter and a glove that enters the
+#: view late is still seen.
+PROPOSAL_SPAN = 150
 
 
 def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Callable[[str], None],
                 start: int = 0) -> ColourModel:
     """Colour model from --model, from GrabCut rectangles on the seed frames, or proposed
-    automatically from ``seed.proposal.frames`` frames spread over the first 2 s after ``start``."""
+    automatically from ``seed.proposal.frames`` frames spread over the first 5 s after ``start``."""
     if seed.model_file:
         model = ColourModel.load(seed.model_file)
         return model.swapped() if seed.swap else model

@@ -69,11 +69,11 @@ def write_recording(path: Path, n: int = 24, h: int = 240, w: int = 320, depth_f
     Returns the (n, h, w) uint8 ground-truth labels. ``depth_fn(i, depth)`` may edit the depth.
     """
     from glovelabel.camera import Intrinsics
-    from glovelabel.synth.recording import encode_depth_mm, open_recording
+    from glovelabel.synth.recording import create_recording, encode_depth_mm
 
     intr = Intrinsics(w * 0.9, w * 0.9, w / 2, h / 2, w, h)
     gts = np.zeros((n, h, w), np.uint8)
-    with open_recording(path, intr, fps, "c2-blobs") as (rec, _):
+    with create_recording(path, intr, fps, "c2-blobs") as (rec, _):
         for i in range(n):
             rgb, depth, lab = scene(h, w, shift=i, seed=i)
             if depth_fn is not None:

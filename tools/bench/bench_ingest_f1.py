@@ -1,0 +1,116 @@
+"""Auto-label F1 against synthetic ground truth, per scene, seeding method and labelling option.
+
+For each scene preset (easy, hard) it renders `--frames` frames with the synthetic generator
+(`glovelabel.synth.recording.synthesize`, cached in `--workdir`), reads them back through
+the readers (so colour is H.264-decoded like any real recording), and labels them with
+  seeding  auto: `glovelabel ingest`'s automatic proposal (no user input)
+           rect: GrabCut in rectangles = ground-truth bounding boxes (+10 px) at the seed
+                 frames 0, 5, 10 (what a user would draw)
+  options  §3.2 exactly (none), each refinement alone (depth, temporal, adapt, grabcut),
+           and the shipped defaults (see glovelabel.label.LabelParams).
+F1 per hand comes from one global pixel confusion matrix over all frames (§3.4), ground
+truth `labels` from OUT.gt.h5. A last row per scene runs the real `ingest()` end to end
+(default options, auto seeding) and scores the shards it wrote. Targets: >= 0.95 per hand
+on easy (auto and rect).
+
+    .venv/bin/python tools/bench/bench_ingest_f1.py [--frames 60] [--scenes easy,hard] [--workdir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+import h5py  # noqa: E402
+import numpy as np  # noqa: E402
+
+from glovelabel.colour import seed_from_rectangles  # noqa: E402
+from glovelabel.ingest import IngestOptions, SeedSpec, build_model, ingest  # noqa: E402
+from glovelabel.label import Labeller, LabelParams, confusion, f1_scores  # noqa: E402
+from glovelabel.readers import open_recording  # noqa: E402
+from glovelabel.shards import open_shard  # noqa: E402
+
+SEED_FRAMES = (0, 5, 10)
+OPTIONS = {
+    "none (§3.2)": LabelParams(adapt=False),
+    "depth": LabelParams(adapt=False, refine="depth"),
+    "temporal": LabelParams(adapt=False, temporal=True),
+    "adapt": LabelParams(adapt=True),
+    "grabcut": LabelParams(adapt=False, refine="grabcut"),
+    "defaults": LabelParams(),
+}
+
+
+def gt_rect(labels: np.ndarray, value: int, pad: int = 10) -> tuple[int, int, int, int]:
+    ys, xs = np.nonzero(labels == value)
+    if len(ys) == 0:
+        raise SystemExit(f"hand {value} not visible at a seed frame; choose other --seed")
+    x0, y0 = max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad)
+    return x0, y0, int(xs.max()) + pad - x0, int(ys.max()) + pad - y0
+
+
+def score(model, params: LabelParams, frames, gt) -> tuple[np.ndarray, float]:
+    lab = Labeller(model, params)
+    conf = np.zeros((3, 3), np.int64)
+    t0 = time.perf_counter()
+    for f, g in zip(frames, gt, strict=True):
+        conf += confusion(lab.label(f.color, f.depth), g)
+    return f1_scores(conf), (time.perf_counter() - t0) / len(frames) * 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--scenes", default="easy,hard")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--workdir", type=Path, default=None, help="keep rendered recordings here (reused)")
+    ap.add_argument("--no-grabcut", action="store_true", help="skip the slow GrabCut refinement row")
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ingest_f1_"))
+    workdir = args.workdir or tmp
+    workdir.mkdir(parents=True, exist_ok=True)
+    from glovelabel.synth.recording import synthesize
+
+    print(f"{'scene':<5} {'seeding':<5} {'option':<12} {'F1 left':>8} {'F1 right':>9} {'ms/frame':>9}")
+    try:
+        for scene in args.scenes.split(","):
+            path = workdir / f"f1-{scene}-{args.seed}-{args.frames}.mov"
+            if not path.exists():
+                synthesize(path, args.frames, args.seed, scene, progress=False)
+            with h5py.File(path.with_suffix(".gt.h5"), "r") as f:
+                gt = f["labels"][:]
+            with open_recording(path) as rec:
+                frames = list(rec.frames())
+                auto = build_model(path, rec, SeedSpec(), LabelParams(), lambda s: None)
+            rect = seed_from_rectangles([frames[i].color for i in SEED_FRAMES],
+                                        [gt_rect(gt[i], 1) for i in SEED_FRAMES],
+                                        [gt_rect(gt[i], 2) for i in SEED_FRAMES],
+                                        [frames[i].depth for i in SEED_FRAMES])
+            for seeding, model in (("auto", auto), ("rect", rect)):
+                for name, params in OPTIONS.items():
+                    if name == "grabcut" and args.no_grabcut:
+                        continue
+                    f1, ms = score(model, params, frames, gt)
+                    print(f"{scene:<5} {seeding:<5} {name:<12} {f1[1]:8.4f} {f1[2]:9.4f} {ms:9.2f}", flush=True)
+            out = tmp / f"shards-{scene}"
+            res = ingest(path, IngestOptions(out_dir=str(out)), progress=False)
+            conf = np.zeros((3, 3), np.int64)
+            for p in res.shards:
+                with open_shard(p) as sh:
+                    for i in range(len(sh)):
+                        conf += confusion(sh.labels(i), gt[sh.source_index[i]])
+            f1 = f1_scores(conf)
+            print(f"{scene:<5} {'auto':<5} {'ingest()':<12} {f1[1]:8.4f} {f1[2]:9.4f} {1e3 / res.fps:9.2f}",
+                  flush=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
