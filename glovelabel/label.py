@@ -25,15 +25,18 @@ class LabelParams:
     """Every labelling parameter. Defaults: §3.2, plus the refinements the F1 bench shows help.
 
     The thesis does not state the median kernel; 5 px (at 640x480) is the common choice.
+    ``refine="depth"`` and ``adapt=True`` are on by default: together they raised the mean
+    per-hand F1 on every synthetic scene and seeding (docs/ingest.md); ``refine="none",
+    adapt=False`` is exactly §3.2.
     """
 
     median_ksize: int = 5  #: median blur kernel (odd, pixels); 1 disables the blur
     depth_min_m: float = DEPTH_MIN_M  #: R_D lower bound, metres
     depth_max_m: float = DEPTH_MAX_M  #: R_D upper bound, metres
-    refine: str = "none"  #: "none", "depth" (drop pixels far from the blob's depth) or "grabcut"
+    refine: str = "depth"  #: "none", "depth" (drop pixels far from the blob's depth) or "grabcut"
     depth_tol_m: float = 0.10  #: "depth" refinement: max |d - blob median depth|, metres
     temporal: bool = False  #: keep the component overlapping the previous frame's mask
-    adapt: bool = False  #: re-estimate S/V bounds from each frame's mask for the next frame
+    adapt: bool = True  #: re-estimate S/V bounds from each frame's mask for the next frame
     adapt_rate: float = 0.3  #: adaptation step (0 = frozen, 1 = replace), per frame
     min_area_px: int = 0  #: a blob smaller than this (pixels) is dropped (0 keeps any)
 
@@ -73,9 +76,13 @@ def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int)
         ov = np.bincount(lab[prev], minlength=n)[1:]
         if ov.max() > 0:
             best = 1 + int(np.argmax(ov))
+    out = np.zeros(mask_u8.shape, np.uint8)
     if stats[best, cv2.CC_STAT_AREA] < min_area:
-        return np.zeros(mask_u8.shape, np.uint8)
-    return (lab == best).view(np.uint8)  # bool -> 0/1 uint8 without a copy
+        return out
+    # compare only inside the blob's bounding box: a glove covers a few % of the frame
+    x, y, w, h = (int(v) for v in stats[best, :4])
+    out[y:y + h, x:x + w] = lab[y:y + h, x:x + w] == best
+    return out
 
 
 def _depth_snap(comp: np.ndarray, depth: np.ndarray, ok: np.ndarray, tol_m: float) -> np.ndarray:
@@ -184,14 +191,21 @@ class Labeller:
             px = hsv[labels == side]
             if len(px) < 200:
                 continue
-            s_lo, s_hi = np.percentile(px[:, 1], [1, 99])
-            v_lo, v_hi = np.percentile(px[:, 2], [1, 99])
+            s_lo, s_hi = _u8_percentiles(px[:, 1], 1, 99)
+            v_lo, v_hi = _u8_percentiles(px[:, 2], 1, 99)
             target = np.array([s_lo - 15, s_hi + 15, v_lo - 15, v_hi + 15])
             sv = (1 - p.adapt_rate) * self._sv[side] + p.adapt_rate * target
             b = np.array([base.s_lo, base.s_hi, base.v_lo, base.v_hi], np.float64)
             sv = np.clip(sv, b - 60, b + 60)
             self._sv[side] = sv
             self._ranges[side] = base.with_sv(*sv)
+
+
+def _u8_percentiles(values: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
+    """lo/hi percentiles of uint8 values from a 256-bin histogram (linear time, no sort)."""
+    cdf = np.cumsum(np.bincount(values, minlength=256))
+    n = cdf[-1]
+    return int(np.searchsorted(cdf, lo / 100.0 * n)), int(np.searchsorted(cdf, hi / 100.0 * n))
 
 
 def label_frame(rgb: np.ndarray, depth: np.ndarray, model: ColourModel,

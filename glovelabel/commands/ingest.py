@@ -111,13 +111,13 @@ def register(app: typer.Typer) -> None:
         median: int = typer.Option(5, "--median", help="Median blur kernel, pixels (odd; 1 = off)."),
         depth_min: float = typer.Option(0.15, "--depth-min", help="R_D lower bound, metres."),
         depth_max: float = typer.Option(1.5, "--depth-max", help="R_D upper bound, metres."),
-        refine: str = typer.Option("none", "--refine", help="Mask refinement: none, depth, grabcut."),
+        refine: str = typer.Option("depth", "--refine", help="Mask refinement: none (§3.2), depth, grabcut."),
         depth_tol: float = typer.Option(0.10, "--depth-tol", help="--refine depth: max distance from the "
                                         "blob's median depth, metres."),
         temporal: bool = typer.Option(False, "--temporal/--no-temporal", help="Keep the blob overlapping the "
                                       "previous frame's (instead of the largest)."),
-        adapt: bool = typer.Option(False, "--adapt/--no-adapt", help="Re-estimate S/V bounds per frame "
-                                   "(lighting changes)."),
+        adapt: bool = typer.Option(True, "--adapt/--no-adapt", help="Re-estimate S/V bounds per frame "
+                                   "(lighting changes); --no-adapt --refine none is exactly §3.2."),
         min_area: int = typer.Option(0, "--min-area", help="Drop blobs smaller than this many pixels."),
         serial: bool = typer.Option(False, "--serial", help="Decode, label and write on one thread."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),

@@ -21,9 +21,15 @@ def _f1(pred, truth):
     return f1_scores(confusion(pred, truth))
 
 
+THESIS = LabelParams(refine="none", adapt=False)  # exactly §3.2
+
+
 def test_blob_scene_is_labelled_per_section_3_2():
     rgb, depth, truth = blobs.scene()
-    lab = label_frame(rgb, depth, MODEL)
+    lab = label_frame(rgb, depth, MODEL, THESIS)
+    # the default refinements (depth snapping) only remove the blur's overshoot onto the wall
+    default = label_frame(rgb, depth, MODEL)
+    assert ((default != lab) <= (lab > 0) & (truth == 0)).all()
     assert lab.dtype == np.uint8 and lab.shape == truth.shape
     assert set(np.unique(lab)) == {0, 1, 2}
     f1 = _f1(lab, truth)
@@ -35,7 +41,7 @@ def test_only_largest_component_is_kept():
     # a small second green blob (a distractor) must not be labelled
     cv2.circle(rgb, (20, 20), 8, blobs.hsv_to_rgb(blobs.GREEN), -1)
     depth[10:31, 10:31] = 0.6
-    lab = label_frame(rgb, depth, MODEL)
+    lab = label_frame(rgb, depth, MODEL, THESIS)
     assert (lab[12:29, 12:29] == 0).all()
     assert _f1(lab, truth)[1] > 0.97
 
@@ -43,7 +49,7 @@ def test_only_largest_component_is_kept():
 def test_overlap_is_background():
     rgb, depth, truth = blobs.scene()
     both = ColourModel(MODEL.left, MODEL.left)  # the same range for both gloves: every pixel overlaps
-    lab = label_frame(rgb, depth, both)
+    lab = label_frame(rgb, depth, both, THESIS)
     assert (lab == 0).all()
 
 
@@ -77,7 +83,7 @@ def test_depth_refinement_drops_colour_bleeding_onto_wall():
     ring = cv2.dilate((truth == 1).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
     fringe = ring & (truth == 0)
     rgb[fringe] = blobs.hsv_to_rgb(blobs.GREEN)
-    plain = label_frame(rgb, depth, MODEL)
+    plain = label_frame(rgb, depth, MODEL, LabelParams(refine="none"))
     snapped = label_frame(rgb, depth, MODEL, LabelParams(refine="depth", depth_tol_m=0.1))
     assert (plain[fringe] == 1).sum() > 0.5 * fringe.sum()
     assert (snapped[fringe] == 1).sum() == 0

@@ -38,12 +38,13 @@ from glovelabel.shards import open_shard  # noqa: E402
 
 SEED_FRAMES = (0, 5, 10)
 OPTIONS = {
-    "none (§3.2)": LabelParams(adapt=False),
-    "depth": LabelParams(adapt=False, refine="depth"),
-    "temporal": LabelParams(adapt=False, temporal=True),
-    "adapt": LabelParams(adapt=True),
-    "grabcut": LabelParams(adapt=False, refine="grabcut"),
-    "defaults": LabelParams(),
+    "none (§3.2)": LabelParams(refine="none", adapt=False),
+    "depth": LabelParams(refine="depth", adapt=False),
+    "temporal": LabelParams(refine="none", adapt=False, temporal=True),
+    "adapt": LabelParams(refine="none", adapt=True),
+    "grabcut": LabelParams(refine="grabcut", adapt=False),
+    "depth+temp": LabelParams(refine="depth", adapt=True, temporal=True),
+    "defaults": LabelParams(),  # depth + adapt
 }
 
 
