@@ -428,8 +428,10 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 label_seg[0] = seg_of(fr.index)
             return fr, labeller.label(fr.color, fr.depth)
 
-        frames = rec.frames(start=first, end=end, every=opts.every) if end is not None else \
-            rec.frames(start=first, every=opts.every)
+        if end is not None and first >= end:
+            frames = iter(())  # every segment is already complete (killed before the run record)
+        else:
+            frames = rec.frames(start=first, end=end, every=opts.every)
         stop = threading.Event()
         written: list[Path] = [keep[s] for s in range(s0)]
         n_written = 0

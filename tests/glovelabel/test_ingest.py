@@ -127,6 +127,10 @@ def test_resume_after_interruption_matches_uninterrupted_run(rec, tmp_path):
     assert [p.name for p in ref[0]] == [p.name for p in run[0]]
     for a, b in zip(ref[1:], run[1:], strict=True):
         np.testing.assert_array_equal(a, b)
+    # killed after the last shard but before the run record: the rerun only writes the record
+    (out / "gloves.ingest.json").unlink()
+    again = ingest(path, opts(out), progress=False)
+    assert again.n_written == 0 and again.n_resumed_shards == 4 and (out / "gloves.ingest.json").exists()
 
 
 def _cli(*args, cwd=None):
@@ -156,7 +160,25 @@ def test_bad_inputs_exit_2_and_leave_nothing(tmp_path):
     nodepth = tmp_path / "nodepth.mov"
     blobs.write_recording(nodepth, 3, depth_fn=lambda i, d: np.full_like(d, np.nan))
     _assert_one_line_error(_cli("ingest", nodepth, "-o", out), "nodepth.mov", "depth")
-    assert not out.exists() or not list(out.glob("*.h5"))
+    colour_only = tmp_path / "colour.mov"
+    blobs.write_colour_only(colour_only)
+    _assert_one_line_error(_cli("ingest", colour_only, "-o", out), "colour.mov", "depth")
+    r3d = tmp_path / "cut.r3d"
+    blobs.write_r3d(r3d)
+    r3d.write_bytes(r3d.read_bytes()[: r3d.stat().st_size // 2])
+    _assert_one_line_error(_cli("ingest", r3d, "-o", out), "cut.r3d")
+    assert not out.exists() or not list(out.glob("*.h5*"))
+
+
+def test_r3d_ingest(tmp_path):
+    r3d = tmp_path / "take.r3d"
+    blobs.write_r3d(r3d, n=4)
+    res = ingest(r3d, IngestOptions(out_dir=str(tmp_path / "o")), progress=False)
+    assert res.n_frames == 4
+    with open_shard(res.shards[0]) as sh:
+        lab = sh.labels(0)
+        assert sh.meta.intrinsics.width == lab.shape[1]
+        assert (lab == 1).sum() > 500 and (lab == 2).sum() > 500  # both gloves labelled on the r3d grid
 
 
 def test_cli_ingest_and_seed(rec, tmp_path):

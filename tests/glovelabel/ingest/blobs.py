@@ -81,3 +81,36 @@ def write_recording(path: Path, n: int = 24, h: int = 240, w: int = 320, depth_f
             rec.write(rgb, encode_depth_mm(depth))
             gts[i] = lab
     return gts
+
+
+def write_r3d(path: Path, n: int = 4, h: int = 240, w: int = 320) -> None:
+    """A Record3D .r3d of blob frames: JPEG colour at w x h, LZFSE float32 depth at half size."""
+    import json
+    import zipfile
+
+    import liblzfse
+
+    meta = {"w": w, "h": h, "dw": w // 2, "dh": h // 2, "fps": 30,
+            "K": [w * 0.9, 0, 0, 0, w * 0.9, 0, w / 2, h / 2, 1], "frameTimestamps": [i / 30 for i in range(n)]}
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("metadata", json.dumps(meta))
+        for i in range(n):
+            rgb, depth, _ = scene(h, w, shift=i, seed=i)
+            ok, jpg = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
+            z.writestr(f"rgbd/{i}.jpg", jpg.tobytes())
+            z.writestr(f"rgbd/{i}.depth", liblzfse.compress(np.ascontiguousarray(depth[::2, ::2]).tobytes()))
+
+
+def write_colour_only(path: Path, n: int = 3, h: int = 240, w: int = 320) -> None:
+    """A .mov with one H.264 colour stream and no depth stream."""
+    import av
+
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=30)
+        s.width, s.height, s.pix_fmt = w, h, "yuv420p"
+        for i in range(n):
+            frame = av.VideoFrame.from_ndarray(scene(h, w, seed=i)[0], format="rgb24")
+            for pkt in s.encode(frame):
+                c.mux(pkt)
+        for pkt in s.encode():
+            c.mux(pkt)
