@@ -63,48 +63,55 @@ class LabelParams:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
-def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int) -> np.ndarray:
-    """uint8 0/1 mask of the largest 8-connected component (or the one overlapping ``prev`` most)."""
+#: (x, y, w, h) bounding box in pixels and the blob's bool mask inside it
+Blob = tuple[tuple[int, int, int, int], np.ndarray]
+_OVERLAP_LUT = np.array([0, 1, 2, 0] + [0] * 252, np.uint8)  # 1+2 = 3 (both gloves) -> background
+
+
+def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int) -> Blob | None:
+    """The largest 8-connected component (or the one overlapping ``prev`` most) as a :data:`Blob`."""
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask_u8, connectivity=8, ltype=cv2.CV_32S)
     if n <= 1:
-        return np.zeros(mask_u8.shape, np.uint8)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    best = 1 + int(np.argmax(areas))
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     if prev is not None and n > 2:
-        # temporal consistency: a brighter distractor blob must not steal the label from the
+        # temporal consistency: a larger distractor blob must not steal the label from the
         # hand tracked in the previous frame; overlap counts are one bincount, no Python loop
         ov = np.bincount(lab[prev], minlength=n)[1:]
         if ov.max() > 0:
             best = 1 + int(np.argmax(ov))
-    out = np.zeros(mask_u8.shape, np.uint8)
     if stats[best, cv2.CC_STAT_AREA] < min_area:
-        return out
-    # compare only inside the blob's bounding box: a glove covers a few % of the frame
+        return None
+    # everything after this works inside the blob's bounding box: a glove covers a few % of
+    # the frame, and numpy work there is cheap and short between GIL-free cv2 calls
     x, y, w, h = (int(v) for v in stats[best, :4])
-    out[y:y + h, x:x + w] = lab[y:y + h, x:x + w] == best
-    return out
+    return (x, y, w, h), lab[y:y + h, x:x + w] == best
 
 
-def _depth_snap(comp: np.ndarray, depth: np.ndarray, ok: np.ndarray, tol_m: float) -> np.ndarray:
-    sel = comp.astype(bool) & ok
-    if not sel.any():
-        return comp
-    med = float(np.median(depth[sel]))
+def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float) -> Blob:
+    """Drop blob pixels whose depth (metres) is more than ``tol_m`` from the blob's median depth."""
+    (x, y, w, h), m = blob
+    d = depth[y:y + h, x:x + w]
+    z = d[m]
+    z = z[np.isfinite(z)]
+    if len(z) == 0:
+        return blob
+    med = float(np.median(z))
     with np.errstate(invalid="ignore"):
-        keep = np.abs(depth - med) <= tol_m
-    return (comp.astype(bool) & keep).astype(np.uint8)
+        keep = np.abs(d - med) <= tol_m  # NaN is dropped here and by the R_D test anyway
+    return (x, y, w, h), m & keep
 
 
-def _grabcut_refine(rgb: np.ndarray, comp: np.ndarray, iterations: int = 2) -> np.ndarray:
+def _grabcut_refine(rgb: np.ndarray, blob: Blob, iterations: int = 2) -> Blob:
     """GrabCut (GC_INIT_WITH_MASK) in the blob's padded bounding box, seeded from the blob."""
-    ys, xs = np.nonzero(comp)
-    if len(ys) < 30:
-        return comp
-    h, w = comp.shape
+    (x, y, w, h), m = blob
+    if m.sum() < 30:
+        return blob
+    H, W = rgb.shape[:2]
     pad = 12
-    y0, y1 = max(0, ys.min() - pad), min(h, ys.max() + pad + 1)
-    x0, x1 = max(0, xs.min() - pad), min(w, xs.max() + pad + 1)
-    c = comp[y0:y1, x0:x1]
+    x0, y0, x1, y1 = max(0, x - pad), max(0, y - pad), min(W, x + w + pad), min(H, y + h + pad)
+    c = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    c[y - y0:y - y0 + h, x - x0:x - x0 + w] = m
     k = np.ones((5, 5), np.uint8)
     sure = cv2.erode(c, k, iterations=2)
     maybe = cv2.dilate(c, k, iterations=1)
@@ -113,14 +120,12 @@ def _grabcut_refine(rgb: np.ndarray, comp: np.ndarray, iterations: int = 2) -> n
     gc[c > 0] = cv2.GC_PR_FGD
     gc[sure > 0] = cv2.GC_FGD
     if not (gc == cv2.GC_BGD).any() or not (gc == cv2.GC_FGD).any():
-        return comp
+        return blob
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(0)
     cv2.grabCut(np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1]), gc, None, bgd, fgd, iterations,
                 cv2.GC_INIT_WITH_MASK)
-    out = np.zeros_like(comp)
-    out[y0:y1, x0:x1] = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
-    return out
+    return (x0, y0, x1 - x0, y1 - y0), (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
 
 
 class Labeller:
@@ -154,33 +159,47 @@ class Labeller:
             raise ConfigError(f"colour {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} "
                               "are not on the same pixel grid")
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-        with np.errstate(invalid="ignore"):
-            ok = (depth >= p.depth_min_m) & (depth <= p.depth_max_m)  # NaN compares False
-        comps = {}
+        ok = cv2.inRange(depth, p.depth_min_m, p.depth_max_m)  # 255 inside R_D; NaN fails the test
+        out = np.zeros(depth.shape, np.uint8)
+        blobs: dict[int, Blob] = {}
+        H, W = depth.shape
+        r = p.median_ksize // 2
         for side in (LEFT, RIGHT):
             m = self._ranges[side].mask_u8(hsv)
+            # blur and label only the box around the colour mask (+ the blur radius): outside it
+            # everything is 0, so the result equals the full-frame one at a fraction of the cost
+            bx, by, bw, bh = cv2.boundingRect(m)
+            if bw == 0:
+                continue
+            x0, y0, x1, y1 = max(0, bx - r), max(0, by - r), min(W, bx + bw + r), min(H, by + bh + r)
+            m = m[y0:y1, x0:x1]
             if p.median_ksize > 1:
                 m = cv2.medianBlur(m, p.median_ksize)
-            prev = self._prev[side] if p.temporal else None
-            c = _pick_component(m, prev, p.min_area_px)
+            prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
+            blob = _pick_component(m, prev, p.min_area_px)
+            if blob is None:
+                continue
+            (x, y, w, h), bm = blob
+            blob = (x + x0, y + y0, w, h), bm
             if p.refine == "depth":
-                c = _depth_snap(c, depth, ok, p.depth_tol_m)
+                blob = _depth_snap(blob, depth, p.depth_tol_m)
             elif p.refine == "grabcut":
-                c = _grabcut_refine(rgb, c)
-            comps[side] = c
-        left, right = comps[LEFT], comps[RIGHT]
+                blob = _grabcut_refine(rgb, blob)
+            (x, y, w, h), bm = blob
+            region = out[y:y + h, x:x + w]
+            region[bm] += side
+            blobs[side] = blob
         # §3.2: overlap -> background, depth outside R_D or NaN -> background
-        out = left + 2 * right
-        out[out == 3] = BACKGROUND
-        out[~ok] = BACKGROUND
+        cv2.LUT(out, _OVERLAP_LUT, dst=out)
+        cv2.bitwise_and(out, ok, dst=out)
         if p.temporal:
             for side in (LEFT, RIGHT):
                 self._prev[side] = out == side
         if p.adapt:
-            self._adapt(hsv, out)
+            self._adapt(hsv, out, blobs)
         return out
 
-    def _adapt(self, hsv: np.ndarray, labels: np.ndarray) -> None:
+    def _adapt(self, hsv: np.ndarray, labels: np.ndarray, blobs: dict[int, Blob]) -> None:
         """Move each glove's S/V bounds towards the 1-99 % percentiles of this frame's labelled pixels.
 
         Bounds move by ``adapt_rate`` per frame and never further than 60 units from the
@@ -188,7 +207,10 @@ class Labeller:
         """
         p = self.params
         for side, base in ((LEFT, self.model.left), (RIGHT, self.model.right)):
-            px = hsv[labels == side]
+            if side not in blobs:
+                continue
+            (x, y, w, h), _ = blobs[side]
+            px = hsv[y:y + h, x:x + w][labels[y:y + h, x:x + w] == side]
             if len(px) < 200:
                 continue
             s_lo, s_hi = _u8_percentiles(px[:, 1], 1, 99)
