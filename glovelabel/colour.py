@@ -305,7 +305,7 @@ class ProposalParams:
     max_peaks: int = 6  #: hue peaks examined
     hand_area_m2: tuple[float, float] = (0.0005, 0.06)  #: plausible metric area of a glove blob, m^2
     frames: int = 8  #: frames used (the first N given; ingest samples them over the first 5 s)
-    grabcut_frames: int = 3  #: of those, frames on which GrabCut refines each glove's pixels
+    grabcut_frames: int = 3  #: of those, frames whose blob pixels give the ranges (GrabCut-refined if on)
 
 
 @dataclass(frozen=True)
@@ -379,7 +379,7 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
                   params: ProposalParams = ProposalParams(), left_hue: float | None = None,
                   swap: bool = False, source: str | os.PathLike | None = None,
                   depth_min_m: float = DEPTH_MIN_M, depth_max_m: float = DEPTH_MAX_M,
-                  grabcut: bool = True, focal_px: tuple[float, float] | None = None) -> ColourModel:
+                  grabcut: bool = False, focal_px: tuple[float, float] | None = None) -> ColourModel:
     """Find the two glove colours without user input (see docs/adr/0003-auto-labelling.md).
 
     1. Hue histogram of chromatic pixels (S*V/255 >= ``chroma_min``) with valid depth on
@@ -390,7 +390,10 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
        mean chroma squared times sqrt(blob area), so a dyed glove beats larger but duller
        skin, shirts and furniture, and a hand-sized blob beats scattered specks. The two
        best peaks at least ``min_separation`` apart are the gloves.
-    3. GrabCut on the padded blob rectangles refines the pixels; ranges as for seeding.
+    3. The ranges come from the blob pixels (chroma >= half the threshold, hue within 25)
+       of the first ``grabcut_frames`` frames, as for seeding. ``grabcut=True`` first runs
+       GrabCut on the padded blob rectangles: measured 10x slower and lower F1 with the
+       default labelling (tools/bench/bench_ingest_f1.py), so it is off.
     4. LEFT vs RIGHT: the camera faces the person, so the person's LEFT hand appears on the
        image's RIGHT: the blob with the larger mean column is LEFT (label 1). ``left_hue``
        (OpenCV hue) picks the glove nearest to it as LEFT instead; ``swap`` exchanges them.

@@ -110,10 +110,18 @@ class IngestResult:
     model: ColourModel
     model_path: Path
     already_complete: bool = False
+    setup_seconds: float = 0.0  #: opening, colour model, hashing: time before the frame loop
 
     @property
     def fps(self) -> float:
+        """Frames written per second of the whole run (setup included)."""
         return self.n_written / self.seconds if self.seconds > 0 else 0.0
+
+    @property
+    def loop_fps(self) -> float:
+        """Frames written per second of the frame loop alone (decode + label + write)."""
+        dt = self.seconds - self.setup_seconds
+        return self.n_written / dt if dt > 0 else 0.0
 
 
 def sanitise_id(text: str) -> str:
@@ -443,6 +451,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         writer = None
         cur_seg = None
         bar = _Progress(progress, n_expected, f"ingest {rid}")
+        setup_seconds = time.perf_counter() - t0
         stream = _threaded(frames, label_one, stop) if opts.threads else map(label_one, frames)
         try:
             with bar:
@@ -493,7 +502,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 p.unlink(missing_ok=True)  # a segment beyond this run's end, left by an older run
         seconds = time.perf_counter() - t0
         result = IngestResult(out_dir, rid, tuple(written), n_kept + n_written, n_written, n_skipped, s0,
-                              seconds, model, mpath)
+                              seconds, model, mpath, setup_seconds=setup_seconds)
         from glovelabel.atomic import write_json
 
         write_json(record_p, {"schema": "glovelabel.ingest_record", "complete": True, "tool_version": __version__,

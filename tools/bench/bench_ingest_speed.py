@@ -118,21 +118,28 @@ def main() -> None:
                 w.append(f.depth, lb, f.color, f.index, f.timestamp)
         write_ms = (time.perf_counter() - t0) / len(frames) * 1e3
 
-        rows = {}
+        rows, loop, cpu = {}, {}, {}
         for name, threads in (("serial", False), ("threads", True)):
             out = tmp / name
             shutil.rmtree(out, ignore_errors=True)
+            c0 = time.process_time()
             r = ingest(path, IngestOptions(out_dir=str(out), threads=threads), progress=False)
-            rows[name] = r.n_written / r.seconds
+            cpu[name] = (time.process_time() - c0) / r.n_written * 1e3
+            rows[name] = r.fps
+            loop[name] = r.loop_fps
+            setup = r.setup_seconds
         rows["process"] = process_pipeline(path, tmp / "proc.h5", model)
 
         print(f"recording: {path.name}, {dec.n_frames} frames 640x480 (cycling {args.base} rendered frames)")
-        print(f"{'stage':<10} {'frames/s':>9} {'ms/frame':>9}  ratio to decode")
-        print(f"{'decode':<10} {dec.fps:9.1f} {1e3 / dec.fps:9.2f}  1.00")
-        print(f"{'label':<10} {1e3 / label_ms:9.1f} {label_ms:9.2f}  (labelling alone, one thread)")
-        print(f"{'write':<10} {1e3 / write_ms:9.1f} {write_ms:9.2f}  (shard append alone)")
+        print(f"{'stage':<14} {'frames/s':>9} {'ms/frame':>9}  ratio to decode")
+        print(f"{'decode':<14} {dec.fps:9.1f} {1e3 / dec.fps:9.2f}  1.00")
+        print(f"{'label':<14} {1e3 / label_ms:9.1f} {label_ms:9.2f}  (labelling alone, one thread)")
+        print(f"{'write':<14} {1e3 / write_ms:9.1f} {write_ms:9.2f}  (shard append alone)")
         for name, fps in rows.items():
-            print(f"{'ingest-' + name:<10} {fps:9.1f} {1e3 / fps:9.2f}  {fps / dec.fps:.2f}")
+            extra = f"  (frame loop alone {loop[name]:.1f} frames/s; CPU {cpu[name]:.2f} ms/frame)" \
+                if name in loop else ""
+            print(f"{'ingest-' + name:<14} {fps:9.1f} {1e3 / fps:9.2f}  {fps / dec.fps:.2f}{extra}")
+        print(f"ingest setup (open, auto colour model over 150 frames, sha256): {setup:.2f} s")
         best = rows["threads"]
         print(f"ingest (threads, default) / decode-only = {best / dec.fps:.2f} (target >= 0.5); "
               f"{best:.0f} frames/s (target >= 150) -> {'OK' if best >= 150 and best / dec.fps >= 0.5 else 'BELOW'}")
