@@ -150,7 +150,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
 
     ``resume``: continue from ``OUT/last.pt`` when present (the config must match). Without
     ``resume`` or ``force`` an existing run folder is refused. Returns the eval summary dict.
-    Runs under torchrun as DistributedDataParallel (each rank a share of every batch count).
+    Under torchrun it runs as DistributedDataParallel, the global batch split across the ranks.
     """
     from hpe_train.pose.shards import open_dataset_dir
 
