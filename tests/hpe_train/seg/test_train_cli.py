@@ -171,3 +171,25 @@ def test_eval_report_compare_export(trained, blob_shards, tmp_path, capsys):
         assert torch.allclose(torch.jit.load(str(ts))(torch.from_numpy(x)), torch.from_numpy(want), atol=1e-5)
     assert run_app(app, ["seg", "export", "--checkpoint", str(trained / "best.pt"), "--format", "tflite",
                          "--out", str(tmp_path / "x")]) == 2
+
+
+def test_predictor_matches_eval_model(trained, make_frame):
+    from hpe_train.seg.evaluate import load_model
+    from hpe_train.seg.infer import HandSegPredictor
+
+    seg = HandSegPredictor(trained / "best.pt")
+    depth, _ = make_frame(np.random.default_rng(5), 96, 128)  # twice the 64x48 training size
+    labels = seg.predict(depth, postprocess=False)
+    assert labels.shape == (96, 128) and labels.dtype == np.uint8 and set(np.unique(labels)) <= {0, 1, 2}
+    model, _ = load_model(trained / "best.pt")
+    from hpe_train.seg.dataset import normalize_depth, resize_depth
+
+    x = torch.from_numpy(normalize_depth(resize_depth(depth, (64, 48))))[None, None]
+    with torch.no_grad():
+        want = model(x)[0].argmax(0).numpy()
+    np.testing.assert_array_equal(labels[::2, ::2], want)
+    import cv2
+
+    post = seg.predict(depth)
+    for c in (1, 2):  # post-processing leaves at most one connected blob per hand
+        assert cv2.connectedComponents((post == c).astype(np.uint8), connectivity=8)[0] - 1 <= 1
