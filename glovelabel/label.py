@@ -25,9 +25,11 @@ class LabelParams:
     """Every labelling parameter. Defaults: §3.2, plus the refinements the F1 bench shows help.
 
     The thesis does not state the median kernel; 5 px (at 640x480) is the common choice.
-    ``refine="depth"`` and ``adapt=True`` are on by default: together they raised the mean
-    per-hand F1 on every synthetic scene and seeding (docs/ingest.md); ``refine="none",
-    adapt=False`` is exactly §3.2.
+    ``refine="depth"`` and ``adapt=True`` are on by default: on the synthetic benchmark
+    (docs/ingest.md) depth snapping raised the weaker hand's F1 by up to 0.07 and never
+    cost more than 0.0002; adaptation on top raised the mean per-hand F1 in 3 of 4
+    scene/seeding cases (up to +0.013) and lowered it by 0.0014 in the fourth.
+    ``refine="none", adapt=False`` is exactly §3.2.
     """
 
     median_ksize: int = 5  #: median blur kernel (odd, pixels); 1 disables the blur
