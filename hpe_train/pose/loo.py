@@ -125,29 +125,31 @@ def run_loo(base: TrainConfig, run: str | Path, subjects: list[str] | None = Non
 def _run_children(base: TrainConfig, run: Path, pending: list[str], devices: list[str], log) -> None:
     """Run folds as ``hpe-train pose train`` child processes, at most one per device at a time."""
     queue = list(pending)
-    busy: dict[str, tuple[str, subprocess.Popen, object]] = {}
+    # Keyed by slot, not by device name: "cpu,cpu" means two concurrent folds on the CPU.
+    busy: dict[int, tuple[str, subprocess.Popen, object]] = {}
     failed = []
     try:
         while queue or busy:
-            for dev in devices:
-                if dev not in busy and queue:
+            for slot, dev in enumerate(devices):
+                if slot not in busy and queue:
                     s = queue.pop(0)
                     d = fold_dir(run, s)
                     d.mkdir(parents=True, exist_ok=True)
                     logf = open(d / "train.log", "a")
                     p = subprocess.Popen([sys.executable, "-m", "hpe_train.cli", *fold_args(base, s, run, dev)],
                                          stdout=logf, stderr=subprocess.STDOUT)
-                    busy[dev] = (s, p, logf)
+                    busy[slot] = (s, p, logf)
                     log(f"fold {s}: started on {dev} (pid {p.pid}, log {d / 'train.log'})")
-            for dev, (s, p, logf) in list(busy.items()):
+            for slot, (s, p, logf) in list(busy.items()):
                 if p.poll() is not None:
                     logf.close()
-                    del busy[dev]
+                    del busy[slot]
                     if p.returncode == 0:
-                        log(f"fold {s}: finished on {dev}")
+                        log(f"fold {s}: finished on {devices[slot]}")
                     else:
                         failed.append(s)
-                        log(f"fold {s}: FAILED on {dev} (exit {p.returncode}; see {fold_dir(run, s) / 'train.log'})")
+                        log(f"fold {s}: FAILED on {devices[slot]} (exit {p.returncode}; see "
+                            f"{fold_dir(run, s) / 'train.log'})")
             time.sleep(0.5)
     finally:
         for _s, p, logf in busy.values():  # interrupted: stop our own children, keep their checkpoints

@@ -70,6 +70,10 @@ def test_loo_folds_as_concurrent_child_processes(pose_data, tmp_path):
     states = run_loo(base, tmp_path / "loo", fold_devices=["cpu", "cpu"], progress=False, log=msgs.append)
     assert states == {"P0": "done", "P1": "done", "P2": "done"}, msgs
     assert sum("started on cpu" in m for m in msgs) == 3
+    # Two slots on the same device name: the first two folds start before either finishes.
+    started = [i for i, m in enumerate(msgs) if "started on cpu" in m]
+    finished = [i for i, m in enumerate(msgs) if "finished on cpu" in m]
+    assert started[1] < finished[0]
     rep = json.loads((tmp_path / "loo" / "report" / "report.json").read_text())
     assert rep["table"][0]["params"] > 1_000_000 and rep["table"][0]["neurons"] == 64
     assert "y convention" not in (tmp_path / "loo" / "fold-P0" / "train.log").read_text()
