@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
+import cv2
 import numpy as np
 
 from glovelabel import __version__
@@ -122,6 +123,18 @@ class IngestResult:
         """Frames written per second of the frame loop alone (decode + label + write)."""
         dt = self.seconds - self.setup_seconds
         return self.n_written / dt if dt > 0 else 0.0
+
+
+def depth_to_raw(depth_m: np.ndarray, unit_m: float) -> np.ndarray:
+    """float32 metres (NaN invalid) to uint16 steps of ``unit_m`` (0 invalid, out of range 0).
+
+    Same values as the shard writer's own conversion (round half to even), but in cv2, which
+    releases the GIL: done on the labelling thread, it leaves the writer thread less to do.
+    """
+    d = np.asarray(depth_m, dtype=np.float32)
+    valid = cv2.inRange(d, 0.0, 65535.0 * unit_m)  # NaN, inf and negatives fail
+    raw = cv2.multiply(d, 1.0 / unit_m, dtype=cv2.CV_16U)
+    return cv2.bitwise_and(raw, raw, mask=valid)
 
 
 def sanitise_id(text: str) -> str:
@@ -434,7 +447,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             if seg_of(fr.index) != label_seg[0]:
                 labeller.reset()
                 label_seg[0] = seg_of(fr.index)
-            return fr, labeller.label(fr.color, fr.depth)
+            return fr, labeller.label(fr.color, fr.depth), depth_to_raw(fr.depth, opts.depth_unit_m)
 
         if end is not None and first >= end:
             frames = iter(())  # every segment is already complete (killed before the run record)
@@ -455,7 +468,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         stream = _threaded(frames, label_one, stop) if opts.threads else map(label_one, frames)
         try:
             with bar:
-                for fr, lab in stream:
+                for fr, lab, raw in stream:
                     if n_written == 0:
                         _check_frame(path, fr, params)
                     s = seg_of(fr.index)
@@ -477,7 +490,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                                                                  color_format=opts.color_format,
                                                                  compression=opts.compression, overwrite=True))
                         cur_seg = s
-                    writer.append(fr.depth, lab, fr.color, fr.index, fr.timestamp)
+                    writer.append(raw, lab, fr.color, fr.index, fr.timestamp)
                     n_written += 1
                     bar.advance()
                     if on_frame is not None:

@@ -196,3 +196,17 @@ def test_cli_ingest_and_seed(rec, tmp_path):
     assert validate_shard(tmp_path / "gloves.shards" / "gloves-00000.h5") == []
     r = _cli("ingest", path, "--model", model, "--left", "1,1,9,9", "--right", "1,1,9,9")
     _assert_one_line_error(r, "--model")
+
+
+def test_depth_to_raw_matches_the_reference_conversion():
+    from glovelabel.camera import depth_to_uint16
+    from glovelabel.ingest import depth_to_raw
+
+    rng = np.random.default_rng(0)
+    d = (rng.random((48, 64)) * 3).astype(np.float32)
+    d[rng.random(d.shape) < 0.1] = np.nan
+    d[0, :6] = [-1.0, np.inf, 0.0005, 0.0015, 65.535, 70.0]
+    raw = depth_to_raw(d, 0.001)
+    assert raw.dtype == np.uint16
+    np.testing.assert_array_equal(raw, depth_to_uint16(d, 0.001))
+    assert raw[0, :6].tolist() == [0, 0, 0, 2, 65535, 0]
