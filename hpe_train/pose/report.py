@@ -81,6 +81,7 @@ def collect(run: Path) -> dict:
             "train_loss": [x["loss"] for x in rows if x["split"] == "train"],
             "epoch_s": [x["epoch_s"] for x in rows if x["split"] == "train"],
         }
+    cfg = json.loads((runs[0] / "config.json").read_text()) if (runs[0] / "config.json").exists() else {}
     ne, be = np.concatenate(net_err), np.concatenate(base_err)
     net_avg = float(np.mean([v["network_mm"] for v in per_subject.values()]))
     base_avg = float(np.mean([v["baseline_mm"] for v in per_subject.values()]))
@@ -89,6 +90,9 @@ def collect(run: Path) -> dict:
     return {
         "schema": "hpe_train.pose_report", "schema_version": 1, "tool_version": __version__,
         "run": str(run), "model": model, "folds": len(runs),
+        "config": {k: cfg.get(k) for k in ("data", "epochs", "batch_size", "lr", "weight_decay", "lr_decay",
+                                           "heatmap_weight", "cube_mm", "augment", "max_train_frames", "seed")},
+        "train_seconds": {s: float(np.sum(v["epoch_s"])) for s, v in curves.items()},
         "per_subject": per_subject,
         "average": {"network_mm": net_avg, "baseline_mm": base_avg, "ratio": net_avg / base_avg},
         "per_joint": {"names": list(JOINT_NAMES), "network_mm": ne.mean(0).tolist(),
@@ -196,6 +200,9 @@ def write_report(run: str | Path, out: str | Path) -> Path:
              f"each test crop's 175 mm cube.", "",
              f"**Average: network {a['network_mm']:.2f} mm, mean-pose baseline {a['baseline_mm']:.2f} mm "
              f"(ratio {a['ratio']:.2f}).**", "",
+             "Training: " + ", ".join(f"{k} {v}" for k, v in d["config"].items() if v is not None)
+             + "; training time per fold: " + ", ".join(f"{s} {t / 60:.1f} min" for s, t in d["train_seconds"].items())
+             + ".", "",
              "| held-out subject | frames | network (mm) | mean pose (mm) |", "|---|---:|---:|---:|"]
     for s, v in d["per_subject"].items():
         lines.append(f"| {s} | {v['frames']} | {v['network_mm']:.2f} | {v['baseline_mm']:.2f} |")
