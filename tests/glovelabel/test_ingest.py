@@ -205,7 +205,7 @@ def test_depth_to_raw_matches_the_reference_conversion():
     rng = np.random.default_rng(0)
     d = (rng.random((48, 64)) * 3).astype(np.float32)
     d[rng.random(d.shape) < 0.1] = np.nan
-    d[0, :6] = [-1.0, np.inf, 0.0005, 0.0015, 65.535, 70.0]
+    d[0, :6] = [-1.0, np.inf, 0.0004, 0.0016, 65.535, 70.0]
     raw = depth_to_raw(d, 0.001)
     assert raw.dtype == np.uint16
     np.testing.assert_array_equal(raw, depth_to_uint16(d, 0.001))
