@@ -272,18 +272,22 @@ def seed_from_rectangles(images: Sequence[np.ndarray], left_rects: Sequence[Rect
         raise ConfigError("seeding needs one left and one right rectangle per seed image")
     depths = list(depths) if depths is not None else [None] * len(images)
     pools: dict[str, list[np.ndarray]] = {"left": [], "right": []}
+    n_fg = {"left": 0, "right": 0}
     for img, dep, lr, rr in zip(images, depths, left_rects, right_rects, strict=True):
         hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
         ok = valid_depth(dep, img.shape[:2], depth_min_m, depth_max_m)
         for side, rect in (("left", lr), ("right", rr)):
-            fg = grabcut_rect(img, rect, iterations) & ok
-            pools[side].append(hsv[fg])
+            fg = grabcut_rect(img, rect, iterations)
+            n_fg[side] += int(fg.sum())
+            pools[side].append(hsv[fg & ok])
     ranges = {}
     for side, parts in pools.items():
         px = np.concatenate(parts)
         if len(px) < 20:
-            raise ConfigError(f"GrabCut found almost no {side}-glove pixels ({len(px)}) in the given "
-                              f"rectangles: check --{side} X,Y,W,H covers the glove")
+            why = (f"GrabCut found {n_fg[side]} foreground pixels but only {len(px)} with depth in "
+                   f"[{depth_min_m}, {depth_max_m}] m") if n_fg[side] >= 20 else \
+                f"GrabCut found almost no foreground ({n_fg[side]} pixels)"
+            raise ConfigError(f"{why} in the {side}-glove rectangles: check --{side} X,Y,W,H covers the glove")
         ranges[side] = HSVRange.from_pixels(px, lo_pct, hi_pct)
     prov = {"method": "grabcut-rect", "tool_version": __version__,
             "rectangles": {"left": [list(map(int, r)) for r in left_rects],

@@ -59,6 +59,7 @@ def register(app: typer.Typer) -> None:
                                                  "this OpenCV hue (0..179) is LEFT."),
         intrinsics: Optional[str] = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy override (pixels)."),
         depth_scale: Optional[float] = typer.Option(None, "--depth-scale", help="Raw depth units per metre."),
+        intrinsics_file: Optional[Path] = typer.Option(None, "--intrinsics-file", help="Intrinsics JSON (pixels)."),
         depth_min: float = typer.Option(0.15, "--depth-min", help="R_D lower bound, metres."),
         depth_max: float = typer.Option(1.5, "--depth-max", help="R_D upper bound, metres."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing model file."),
@@ -75,7 +76,8 @@ def register(app: typer.Typer) -> None:
         out = output or Path(f"{sanitise_id(recording.stem)}.colour.json")
         if out.exists() and not force:
             raise InputError(out, "already exists (pass --force to overwrite)")
-        opts = IngestOptions(intrinsics=intrinsics, depth_scale=depth_scale)
+        opts = IngestOptions(intrinsics=intrinsics, depth_scale=depth_scale,
+                             intrinsics_file=str(intrinsics_file) if intrinsics_file else None)
         with open_recording_for(recording, opts) as rec:
             model = build_model(recording, rec, spec, params, typer.echo)
         model.save(out)
@@ -107,6 +109,8 @@ def register(app: typer.Typer) -> None:
         intrinsics: Optional[str] = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy override (pixels)."),
         depth_scale: Optional[float] = typer.Option(None, "--depth-scale", help="Raw depth units per metre "
                                                     "(1000 = mm)."),
+        intrinsics_file: Optional[Path] = typer.Option(None, "--intrinsics-file", help="Intrinsics JSON "
+                                                       "({fx, fy, cx, cy, width, height}, pixels)."),
         color_format: str = typer.Option("jpeg", "--color-format", help="Colour stored for review: jpeg, raw, none."),
         median: int = typer.Option(5, "--median", help="Median blur kernel, pixels (odd; 1 = off)."),
         depth_min: float = typer.Option(0.15, "--depth-min", help="R_D lower bound, metres."),
@@ -134,6 +138,7 @@ def register(app: typer.Typer) -> None:
         opts = IngestOptions(out_dir=str(output) if output else None, start=start, end=end, every=every,
                              shard_frames=shard_frames, subject_id=subject, recording_id=recording_id, force=force,
                              intrinsics=intrinsics, depth_scale=depth_scale, color_format=color_format,
+                             intrinsics_file=str(intrinsics_file) if intrinsics_file else None,
                              label=params, threads=not serial)
         res = ingest(recording, opts, spec, progress=progress, log=lambda s: typer.echo(s, err=True))
         if res.already_complete:
