@@ -210,3 +210,21 @@ def test_depth_to_raw_matches_the_reference_conversion():
     assert raw.dtype == np.uint16
     np.testing.assert_array_equal(raw, depth_to_uint16(d, 0.001))
     assert raw[0, :6].tolist() == [0, 0, 0, 2, 65535, 0]
+
+
+@pytest.mark.slow
+def test_ingest_synthetic_easy_scene_reaches_f1_095(tmp_path):
+    """The real synthetic generator (hands, clutter, sensor noise): auto seeding, defaults."""
+    import h5py
+
+    from glovelabel.synth.recording import synthesize
+
+    path = tmp_path / "easy.mov"
+    synthesize(path, 30, seed=1, scene="easy", progress=False)
+    with h5py.File(path.with_suffix(".gt.h5"), "r") as f:
+        gt = f["labels"][:]
+    res = ingest(path, IngestOptions(out_dir=str(tmp_path / "o")), progress=False)
+    _, idx, labs, _, _ = _read_all(tmp_path / "o", "easy")
+    assert idx.tolist() == list(range(30)) and res.n_frames == 30
+    f1 = f1_scores(confusion(labs, gt[idx]))
+    assert f1[1] >= 0.95 and f1[2] >= 0.95, f1
