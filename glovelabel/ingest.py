@@ -396,8 +396,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             if meta.source_sha256 != sha or meta.params != sparams:
                 if not opts.force:
                     what = "another source file" if meta.source_sha256 != sha else "other parameters"
-                    raise ConfigError(f"{p}: existing shard was made from {what}; pass --force to overwrite, "
-                                      "or choose another -o DIR")
+                    raise InputError(p, f"existing shard was made from {what}; pass --force to overwrite, "
+                                        "or choose another -o DIR")
                 continue
             keep[s] = p
         if opts.force:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from glovelabel.colour import ColourModel
-from glovelabel.errors import ConfigError
+from glovelabel.errors import InputError
 from glovelabel.ingest import IngestOptions, SeedSpec, ingest
 from glovelabel.label import LabelParams, confusion, f1_scores
 from glovelabel.shards import Status, open_shard, validate_shard
@@ -81,7 +81,7 @@ def test_rectangle_seeding_and_rerun_is_a_no_op(rec, tmp_path):
     assert again.already_complete and again.shards[0].stat().st_mtime_ns == mtime
     # other parameters: refused without --force, then replaced with it
     other = IngestOptions(out_dir=str(out), shard_frames=100, label=LabelParams(median_ksize=3))
-    with pytest.raises(ConfigError, match="other parameters; pass --force"):
+    with pytest.raises(InputError, match=r"gloves-00000.h5: existing shard was made from other parameters; pass --force"):
         ingest(path, other, seed, progress=False)
     forced = ingest(path, IngestOptions(out_dir=str(out), shard_frames=100, label=LabelParams(median_ksize=3),
                                         force=True), seed, progress=False)
