@@ -425,8 +425,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             log(f"resuming: {s0} complete shard(s) kept, continuing at shard {s0}")
 
         # -- write ------------------------------------------------------------------------------
+        created_dir = not out_dir.exists()
         out_dir.mkdir(parents=True, exist_ok=True)
-        model.save(mpath)
         seg_src = opts.shard_frames * opts.every  # source frames per segment
         first = opts.start + s0 * seg_src
         n_total = rec.n_frames
@@ -502,6 +502,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         except BaseException:
             stop.set()
             stack.__exit__(*sys.exc_info())  # discards the partial shard
+            if created_dir and not any(out_dir.iterdir()):
+                out_dir.rmdir()  # a failed first run leaves no empty folder behind
             raise
         finally:
             if hasattr(stream, "close"):
@@ -518,6 +520,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                               seconds, model, mpath, setup_seconds=setup_seconds)
         from glovelabel.atomic import write_json
 
+        model.save(mpath)
         write_json(record_p, {"schema": "glovelabel.ingest_record", "complete": True, "tool_version": __version__,
                               "recording_id": rid, "source_file": str(path), "source_sha256": sha,
                               "params": sparams, "n_shards": len(written), "n_frames": result.n_frames,

@@ -119,8 +119,7 @@ def test_resume_after_interruption_matches_uninterrupted_run(rec, tmp_path):
     with pytest.raises(_Kill):
         ingest(path, opts(out), progress=False, on_frame=kill_after(17))
     # shards 0 and 1 (frames 0..13) are complete, shard 2 was being written: no file looks complete
-    assert sorted(p.name for p in out.glob("gloves-*")) == ["gloves-00000.h5", "gloves-00001.h5"]
-    assert not (out / "gloves.ingest.json").exists()
+    assert sorted(p.name for p in out.iterdir()) == ["gloves-00000.h5", "gloves-00001.h5"]
     res = ingest(path, opts(out), progress=False)
     assert res.n_resumed_shards == 2 and res.n_written == N - 14 and res.n_frames == N
     ref, run = _read_all(tmp_path / "ref"), _read_all(out)
@@ -167,7 +166,7 @@ def test_bad_inputs_exit_2_and_leave_nothing(tmp_path):
     blobs.write_r3d(r3d)
     r3d.write_bytes(r3d.read_bytes()[: r3d.stat().st_size // 2])
     _assert_one_line_error(_cli("ingest", r3d, "-o", out), "cut.r3d")
-    assert not out.exists() or not list(out.glob("*.h5*"))
+    assert not out.exists()
 
 
 def test_r3d_ingest(tmp_path):
