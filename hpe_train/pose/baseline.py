@@ -31,6 +31,7 @@ class MeanPose:
         return self.mean_norm[None] * (cube[:, None, None] / 2) + com[:, None, :]
 
     def to_dict(self) -> dict:
+        """JSON-able form (stored in eval.json)."""
         return {"mean_norm": self.mean_norm.tolist(), "cube_mm": self.cube_mm}
 
     @classmethod

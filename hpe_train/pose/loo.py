@@ -24,6 +24,7 @@ PLAN = "loo.json"
 
 
 def fold_dir(run: Path, subject: str) -> Path:
+    """Folder of the fold that holds out ``subject``: ``RUN/fold-<subject>``."""
     return Path(run) / f"fold-{subject}"
 
 

@@ -96,6 +96,7 @@ class PoseShardWriter:
         self.written += 1
 
     def close(self, complete: bool) -> None:
+        """Set the ``complete`` flag (only if every frame was written) and close the file."""
         if complete and self.written != self.n:
             raise ShardError(self.f.filename, f"only {self.written} of {self.n} frames written")
         self.f.attrs["complete"] = bool(complete)
@@ -173,6 +174,7 @@ class PoseShard:
         return d
 
     def close(self) -> None:
+        """Close this process's file handle (reopened on the next read)."""
         if self._f is not None:
             self._f.close()
             self._f = self._depth = None

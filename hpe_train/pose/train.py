@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +49,7 @@ class TrainConfig:
     model_kwargs: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
+        """JSON-able form (config.json and the checkpoints' ``config``)."""
         d = asdict(self)
         d["test_subjects"] = list(self.test_subjects)
         d["train_subjects"] = list(self.train_subjects)
@@ -296,18 +297,6 @@ def _final_eval(cfg, model, ctx, train_ds, test_ds, tr_names, te_names, MeanPose
     write_json(out / "eval.json", summary)
     write_json(out / DONE, {"finished": True, "config": cfg.to_dict()})
     return summary
-
-
-def with_overrides(cfg: TrainConfig, **kw) -> TrainConfig:
-    """``cfg`` with some fields replaced (tuples for subject lists)."""
-    return replace(cfg, **kw)
-
-
-def require_finished(run: Path) -> dict:
-    """eval.json of a finished run, or TrainingError naming what is missing."""
-    if not (run / DONE).exists():
-        raise TrainingError(f"{run}: not a finished pose run (no {DONE}); train or resume it first")
-    return json.loads((run / "eval.json").read_text())
 
 
 def evaluate_run(run: str | Path, data: str | None = None, subjects: list[str] | None = None,
