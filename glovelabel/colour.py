@@ -308,6 +308,8 @@ class ProposalParams:
     min_area_frac: float = 0.002  #: smallest glove blob as a fraction of the image area
     max_peaks: int = 6  #: hue peaks examined
     hand_area_m2: tuple[float, float] = (0.0005, 0.06)  #: plausible metric area of a glove blob, m^2
+    blob_rim_px: int = 2  #: range pixels: the blob grown (> 0) or shrunk (< 0) by this many pixels
+    pixel_chroma_frac: float = 0.5  #: range pixels need chroma >= this x chroma_min
     frames: int = 8  #: frames used (the first N given; ingest samples them over the first 5 s)
     grabcut_frames: int = 3  #: of those, frames whose blob pixels give the ranges (GrabCut-refined if on)
 
@@ -317,10 +319,11 @@ class _Candidate:
     hue: float
     area: float  # mean area of the largest blob over the frames where it is present, pixels
     chroma: float  # mean chroma S*V/255 of those blobs (0..255)
-    centroid_x: float  # mean column of the largest blob on the first frame with it, pixels
+    centroids_x: tuple  # per frame: mean column of the blob (pixels) or None
     rects: tuple  # per frame: (x, y, w, h) of the largest blob or None
     motion: float  # 1 - mean IoU of the blob between consecutive frames (0 = static)
     presence: float  # fraction of frames with a blob
+    blobs: tuple = field(default=(), compare=False, repr=False)  # per frame: HxW bool mask or None
 
     @property
     def score(self) -> float:
@@ -328,6 +331,15 @@ class _Candidate:
         # than dyed gloves; sqrt(area) still prefers a hand-sized blob to a speck; hands move
         # and coloured furniture does not, so a static blob counts half
         return self.chroma ** 2 * np.sqrt(self.area) * (0.5 + min(self.motion, 0.5)) * self.presence
+
+
+def _blob_pixels(blob: np.ndarray, rim_px: int) -> np.ndarray:
+    """The blob grown (``rim_px`` > 0) or shrunk (< 0) by ``rim_px`` pixels."""
+    if rim_px == 0:
+        return blob
+    k = np.ones((2 * abs(rim_px) + 1,) * 2, np.uint8)
+    op = cv2.dilate if rim_px > 0 else cv2.erode
+    return op(blob.view(np.uint8), k) > 0
 
 
 def _chroma_ok(hsv: np.ndarray, chroma_min: int) -> np.ndarray:
@@ -399,7 +411,8 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
        GrabCut on the padded blob rectangles: measured 10x slower and lower F1 with the
        default labelling (tools/bench/bench_ingest_f1.py), so it is off.
     4. LEFT vs RIGHT: the camera faces the person, so the person's LEFT hand appears on the
-       image's RIGHT: the blob with the larger mean column is LEFT (label 1). ``left_hue``
+       image's RIGHT: the blob further right on average over the frames showing both (hands
+       cross at times) is LEFT (label 1). ``left_hue``
        (OpenCV hue) picks the glove nearest to it as LEFT instead; ``swap`` exchanges them.
 
     Raises :class:`InputError` naming ``source`` when two distinct gloves are not found.
@@ -424,23 +437,24 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
         if any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands):
             continue
         rng = HSVRange((pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180, 0, 255, 0, 255)
-        areas, chromas, rects, cx, ious, prev = [], [], [], None, [], None
+        areas, chromas, rects, cxs, ious, prev, masks = [], [], [], [], [], None, []
         for hsv, ok, dep in zip(hsvs, oks, deps, strict=True):
             m = rng.mask_u8(hsv)
             m[~(ok & _chroma_ok(hsv, params.chroma_min))] = 0
             a, r, c, blob = _glove_component(m, dep, focal_px, params.hand_area_m2, min_area)
             rects.append(r if a >= min_area else None)
+            cxs.append(c if a >= min_area else None)
+            masks.append(blob if a >= min_area else None)
             if a >= min_area:
                 areas.append(a)
                 chromas.append(float((hsv[..., 1][blob].astype(np.float64) * hsv[..., 2][blob]).mean() / 255.0))
-                cx = c if cx is None else cx
                 if prev is not None:
                     ious.append(np.count_nonzero(prev & blob) / max(1, np.count_nonzero(prev | blob)))
                 prev = blob
-        if cx is not None and np.mean(chromas) >= params.glove_chroma_min:
+        if areas and np.mean(chromas) >= params.glove_chroma_min:
             motion = 1.0 - float(np.mean(ious)) if ious else 0.5
-            cands.append(_Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), cx, tuple(rects),
-                                    motion, len(areas) / len(hsvs)))
+            cands.append(_Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), tuple(cxs),
+                                    tuple(rects), motion, len(areas) / len(hsvs), tuple(masks)))
     cands.sort(key=lambda c: -c.score)
     chosen: list[_Candidate] = []
     for c in cands:
@@ -457,8 +471,19 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
         chosen.sort(key=lambda c: hue_distance(c.hue, left_hue))
         rule = f"glove hue nearest --left-hue {left_hue:g} is LEFT"
     else:
-        chosen.sort(key=lambda c: -c.centroid_x)
-        rule = "right-most blob in the image is the person's LEFT hand (camera faces the person)"
+        # hands cross and overlap at times: decide by the mean column difference over all
+        # frames that show both blobs, not by a single frame
+        a, b = chosen
+        both = [(xa, xb) for xa, xb in zip(a.centroids_x, b.centroids_x, strict=True)
+                if xa is not None and xb is not None]
+        if both:
+            a_right = float(np.mean([xa - xb for xa, xb in both])) > 0
+        else:
+            a_right = np.mean([x for x in a.centroids_x if x is not None]) > \
+                np.mean([x for x in b.centroids_x if x is not None])
+        chosen = [a, b] if a_right else [b, a]
+        rule = ("blob further right in the image (mean over the proposal frames) is the person's LEFT "
+                "hand (camera faces the person)")
     if swap:
         chosen.reverse()
         rule += "; swapped by --swap"
@@ -467,7 +492,7 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
     for c in chosen:
         px = []
         n_gc = 0
-        for img, hsv, ok, r in zip(imgs, hsvs, oks, c.rects, strict=True):
+        for img, hsv, ok, r, blob in zip(imgs, hsvs, oks, c.rects, c.blobs, strict=True):
             if r is None or n_gc >= params.grabcut_frames:
                 continue
             n_gc += 1
@@ -477,8 +502,8 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
                 pad = max(4, int(0.15 * max(w, h)))
                 fg = grabcut_rect(img, (x - pad, y - pad, w + 2 * pad, h + 2 * pad))
             else:
-                fg = np.ones(ok.shape, bool)
-            sel = fg & ok & near & _chroma_ok(hsv, params.chroma_min // 2)
+                fg = _blob_pixels(blob, params.blob_rim_px)
+            sel = fg & ok & near & _chroma_ok(hsv, int(params.chroma_min * params.pixel_chroma_frac))
             px.append(hsv[sel])
         ranges.append(HSVRange.from_pixels(np.concatenate(px)))
     prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),

@@ -25,10 +25,11 @@ class LabelParams:
     """Every labelling parameter. Defaults: §3.2, plus the refinements the F1 bench shows help.
 
     The thesis does not state the median kernel; 5 px (at 640x480) is the common choice.
-    ``refine="depth"`` and ``adapt=True`` are on by default: on the synthetic benchmark
-    (docs/ingest.md) depth snapping raised the weaker hand's F1 by up to 0.07 and never
-    cost more than 0.0002; adaptation on top raised the mean per-hand F1 in 3 of 4
-    scene/seeding cases (up to +0.013) and lowered it by 0.0014 in the fourth.
+    ``refine="depth"`` is on by default: on the synthetic benchmark (docs/ingest.md) it
+    raised the weaker hand's F1 by up to 0.07 and never cost more than 0.0002. ``adapt``
+    helps a little on most recordings but, when the largest blob of a frame is same-coloured
+    clutter, it adapts to the clutter and locks on (F1 0.90 -> 0.01 on one hard scene), so
+    it is off; so is ``temporal``, which locks on the same way.
     ``refine="none", adapt=False`` is exactly §3.2.
     """
 
@@ -38,7 +39,7 @@ class LabelParams:
     refine: str = "depth"  #: "none", "depth" (drop pixels far from the blob's depth) or "grabcut"
     depth_tol_m: float = 0.10  #: "depth" refinement: max |d - blob median depth|, metres
     temporal: bool = False  #: keep the component overlapping the previous frame's mask
-    adapt: bool = True  #: re-estimate S/V bounds from each frame's mask for the next frame
+    adapt: bool = False  #: re-estimate S/V bounds from each frame's mask for the next frame
     adapt_rate: float = 0.3  #: adaptation step (0 = frozen, 1 = replace), per frame
     min_area_px: int = 0  #: a blob smaller than this (pixels) is dropped (0 keeps any)
 

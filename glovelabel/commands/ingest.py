@@ -120,8 +120,8 @@ def register(app: typer.Typer) -> None:
                                         "blob's median depth, metres."),
         temporal: bool = typer.Option(False, "--temporal/--no-temporal", help="Keep the blob overlapping the "
                                       "previous frame's (instead of the largest)."),
-        adapt: bool = typer.Option(True, "--adapt/--no-adapt", help="Re-estimate S/V bounds per frame "
-                                   "(lighting changes); --no-adapt --refine none is exactly §3.2."),
+        adapt: bool = typer.Option(False, "--adapt/--no-adapt", help="Re-estimate S/V bounds per frame "
+                                   "(lighting changes; can lock onto same-coloured clutter)."),
         min_area: int = typer.Option(0, "--min-area", help="Drop blobs smaller than this many pixels."),
         serial: bool = typer.Option(False, "--serial", help="Decode, label and write on one thread."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),

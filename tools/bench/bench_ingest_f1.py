@@ -13,7 +13,8 @@ truth `labels` from OUT.gt.h5. A last row per scene runs the real `ingest()` end
 (default options, auto seeding) and scores the shards it wrote. Targets: >= 0.95 per hand
 on easy (auto and rect).
 
-    .venv/bin/python tools/bench/bench_ingest_f1.py [--frames 60] [--scenes easy,hard] [--workdir DIR]
+    .venv/bin/python tools/bench/bench_ingest_f1.py [--frames 60] [--scenes easy,hard] [--seed 1 --seeds 1]
+                                                    [--workdir DIR] [--no-grabcut]
 """
 
 from __future__ import annotations
@@ -43,8 +44,8 @@ OPTIONS = {
     "temporal": LabelParams(refine="none", adapt=False, temporal=True),
     "adapt": LabelParams(refine="none", adapt=True),
     "grabcut": LabelParams(refine="grabcut", adapt=False),
-    "depth+temp": LabelParams(refine="depth", adapt=True, temporal=True),
-    "defaults": LabelParams(),  # depth + adapt
+    "depth+adapt": LabelParams(refine="depth", adapt=True),
+    "defaults": LabelParams(),  # depth snapping
 }
 
 
@@ -69,7 +70,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--scenes", default="easy,hard")
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=1, help="first synthetic seed")
+    ap.add_argument("--seeds", type=int, default=1, help="number of seeds per scene (seed, seed+1, ...)")
     ap.add_argument("--workdir", type=Path, default=None, help="keep rendered recordings here (reused)")
     ap.add_argument("--no-grabcut", action="store_true", help="skip the slow GrabCut refinement row")
     args = ap.parse_args()
@@ -78,37 +80,47 @@ def main() -> None:
     workdir.mkdir(parents=True, exist_ok=True)
     from glovelabel.synth.recording import synthesize
 
-    print(f"{'scene':<5} {'seeding':<5} {'option':<12} {'F1 left':>8} {'F1 right':>9} {'ms/frame':>9}")
+    print(f"{'scene':<5} {'seed':>4} {'seeding':<5} {'option':<12} {'F1 left':>8} {'F1 right':>9} {'ms/frame':>9}")
+    summary: dict[tuple[str, str, str], list[np.ndarray]] = {}
     try:
         for scene in args.scenes.split(","):
-            path = workdir / f"f1-{scene}-{args.seed}-{args.frames}.mov"
-            if not path.exists():
-                synthesize(path, args.frames, args.seed, scene, progress=False)
-            with h5py.File(path.with_suffix(".gt.h5"), "r") as f:
-                gt = f["labels"][:]
-            with open_recording(path) as rec:
-                frames = list(rec.frames())
-                auto = build_model(path, rec, SeedSpec(), LabelParams(), lambda s: None)
-            rect = seed_from_rectangles([frames[i].color for i in SEED_FRAMES],
-                                        [gt_rect(gt[i], 1) for i in SEED_FRAMES],
-                                        [gt_rect(gt[i], 2) for i in SEED_FRAMES],
-                                        [frames[i].depth for i in SEED_FRAMES])
-            for seeding, model in (("auto", auto), ("rect", rect)):
-                for name, params in OPTIONS.items():
-                    if name == "grabcut" and args.no_grabcut:
-                        continue
-                    f1, ms = score(model, params, frames, gt)
-                    print(f"{scene:<5} {seeding:<5} {name:<12} {f1[1]:8.4f} {f1[2]:9.4f} {ms:9.2f}", flush=True)
-            out = tmp / f"shards-{scene}"
-            res = ingest(path, IngestOptions(out_dir=str(out)), progress=False)
-            conf = np.zeros((3, 3), np.int64)
-            for p in res.shards:
-                with open_shard(p) as sh:
-                    for i in range(len(sh)):
-                        conf += confusion(sh.labels(i), gt[sh.source_index[i]])
-            f1 = f1_scores(conf)
-            print(f"{scene:<5} {'auto':<5} {'ingest()':<12} {f1[1]:8.4f} {f1[2]:9.4f} {1e3 / res.fps:9.2f}",
-                  flush=True)
+            for seed in range(args.seed, args.seed + args.seeds):
+                path = workdir / f"f1-{scene}-{seed}-{args.frames}.mov"
+                if not path.exists():
+                    synthesize(path, args.frames, seed, scene, progress=False)
+                with h5py.File(path.with_suffix(".gt.h5"), "r") as f:
+                    gt = f["labels"][:]
+                with open_recording(path) as rec:
+                    frames = list(rec.frames())
+                    auto = build_model(path, rec, SeedSpec(), LabelParams(), lambda s: None)
+                rect = seed_from_rectangles([frames[i].color for i in SEED_FRAMES],
+                                            [gt_rect(gt[i], 1) for i in SEED_FRAMES],
+                                            [gt_rect(gt[i], 2) for i in SEED_FRAMES],
+                                            [frames[i].depth for i in SEED_FRAMES])
+                for seeding, model in (("auto", auto), ("rect", rect)):
+                    for name, params in OPTIONS.items():
+                        if name == "grabcut" and args.no_grabcut:
+                            continue
+                        f1, ms = score(model, params, frames, gt)
+                        summary.setdefault((scene, seeding, name), []).append(f1[1:])
+                        print(f"{scene:<5} {seed:4d} {seeding:<5} {name:<12} {f1[1]:8.4f} {f1[2]:9.4f} {ms:9.2f}",
+                              flush=True)
+                out = tmp / f"shards-{scene}-{seed}"
+                res = ingest(path, IngestOptions(out_dir=str(out)), progress=False)
+                conf = np.zeros((3, 3), np.int64)
+                for p in res.shards:
+                    with open_shard(p) as sh:
+                        for i in range(len(sh)):
+                            conf += confusion(sh.labels(i), gt[sh.source_index[i]])
+                f1 = f1_scores(conf)
+                print(f"{scene:<5} {seed:4d} {'auto':<5} {'ingest()':<12} {f1[1]:8.4f} {f1[2]:9.4f} "
+                      f"{1e3 / res.fps:9.2f}", flush=True)
+        if args.seeds > 1:
+            print(f"\nover {args.seeds} seeds: F1 mean (min) per hand")
+            for (scene, seeding, name), v in summary.items():
+                v = np.array(v)
+                print(f"{scene:<5} {seeding:<5} {name:<12} left {v[:, 0].mean():.4f} ({v[:, 0].min():.4f})  "
+                      f"right {v[:, 1].mean():.4f} ({v[:, 1].min():.4f})")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
