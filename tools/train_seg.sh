@@ -6,8 +6,10 @@
 #   the user's clicks) -> shards -> hpe-train seg train (each variant, on the auto labels = unreviewed
 #   frames) -> seg eval on the held-out test recordings against the renderer's ground truth -> compare.
 # Usage: bash tools/train_seg.sh 8 16 32 64        (make train-seg VARIANTS="8 16 32 64")
-# Sizing (env): TRAIN_RECORDINGS=14 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=40 SCENE=easy THREADS=2
-#   DATA=datasets/synth-seg RUNS=runs/seg DATA_ONLY=1 (stop after the shards) TRAIN_ARGS="..." (extra).
+# Sizing (env): TRAIN_RECORDINGS=14 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=20 SCENE=easy THREADS=2
+#   TRAIN_ARGS (default "--lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto": the
+#   recipe that converges within a CPU budget; TRAIN_ARGS="" trains with the thesis's Adam 2e-4 / batch 32).
+#   DATA=datasets/synth-seg RUNS=runs/seg DATA_ONLY=1 (stop after the shards).
 # Everything already made is reused, so a rerun after a kill continues where it stopped.
 # The body is one { ... } block so bash parses it whole: editing the file mid-run is harmless.
 {
@@ -17,9 +19,10 @@ PY=${PY:-.venv/bin/python}
 TRAIN_RECORDINGS=${TRAIN_RECORDINGS:-14}
 TEST_RECORDINGS=${TEST_RECORDINGS:-2}
 FRAMES=${FRAMES:-100}
-EPOCHS=${EPOCHS:-40}
+EPOCHS=${EPOCHS:-20}
 SCENE=${SCENE:-easy}
 THREADS=${THREADS:-2}
+TRAIN_ARGS=${TRAIN_ARGS---lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto}
 DATA=${DATA:-datasets/synth-seg}
 RUNS=${RUNS:-runs/seg}
 VARIANTS=("$@")
@@ -70,7 +73,7 @@ for c in "${VARIANTS[@]}"; do
     # RAM (--cache), so later epochs skip HDF5 decoding and no worker processes are needed.
     $HT seg train --data "$DATA/train" --model "handseg-$c" --out "$run" --epochs "$EPOCHS" \
       --include-unreviewed --val-fraction "$(awk "BEGIN{print 1/$TRAIN_RECORDINGS}")" --workers 0 --cache \
-      --threads "$THREADS" "${resume[@]}" ${TRAIN_ARGS:-}
+      --threads "$THREADS" "${resume[@]}" $TRAIN_ARGS
   fi
   echo "== eval handseg-$c on held-out recordings (ground-truth labels)"
   $HT seg eval --checkpoint "$run/best.pt" --data "$DATA/test" --out "$run/eval" --force --quiet
