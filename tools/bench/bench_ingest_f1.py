@@ -4,8 +4,8 @@ For each scene preset (easy, hard) it renders `--frames` frames with the synthet
 (`glovelabel.synth.recording.synthesize`, cached in `--workdir`), reads them back through
 the readers (so colour is H.264-decoded like any real recording), and labels them with
   seeding  auto: `glovelabel ingest`'s automatic proposal (no user input)
-           rect: GrabCut in rectangles = ground-truth bounding boxes (+10 px) at the seed
-                 frames 0, 5, 10 (what a user would draw)
+           rect: GrabCut in rectangles = ground-truth bounding boxes (+10 px) at three seed
+                 frames 5 apart where both hands show (0, 5, 10 if in view; what a user would draw)
   options  §3.2 exactly (none), each refinement alone (depth, temporal, adapt, grabcut),
            and the shipped defaults (see glovelabel.label.LabelParams).
 F1 per hand comes from one global pixel confusion matrix over all frames (§3.4), ground
@@ -37,7 +37,6 @@ from glovelabel.label import Labeller, LabelParams, confusion, f1_scores  # noqa
 from glovelabel.readers import open_recording  # noqa: E402
 from glovelabel.shards import open_shard  # noqa: E402
 
-SEED_FRAMES = (0, 5, 10)
 OPTIONS = {
     "none (§3.2)": LabelParams(refine="none", adapt=False),
     "depth": LabelParams(refine="depth", adapt=False),
@@ -49,10 +48,22 @@ OPTIONS = {
 }
 
 
+def seed_frames(gt: np.ndarray, n: int = 3, gap: int = 5, min_px: int = 500) -> list[int]:
+    """The first ``n`` frames, ``gap`` apart, where both hands show >= ``min_px`` pixels
+    (frames 0, 5, 10 when the hands are in view from the start; a user would do the same)."""
+    out: list[int] = []
+    for i in range(len(gt)):
+        if (not out or i - out[-1] >= gap) and min((gt[i] == 1).sum(), (gt[i] == 2).sum()) >= min_px:
+            out.append(i)
+        if len(out) == n:
+            break
+    if not out:
+        raise SystemExit("no frame shows both hands; choose another --seed")
+    return out
+
+
 def gt_rect(labels: np.ndarray, value: int, pad: int = 10) -> tuple[int, int, int, int]:
     ys, xs = np.nonzero(labels == value)
-    if len(ys) == 0:
-        raise SystemExit(f"hand {value} not visible at a seed frame; choose other --seed")
     x0, y0 = max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad)
     return x0, y0, int(xs.max()) + pad - x0, int(ys.max()) + pad - y0
 
@@ -93,10 +104,9 @@ def main() -> None:
                 with open_recording(path) as rec:
                     frames = list(rec.frames())
                     auto = build_model(path, rec, SeedSpec(), LabelParams(), lambda s: None)
-                rect = seed_from_rectangles([frames[i].color for i in SEED_FRAMES],
-                                            [gt_rect(gt[i], 1) for i in SEED_FRAMES],
-                                            [gt_rect(gt[i], 2) for i in SEED_FRAMES],
-                                            [frames[i].depth for i in SEED_FRAMES])
+                sf = seed_frames(gt)
+                rect = seed_from_rectangles([frames[i].color for i in sf], [gt_rect(gt[i], 1) for i in sf],
+                                            [gt_rect(gt[i], 2) for i in sf], [frames[i].depth for i in sf])
                 for seeding, model in (("auto", auto), ("rect", rect)):
                     for name, params in OPTIONS.items():
                         if name == "grabcut" and args.no_grabcut:
