@@ -143,3 +143,12 @@ def test_auto_proposal_ignores_gloves_without_valid_depth():
     depth[labels == 2] = np.nan
     with pytest.raises(InputError, match="two distinct"):
         propose_model([rgb], [depth])
+
+
+def test_left_right_decided_over_frames_not_by_the_first():
+    # hands crossed in the first frame only: the green glove is on the image's right later
+    crossed = blobs.scene(left_hsv=blobs.RED, right_hsv=blobs.GREEN, seed=9)
+    frames = [crossed] + [blobs.scene(seed=s, shift=3 * s) for s in range(1, 4)]
+    m = propose_model([f[0] for f in frames], [f[1] for f in frames])
+    assert abs(m.provenance["hues"]["left"] - 60) < 4
+    assert "mean over the proposal frames" in m.provenance["left_right_rule"]
