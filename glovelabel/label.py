@@ -26,7 +26,7 @@ class LabelParams:
 
     The thesis does not state the median kernel; 5 px (at 640x480) is the common choice.
     ``refine="depth"`` is on by default: on the synthetic benchmark (docs/ingest.md) it
-    raised the weaker hand's F1 by up to 0.07 and never cost more than 0.0002. ``adapt``
+    raised the weaker hand's F1 by up to 0.07 and cost at most 0.027 (one hard scene). ``adapt``
     helps a little on most recordings but, when the largest blob of a frame is same-coloured
     clutter, it adapts to the clutter and locks on (F1 0.90 -> 0.01 on one hard scene), so
     it is off; so is ``temporal``, which locks on the same way.
