@@ -227,3 +227,15 @@ def test_ingest_synthetic_easy_scene_reaches_f1_095(tmp_path):
     assert idx.tolist() == list(range(30)) and res.n_frames == 30
     f1 = f1_scores(confusion(labs, gt[idx]))
     assert f1[1] >= 0.95 and f1[2] >= 0.95, f1
+
+
+def test_swap_exchanges_left_and_right(rec, tmp_path):
+    path, gts = rec
+    opts = lambda d: IngestOptions(out_dir=str(tmp_path / d), end=8)  # noqa: E731
+    ingest(path, opts("a"), progress=False)
+    res = ingest(path, opts("b"), SeedSpec(swap=True), progress=False)
+    assert "swapped by --swap" in res.model.provenance["left_right_rule"]
+    a, b = _read_all(tmp_path / "a")[2], _read_all(tmp_path / "b")[2]
+    swap = np.array([0, 2, 1], np.uint8)
+    np.testing.assert_array_equal(swap[a], b)
+    assert f1_scores(confusion(swap[b], gts[:8]))[1] > 0.95
