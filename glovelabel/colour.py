@@ -311,6 +311,8 @@ class ProposalParams:
     blob_rim_px: int = 2  #: range pixels: the blob grown (> 0) or shrunk (< 0) by this many pixels
     pixel_chroma_frac: float = 0.5  #: range pixels need chroma >= this x chroma_min
     frames: int = 8  #: frames used (the first N given; ingest samples them over the first 5 s)
+    lo_pct: float = 1.0  #: range fit: lower percentile of the blob pixels
+    sv_margin: int = 10  #: range fit: S/V margin, HSV units
     grabcut_frames: int = 3  #: of those, frames whose blob pixels give the ranges (GrabCut-refined if on)
 
 
@@ -505,7 +507,8 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
                 fg = _blob_pixels(blob, params.blob_rim_px)
             sel = fg & ok & near & _chroma_ok(hsv, int(params.chroma_min * params.pixel_chroma_frac))
             px.append(hsv[sel])
-        ranges.append(HSVRange.from_pixels(np.concatenate(px)))
+        ranges.append(HSVRange.from_pixels(np.concatenate(px), lo_pct=params.lo_pct, hi_pct=100 - params.lo_pct,
+                                           sv_margin=params.sv_margin))
     prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),
             "hues": {"left": chosen[0].hue, "right": chosen[1].hue},
             "blob_rects_first_frame": {"left": chosen[0].rects[0], "right": chosen[1].rects[0]},
