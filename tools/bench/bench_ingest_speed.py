@@ -8,6 +8,8 @@ writes a `--frames`-frame recording in the same container layout by cycling thro
   write     ShardWriter.append alone (JPEG colour + lzf depth/labels; ms/frame)
   serial    ingest(threads=False): decode, label, write on one thread
   threads   ingest(): decode, label, write on three threads (the default)
+  no-colour the same without storing colour (--color-format none), and no-col,raw also
+            without lzf compression: how much of the cost is the shard writer's
   process   decode + write in this process, labelling in a 1-worker process pool (the
             alternative to threads: frames are pickled both ways)
 and prints frames/s for each plus the ratios ingest/decode (target >= 0.5) and the absolute
@@ -119,15 +121,18 @@ def main() -> None:
         write_ms = (time.perf_counter() - t0) / len(frames) * 1e3
 
         rows, loop, cpu = {}, {}, {}
-        for name, threads in (("serial", False), ("threads", True)):
+        runs = (("serial", dict(threads=False)), ("threads", dict()),
+                ("no-colour", dict(color_format="none")), ("no-col,raw", dict(color_format="none", compression="none")))
+        for name, kw in runs:
             out = tmp / name
             shutil.rmtree(out, ignore_errors=True)
             c0 = time.process_time()
-            r = ingest(path, IngestOptions(out_dir=str(out), threads=threads), progress=False)
+            r = ingest(path, IngestOptions(out_dir=str(out), **kw), progress=False)
             cpu[name] = (time.process_time() - c0) / r.n_written * 1e3
             rows[name] = r.fps
             loop[name] = r.loop_fps
-            setup = r.setup_seconds
+            if name == "threads":
+                setup = r.setup_seconds
         rows["process"] = process_pipeline(path, tmp / "proc.h5", model)
 
         print(f"recording: {path.name}, {dec.n_frames} frames 640x480 (cycling {args.base} rendered frames)")
