@@ -22,18 +22,21 @@ import re
 import sys
 import threading
 import time
+from functools import reduce
+from math import gcd
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
-import cv2
 import numpy as np
 
 from glovelabel import __version__
 from glovelabel.colour import ColourModel, ProposalParams, Rect, propose_model, seed_from_rectangles
 from glovelabel.errors import ConfigError, InputError, RecordingError, ShardError
 from glovelabel.label import Labeller, LabelParams
+from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of this module's API)
 
 PARAMS_SCHEMA = "glovelabel.ingest_params"
 _QUEUE_DEPTH = 8  # frames in flight per stage: enough to absorb jitter, ~2 MB each at 640x480
@@ -76,7 +79,7 @@ class IngestOptions:
     depth_scale: float | None = None  #: raw depth units per metre override (e.g. 1000 for mm)
     intrinsics_file: str | None = None
     color_format: str = "jpeg"  #: colour stored for review: jpeg, raw or none
-    compression: str = "lzf"  #: lossless filter of depth/labels (see glovelabel.shards)
+    compression: str = "deflate"  #: lossless filter of depth/labels (see glovelabel.shards)
     depth_unit_m: float = 0.001  #: metres per stored uint16 depth step
     label: LabelParams = field(default_factory=LabelParams)
     threads: bool = True  #: overlap decode / label / write on threads (False: one thread, for tests)
@@ -125,18 +128,6 @@ class IngestResult:
         return self.n_written / dt if dt > 0 else 0.0
 
 
-def depth_to_raw(depth_m: np.ndarray, unit_m: float) -> np.ndarray:
-    """float32 metres (NaN invalid) to uint16 steps of ``unit_m`` (0 invalid, out of range 0).
-
-    Same values as the shard writer's own conversion (round half to even), but in cv2, which
-    releases the GIL: done on the labelling thread, it leaves the writer thread less to do.
-    """
-    d = np.asarray(depth_m, dtype=np.float32)
-    valid = cv2.inRange(d, 0.0, 65535.0 * unit_m)  # NaN, inf and negatives fail
-    raw = cv2.multiply(d, 1.0 / unit_m, dtype=cv2.CV_16U)
-    return cv2.bitwise_and(raw, raw, mask=valid)
-
-
 def sanitise_id(text: str) -> str:
     """A recording id from a file stem: anything but letters, digits, '_', '.', '-' becomes '_'."""
     s = re.sub(r"[^A-Za-z0-9_.\-]+", "_", text).strip("._") or "recording"
@@ -179,8 +170,11 @@ def _check_frame(path: Path, fr, params: LabelParams) -> None:
 def read_frames(rec, indices: Sequence[int]) -> list:
     """The frames with the given source indices (decoding forward from the smallest)."""
     want = sorted(set(int(i) for i in indices))
+    # every=gcd of the gaps: the reader then converts (RGB, metres) only the frames asked for,
+    # not all those decoded in between (the proposal's 8 frames span 150)
+    step = reduce(gcd, (b - a for a, b in zip(want[:-1], want[1:], strict=True)), 0) or 1
     got = {}
-    for fr in rec.frames(start=want[0], end=want[-1] + 1):
+    for fr in rec.frames(start=want[0], end=want[-1] + 1, every=step):
         if fr.index in want:
             got[fr.index] = fr
         if len(got) == len(want):
@@ -369,7 +363,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
     on any exception the shard being written is discarded and completed shards stay valid.
     """
     from glovelabel.camera import Intrinsics
-    from glovelabel.shards import ShardMeta, ShardWriter, open_shard, shard_name
+    from glovelabel.shards import FrameEncoder, ShardMeta, ShardWriter, open_shard, shard_name
 
     log = log or (lambda s: None)
     path = Path(path)
@@ -440,18 +434,34 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         seg_of = lambda idx: (idx - opts.start) // seg_src  # noqa: E731
 
         label_seg = [None]
+        enc: list = [None]  # the FrameEncoder, made for the first frame's size
+        jpeg_pool = ThreadPoolExecutor(1, thread_name_prefix="ingest-jpeg") if opts.threads else None
 
         def label_one(fr):
+            # Everything heavy per frame happens here, off the writing thread, in calls that
+            # release the GIL: labelling, depth to uint16, deflate, and the JPEG beside them.
+            _check_frame(path, fr, params)
             # temporal/adaptive state restarts at each segment so a resumed segment is labelled
             # exactly as in an uninterrupted run
             if seg_of(fr.index) != label_seg[0]:
                 labeller.reset()
                 label_seg[0] = seg_of(fr.index)
-            return fr, labeller.label(fr.color, fr.depth), depth_to_raw(fr.depth, opts.depth_unit_m)
+            lab = labeller.label(fr.color, fr.depth)
+            raw = getattr(fr, "depth_raw", None)
+            if raw is None or getattr(fr, "depth_unit_m", 0.0) != opts.depth_unit_m:
+                raw = depth_to_raw(fr.depth, opts.depth_unit_m)  # the stream's integers are in another unit
+            if enc[0] is None:
+                h, w = fr.depth.shape
+                enc[0] = FrameEncoder(h, w, color_format=opts.color_format, compression=opts.compression,
+                                      depth_unit_m=opts.depth_unit_m)
+            return fr.index, fr.depth.shape, enc[0].encode(raw, lab, fr.color, fr.index, fr.timestamp,
+                                                           where=path, jpeg_pool=jpeg_pool)
 
         if end is not None and first >= end:
             frames = iter(())  # every segment is already complete (killed before the run record)
         else:
+            if opts.threads:
+                rec.prefetch = 0  # the decode thread below is the read-ahead: one hand-off fewer
             frames = rec.frames(start=first, end=end, every=opts.every)
         stop = threading.Event()
         written: list[Path] = [keep[s] for s in range(s0)]
@@ -468,17 +478,14 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         stream = _threaded(frames, label_one, stop) if opts.threads else map(label_one, frames)
         try:
             with bar:
-                for fr, lab, raw in stream:
-                    if n_written == 0:
-                        _check_frame(path, fr, params)
-                    s = seg_of(fr.index)
+                for index, (h, w), encoded in stream:
+                    s = seg_of(index)
                     if s != cur_seg:
                         if writer is not None:
                             stack.close()
                             written.append(writer.path)
                         lo = opts.start + s * seg_src
                         hi = lo + seg_src if end is None else min(lo + seg_src, end)
-                        h, w = fr.depth.shape
                         it = intr if (intr.width, intr.height) == (w, h) else intr.resized(w, h)
                         meta = ShardMeta(recording_id=rid, subject_id=opts.subject_id, source_file=path.name,
                                          source_sha256=sha, intrinsics=it, depth_unit_m=opts.depth_unit_m,
@@ -490,11 +497,11 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                                                                  color_format=opts.color_format,
                                                                  compression=opts.compression, overwrite=True))
                         cur_seg = s
-                    writer.append(raw, lab, fr.color, fr.index, fr.timestamp)
+                    writer.append_encoded(encoded)
                     n_written += 1
                     bar.advance()
                     if on_frame is not None:
-                        on_frame(n_written, fr.index)
+                        on_frame(n_written, index)
             if writer is not None:
                 stack.close()
                 written.append(writer.path)
@@ -508,6 +515,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         finally:
             if hasattr(stream, "close"):
                 stream.close()  # joins the decode and label threads
+            if jpeg_pool is not None:
+                jpeg_pool.shutdown(wait=True)
         if n_written == 0 and s0 == 0:
             raise RecordingError(path, f"no frames decoded in the selected range (start {opts.start}, "
                                        f"end {opts.end}, every {opts.every})")

@@ -32,10 +32,16 @@ from glovelabel.errors import ShardError
 SCHEMA = "glovelabel.seg"
 SCHEMA_VERSION = 1
 PARTIAL_SUFFIX = ".partial"
-#: Lossless filter for depth and labels. lzf beats gzip-1 on write speed by ~2x at 640x480
-#: for a modest size cost (see tools/bench/bench_shards.py and docs/adr/0002-shard-format.md).
-DEFAULT_COMPRESSION = "lzf"
-COMPRESSIONS = ("lzf", "gzip-1", "gzip-4", "gzip-6", "gzip-9", "none")
+#: Lossless filter for depth and labels. ``deflate``: HDF5's standard deflate filter at level 1,
+#: no shuffle, each chunk compressed by the writer itself (ISA-L when the ``isal`` package is
+#: installed, else zlib) and stored with ``write_direct_chunk``: ~0.6 ms for a 640x480 depth
+#: frame against ~1.9 ms for h5py's lzf+shuffle, smaller, and readable by any HDF5 reader
+#: (see tools/bench/bench_shards.py and docs/adr/0002-shard-format.md). The others go
+#: through h5py's own filter pipeline.
+DEFAULT_COMPRESSION = "deflate"
+COMPRESSIONS = ("deflate", "lzf", "gzip-1", "gzip-4", "gzip-6", "gzip-9", "none")
+#: Compressions whose chunks the writer encodes itself (off the HDF5 call, GIL released).
+_DIRECT = ("deflate", "none")
 COLOR_FORMATS = ("jpeg", "raw", "none")
 DEFAULT_JPEG_QUALITY = 95
 LABEL_VALUES = (0, 1, 2)
@@ -192,6 +198,8 @@ def partial_path(path: str | os.PathLike) -> Path:
 def _filter_kwargs(compression: str) -> dict:
     if compression == "none":
         return {}
+    if compression == "deflate":
+        return {"compression": "gzip", "compression_opts": 1}
     if compression == "lzf":
         return {"compression": "lzf", "shuffle": True}
     if compression.startswith("gzip-"):
@@ -218,6 +226,116 @@ def decode_jpeg(data: np.ndarray) -> np.ndarray:
     if bgr is None:
         raise ValueError("undecodable JPEG")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _deflate_fn():
+    """zlib-format level-1 compressor: ISA-L (~4x faster, same format) if installed, else zlib."""
+    try:
+        from isal import isal_zlib
+
+        return lambda b: isal_zlib.compress(b, 1)
+    except ImportError:
+        import zlib
+
+        return lambda b: zlib.compress(b, 1)
+
+
+_deflate = _deflate_fn()
+
+
+def depth_to_raw(depth_m: np.ndarray, unit_m: float) -> np.ndarray:
+    """float32 metres (NaN invalid) to uint16 steps of ``unit_m`` metres (0 = invalid or out of range).
+
+    Same values as ``camera.depth_to_uint16`` (round half to even), but in cv2, which releases
+    the GIL, so it can run on a worker thread beside decoding.
+    """
+    import cv2
+
+    d = np.asarray(depth_m, dtype=np.float32)
+    valid = cv2.inRange(d, 0.0, 65535.0 * unit_m)  # NaN, inf and negatives fail
+    raw = cv2.multiply(d, 1.0 / unit_m, dtype=cv2.CV_16U)
+    return cv2.bitwise_and(raw, raw, mask=valid)
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    """One frame ready for :meth:`ShardWriter.append_encoded`: chunks already compressed.
+
+    ``depth`` / ``labels`` are the chunk bytes (``deflate`` / ``none``) or the arrays (filters
+    h5py applies itself); ``color`` is JPEG bytes, an HxWx3 array or None; ``key`` ties it to
+    the encoder settings it was made with.
+    """
+
+    depth: bytes | np.ndarray
+    labels: bytes | np.ndarray
+    color: np.ndarray | None
+    source_index: int
+    timestamp: float
+    status: int
+    key: tuple
+
+
+class FrameEncoder:
+    """Validates and encodes frames for shards of one size and format; thread-safe.
+
+    All the per-frame heavy work (depth metres -> uint16, deflate, JPEG) is here and releases
+    the GIL, so callers can run it on worker threads while HDF5 writes stay on one thread.
+    ``height`` x ``width`` in pixels; ``depth_unit_m`` metres per stored depth step.
+    """
+
+    def __init__(self, height: int, width: int, *, color_format: str = "jpeg",
+                 compression: str = DEFAULT_COMPRESSION, jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+                 depth_unit_m: float = 0.001):
+        if color_format not in COLOR_FORMATS:
+            raise ValueError(f"unknown color_format {color_format!r} (choose from {', '.join(COLOR_FORMATS)})")
+        _filter_kwargs(compression)  # ValueError for an unknown name
+        self.height, self.width = int(height), int(width)
+        self.color_format = color_format
+        self.compression = compression
+        self.jpeg_quality = int(jpeg_quality)
+        self.depth_unit_m = float(depth_unit_m)
+        self.key = (self.height, self.width, color_format, compression, self.jpeg_quality, self.depth_unit_m)
+
+    def encode(self, depth_m: np.ndarray, labels: np.ndarray, color: np.ndarray | None, source_index: int,
+               timestamp: float, status: Status | int = Status.UNREVIEWED, *, where: Path | str = "frame",
+               jpeg_pool=None) -> EncodedFrame:
+        """Check and encode one frame (arguments as :meth:`ShardWriter.append`); ShardError naming
+        ``where`` on bad input. With ``jpeg_pool`` (an Executor) the JPEG runs beside the deflate."""
+        h, w = self.height, self.width
+        depth_m = np.asarray(depth_m)
+        labels = np.asarray(labels)
+        if depth_m.shape != (h, w):
+            raise ShardError(where, f"frame {source_index}: depth shape {depth_m.shape} != {(h, w)}")
+        if labels.shape != (h, w):
+            raise ShardError(where, f"frame {source_index}: labels shape {labels.shape} != {(h, w)}")
+        if labels.dtype != np.uint8:
+            raise ShardError(where, f"frame {source_index}: labels dtype {labels.dtype}, expected uint8")
+        if labels.max(initial=0) > 2:
+            raise ShardError(where, f"frame {source_index}: label values must be 0, 1 or 2")
+        if self.color_format != "none":
+            color = np.asarray(color) if color is not None else None
+            if color is None or color.shape != (h, w, 3) or color.dtype != np.uint8:
+                got = None if color is None else f"{color.shape} {color.dtype}"
+                raise ShardError(where, f"frame {source_index}: colour must be {(h, w, 3)} uint8, got {got}")
+        else:
+            color = None
+        code = int(Status.parse(status))
+        jpeg = None
+        if self.color_format == "jpeg":
+            jpeg = jpeg_pool.submit(encode_jpeg, color, self.jpeg_quality) if jpeg_pool is not None else None
+        raw = depth_m if depth_m.dtype == np.uint16 else depth_to_raw(depth_m, self.depth_unit_m)
+        if self.compression in _DIRECT:
+            raw_b = np.ascontiguousarray(raw).data
+            lab_b = np.ascontiguousarray(labels).data
+            if self.compression == "deflate":
+                d_chunk, l_chunk = _deflate(raw_b), _deflate(lab_b)
+            else:
+                d_chunk, l_chunk = bytes(raw_b), bytes(lab_b)
+        else:
+            d_chunk, l_chunk = raw, labels
+        if self.color_format == "jpeg":
+            color = jpeg.result() if jpeg is not None else encode_jpeg(color, self.jpeg_quality)
+        return EncodedFrame(d_chunk, l_chunk, color, int(source_index), float(timestamp), code, self.key)
 
 
 class ShardWriter:
@@ -263,6 +381,8 @@ class ShardWriter:
         # calls per frame, and nothing is lost, since an unclosed shard is discarded anyway.
         self._meta_rows: list[tuple[int, int, float]] = []
         self._pool = None
+        self.encoder = FrameEncoder(meta.height, meta.width, color_format=color_format, compression=compression,
+                                    jpeg_quality=self.jpeg_quality, depth_unit_m=meta.depth_unit_m)
         h, w = meta.height, meta.width
         f = h5py.File(self.tmp_path, "w")
         self._f = f
@@ -329,48 +449,44 @@ class ShardWriter:
         """
         if self._closed:
             raise ShardError(self.path, "append after close")
-        h, w = self.meta.height, self.meta.width
+        self._check_source_index(source_index)
+        if self._pool is None and self.color_format == "jpeg":
+            from concurrent.futures import ThreadPoolExecutor
+
+            # OpenCV releases the GIL while encoding, so the JPEG overlaps the depth/label
+            # compression (about 1 ms of 2-3 ms per 640x480 frame).
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="shard-jpeg")
+        self.append_encoded(self.encoder.encode(depth_m, labels, color, source_index, timestamp, status,
+                                                where=self.path, jpeg_pool=self._pool))
+
+    def append_encoded(self, frame: EncodedFrame) -> None:
+        """Append a frame made by ``self.encoder.encode`` (possibly on another thread): only the
+        HDF5 writes happen here, so this is cheap; call it from one thread at a time."""
+        if self._closed:
+            raise ShardError(self.path, "append after close")
+        if frame.key != self.encoder.key:
+            raise ShardError(self.path, f"frame {frame.source_index} was encoded for {frame.key}, "
+                                        f"this shard needs {self.encoder.key}")
+        self._check_source_index(frame.source_index)
         i = self.n_frames
-        depth_m = np.asarray(depth_m)
-        labels = np.asarray(labels)
-        if depth_m.shape != (h, w):
-            raise ShardError(self.path, f"frame {source_index}: depth shape {depth_m.shape} != {(h, w)}")
-        if labels.shape != (h, w):
-            raise ShardError(self.path, f"frame {source_index}: labels shape {labels.shape} != {(h, w)}")
-        if labels.dtype != np.uint8:
-            raise ShardError(self.path, f"frame {source_index}: labels dtype {labels.dtype}, expected uint8")
-        if labels.max(initial=0) > 2:
-            raise ShardError(self.path, f"frame {source_index}: label values must be 0, 1 or 2")
+        if i >= self._cap:
+            self._grow(i + 1)
+        if self.compression in _DIRECT:
+            self._depth.id.write_direct_chunk((i, 0, 0), frame.depth)
+            self._labels.id.write_direct_chunk((i, 0, 0), frame.labels)
+        else:
+            self._depth[i] = frame.depth
+            self._labels[i] = frame.labels
         if self._color is not None:
-            color = np.asarray(color) if color is not None else None
-            if color is None or color.shape != (h, w, 3) or color.dtype != np.uint8:
-                got = None if color is None else f"{color.shape} {color.dtype}"
-                raise ShardError(self.path, f"frame {source_index}: colour must be {(h, w, 3)} uint8, got {got}")
+            self._color[i] = frame.color
+        self._meta_rows.append((frame.status, frame.source_index, frame.timestamp))
+        self.n_frames = i + 1
+
+    def _check_source_index(self, source_index: int) -> None:
         lo, hi = self.meta.source_frame_range
         if (lo, hi) != (0, 0) and not lo <= int(source_index) < hi:
             raise ShardError(self.path, f"frame {source_index} is outside this segment's source_frame_range "
                                         f"[{lo}, {hi})")
-        code = int(Status.parse(status))
-        jpeg = None
-        if self.color_format == "jpeg":
-            # OpenCV releases the GIL while encoding, so the JPEG overlaps the depth/label
-            # compression below (about 1 ms of 3-4 ms per 640x480 frame).
-            if self._pool is None:
-                from concurrent.futures import ThreadPoolExecutor
-
-                self._pool = ThreadPoolExecutor(1, thread_name_prefix="shard-jpeg")
-            jpeg = self._pool.submit(encode_jpeg, color, self.jpeg_quality)
-        raw = depth_m if depth_m.dtype == np.uint16 else _depth_to_raw(depth_m, self.meta.depth_unit_m)
-        if i >= self._cap:
-            self._grow(i + 1)
-        self._depth[i] = raw
-        self._labels[i] = labels
-        if jpeg is not None:
-            self._color[i] = jpeg.result()
-        elif self._color is not None:
-            self._color[i] = color
-        self._meta_rows.append((code, int(source_index), float(timestamp)))
-        self.n_frames = i + 1
 
     def close(self) -> Path:
         """Trim, mark complete, fsync and rename to the final path; returns that path."""
@@ -427,15 +543,6 @@ def _fsync_dir(directory: Path) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
-
-
-def _depth_to_raw(depth_m: np.ndarray, unit_m: float) -> np.ndarray:
-    # NaN, non-positive and out-of-uint16 values all become 0 = invalid.
-    with np.errstate(invalid="ignore"):
-        d = np.asarray(depth_m, dtype=np.float32) * np.float32(1.0 / unit_m)
-        d = np.rint(d)
-        d[~((d > 0) & (d <= 65535))] = 0
-    return d.astype(np.uint16)
 
 
 def _depth_from_raw(raw: np.ndarray, unit_m: float) -> np.ndarray:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -74,6 +75,17 @@ def pix_fmt(stream) -> str | None:
         return None
 
 
+@dataclass(frozen=True)
+class ContainerFrame(Frame):
+    """A :class:`Frame` that also carries the depth as the stream stored it, when the reader did
+    not resample it: ``depth_raw`` HxW uint16 in ``depth_unit_m`` metres per step (0 invalid),
+    so ``depth == depth_from_uint16(depth_raw, depth_unit_m)``. Lets ingest store depth without
+    converting metres back to integers."""
+
+    depth_raw: np.ndarray | None = None
+    depth_unit_m: float = 0.0
+
+
 class ContainerRecording(Recording):
     """PyAV decode of a colour and a depth stream, paired by presentation time.
 
@@ -86,6 +98,12 @@ class ContainerRecording(Recording):
     def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
         """(uint8 HxWx3 RGB, float32 HxW metres NaN-invalid) on the common grid."""
         raise NotImplementedError
+
+    def _convert_raw(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, float]:
+        """:meth:`_convert` plus the stream's uint16 depth and its unit (metres), when depth is
+        on the common grid unchanged (else None, 0)."""
+        color, depth = self._convert(color_frame, depth_frame)
+        return color, depth, None, 0.0
 
     def _pair_tolerance(self) -> float:
         return 0.5 / self.fps if self.fps else DEFAULT_PAIR_TOLERANCE_S
@@ -168,8 +186,8 @@ class ContainerRecording(Recording):
                         cq.popleft()
                         dq.popleft()
                         if select(idx, start, end, every):
-                            color, depth = self._convert(cf, df)
-                            yield Frame(idx, float(tc - (t0 or 0.0)), color, depth)
+                            color, depth, raw, unit = self._convert_raw(cf, df)
+                            yield ContainerFrame(idx, float(tc - (t0 or 0.0)), color, depth, raw, unit)
                     elif tc < td:  # a colour frame without depth: drop it, depth may match the next
                         cq.popleft()
                         self.source_info["unpaired_color"] = self.source_info.get("unpaired_color", 0) + 1
@@ -269,10 +287,18 @@ class GenericContainerRecording(ContainerRecording):
         return None
 
     def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
+        return self._convert_raw(color_frame, depth_frame)[:2]
+
+    def _convert_raw(self, color_frame, depth_frame):
         color = color_frame.to_ndarray(format="rgb24")
-        depth = depth_from_uint16(depth_frame.to_ndarray(), self._unit_m)
+        # (to_ndarray(format="gray16le") costs less CPU but went through a reformatter that made
+        # decoding 5x slower in wall time here: numpy's byte swap it is)
+        raw = depth_frame.to_ndarray()
+        depth = depth_from_uint16(raw, self._unit_m)
         w, h = self._grid
-        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h)
+        same = depth.shape == (h, w)
+        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h), (raw if same else None), \
+            (self._unit_m if same else 0.0)
 
 
 def open_container(path: Path, *, intrinsics: Intrinsics | str | None = None, depth_scale: float | None = None,
