@@ -162,7 +162,6 @@ class Labeller:
             raise ConfigError(f"colour {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} "
                               "are not on the same pixel grid")
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-        ok = cv2.inRange(depth, p.depth_min_m, p.depth_max_m)  # 255 inside R_D; NaN fails the test
         out = np.zeros(depth.shape, np.uint8)
         blobs: dict[int, Blob] = {}
         H, W = depth.shape
@@ -192,9 +191,15 @@ class Labeller:
             region = out[y:y + h, x:x + w]
             region[bm] += side
             blobs[side] = blob
-        # §3.2: overlap -> background, depth outside R_D or NaN -> background
-        cv2.LUT(out, _OVERLAP_LUT, dst=out)
-        cv2.bitwise_and(out, ok, dst=out)
+        # §3.2: overlap -> background, depth outside R_D or NaN -> background. Labels are 0
+        # outside the blobs' boxes, so both tests run on the union of the boxes only.
+        if blobs:
+            boxes = [b[0] for b in blobs.values()]
+            x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+            x1, y1 = max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes)
+            sub = cv2.LUT(out[y0:y1, x0:x1], _OVERLAP_LUT)
+            ok = cv2.inRange(depth[y0:y1, x0:x1], p.depth_min_m, p.depth_max_m)  # NaN fails the test
+            out[y0:y1, x0:x1] = cv2.bitwise_and(sub, ok)
         if p.temporal:
             for side in (LEFT, RIGHT):
                 self._prev[side] = out == side

@@ -169,6 +169,25 @@ def test_bad_inputs_exit_2_and_leave_nothing(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("depth_size", [(320, 200), (320, 240)])
+def test_colour_depth_size_mismatch_is_one_line_error_and_no_shard(tmp_path, depth_size):
+    """Colour 640x480 with depth 320x200 (not a scale of it) or 320x240 (a scale, but nothing says
+    it is aligned): refused before anything is written, naming the depth file."""
+    folder = tmp_path / "take"
+    (folder / "color").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    rgb, depth, _ = blobs.scene(480, 640)
+    dw, dh = depth_size
+    raw = cv2.resize((np.nan_to_num(depth) * 1000).astype(np.uint16), (dw, dh), interpolation=cv2.INTER_NEAREST)
+    for k in range(3):
+        cv2.imwrite(str(folder / "color" / f"{k:05d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(folder / "depth" / f"{k:05d}.png"), raw)
+    out = tmp_path / "o"
+    r = _cli("ingest", folder, "-o", out, "--intrinsics", "500,500,320,240", "--no-progress")
+    _assert_one_line_error(r, "00000.png", f"depth is {dw}x{dh} but colour is 640x480")
+    assert not out.exists()
+
+
 def test_r3d_ingest(tmp_path):
     r3d = tmp_path / "take.r3d"
     blobs.write_r3d(r3d, n=4)
@@ -239,3 +258,18 @@ def test_swap_exchanges_left_and_right(rec, tmp_path):
     swap = np.array([0, 2, 1], np.uint8)
     np.testing.assert_array_equal(swap[a], b)
     assert f1_scores(confusion(swap[b], gts[:8]))[1] > 0.95
+
+
+def test_container_frames_carry_the_stream_depth_that_ingest_stores(rec, tmp_path):
+    from glovelabel.camera import depth_from_uint16
+    from glovelabel.readers import open_recording
+
+    path, _ = rec
+    with open_recording(path) as r:
+        frames = list(r.frames(end=4))
+    for fr in frames:
+        assert fr.depth_raw is not None and fr.depth_raw.dtype == np.uint16 and fr.depth_unit_m == 0.001
+        np.testing.assert_array_equal(depth_from_uint16(fr.depth_raw, fr.depth_unit_m), fr.depth)
+    ingest(path, IngestOptions(out_dir=str(tmp_path / "o"), end=4), progress=False)
+    _, idx, _, deps, _ = _read_all(tmp_path / "o")
+    np.testing.assert_array_equal(deps, np.stack([fr.depth_raw for fr in frames]))

@@ -140,3 +140,35 @@ def test_f1_from_global_confusion():
     assert c.tolist() == [[1, 0, 0], [1, 1, 0], [0, 0, 1]]
     f1 = f1_scores(c)
     assert f1[1] == pytest.approx(2 / 3) and f1[2] == 1.0
+
+
+def _reference_3_2(rgb, depth, model, p):
+    """§3.2 written out on the full frame, no bounding boxes: the Labeller's box-restricted fast
+    path must give exactly this (with refine="none")."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    out = np.zeros(depth.shape, np.uint8)
+    for side, rng in ((1, model.left), (2, model.right)):
+        m = cv2.medianBlur(rng.mask_u8(hsv), p.median_ksize)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        if n > 1:
+            out[lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))] += side
+    out[out == 3] = 0
+    with np.errstate(invalid="ignore"):
+        out[~((depth >= p.depth_min_m) & (depth <= p.depth_max_m))] = 0
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_box_restricted_labelling_equals_the_full_frame_reference(seed):
+    rng = np.random.default_rng(seed)
+    rgb, depth, _ = blobs.scene()
+    h, w = depth.shape
+    for _ in range(6):  # distractors of both glove colours, some overlapping the gloves
+        colour = blobs.GREEN if rng.random() < 0.5 else blobs.RED
+        cv2.circle(rgb, (int(rng.integers(0, w)), int(rng.integers(0, h))), int(rng.integers(3, 25)),
+                   blobs.hsv_to_rgb(colour), -1)
+    depth[rng.random(depth.shape) < 0.05] = np.nan
+    depth[: h // 3, : w // 3] = 2.0  # beyond R_D
+    got = label_frame(rgb, depth, MODEL, THESIS)
+    want = _reference_3_2(rgb, depth, MODEL, THESIS)
+    assert want.any() and np.array_equal(got, want)

@@ -12,8 +12,10 @@ import pytest
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import ShardError
 from glovelabel.shards import (
+    DEFAULT_COMPRESSION,
     SCHEMA,
     SCHEMA_VERSION,
+    FrameEncoder,
     ShardMeta,
     ShardWriter,
     Status,
@@ -56,7 +58,8 @@ def _write(path, frames, color_format="jpeg", compression="lzf", statuses=None):
     return path
 
 
-@pytest.mark.parametrize("color_format,compression", [("jpeg", "lzf"), ("raw", "gzip-1"), ("raw", "none")])
+@pytest.mark.parametrize("color_format,compression", [("jpeg", "deflate"), ("jpeg", "lzf"), ("raw", "gzip-1"),
+                                                      ("raw", "none"), ("raw", "deflate")])
 def test_round_trip_every_field(tmp_path, color_format, compression):
     frames = _frames(5)
     statuses = [Status.UNREVIEWED, Status.ACCEPTED, Status.REJECTED, Status.EDITED, Status.ACCEPTED]
@@ -338,3 +341,70 @@ def test_writer_refuses_mismatched_intrinsics(tmp_path):
     with pytest.raises(ShardError, match="intrinsics are for 128x96 but frames are 64x48"):
         ShardWriter(tmp_path / "s.h5", m)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_default_deflate_chunks_are_plain_zlib_one_frame_each(tmp_path):
+    """The writer compresses chunks itself; they must be what HDF5's own deflate filter reads."""
+    import zlib
+
+    assert DEFAULT_COMPRESSION == "deflate"
+    frames = _frames(3)
+    p = tmp_path / "s.h5"
+    with ShardWriter(p, _meta()) as w:
+        for k, (d, lab, c) in enumerate(frames):
+            w.append(d, lab, c, 10 + k, 0.0)
+    with h5py.File(p) as f:  # plain h5py, no glovelabel code on the read side
+        dd, ll = f["depth"], f["labels"]
+        assert dd.compression == "gzip" and not dd.shuffle and dd.chunks == (1, H, W)
+        for k, (d, lab, _) in enumerate(frames):
+            np.testing.assert_array_equal(ll[k], lab)
+            raw = dd[k]
+            assert raw.dtype == np.uint16 and np.array_equal(raw == 0, np.isnan(d))
+            mask, chunk = dd.id.read_direct_chunk((k, 0, 0))
+            assert mask == 0 and np.array_equal(np.frombuffer(zlib.decompress(chunk), np.uint16).reshape(H, W), raw)
+            assert len(chunk) < raw.nbytes
+    assert validate_shard(p) == []
+
+
+def test_deflate_with_stdlib_zlib_when_isal_is_missing(tmp_path, monkeypatch):
+    import zlib
+
+    import glovelabel.shards as shards
+
+    monkeypatch.setattr(shards, "_deflate", lambda b: zlib.compress(b, 1))
+    frames = _frames(2, seed=3)
+    p = _write(tmp_path / "s.h5", frames, compression="deflate")
+    s = open_shard(p)
+    for k, (d, lab, _) in enumerate(frames):
+        assert np.array_equal(s.labels(k), lab) and np.array_equal(np.isnan(s.depth(k)), np.isnan(d))
+    assert validate_shard(p) == []
+
+
+def test_frames_encoded_on_worker_threads_then_appended(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    frames = _frames(6, seed=4)
+    p = tmp_path / "s.h5"
+    with ShardWriter(p, _meta()) as w, ThreadPoolExecutor(3) as pool:
+        jobs = [pool.submit(w.encoder.encode, d, lab, c, 10 + k, k / 30) for k, (d, lab, c) in enumerate(frames)]
+        for j in jobs:
+            w.append_encoded(j.result())
+    ref = _write(tmp_path / "ref.h5", frames, compression="deflate")
+    a, b = open_shard(p), open_shard(ref)
+    for k in range(6):
+        assert np.array_equal(a.depth_raw(k), b.depth_raw(k)) and np.array_equal(a.labels(k), b.labels(k))
+        assert np.array_equal(a.color(k), b.color(k))
+    assert a.source_index.tolist() == list(range(10, 16))
+
+
+def test_append_encoded_refuses_frames_of_other_settings(tmp_path):
+    d, lab, c = _frames(1)[0]
+    other = FrameEncoder(H, W, compression="lzf")
+    with ShardWriter(tmp_path / "s.h5", _meta()) as w:
+        with pytest.raises(ShardError, match="encoded for"):
+            w.append_encoded(other.encode(d, lab, c, 10, 0.0))
+        with pytest.raises(ShardError, match="source_frame_range"):
+            w.append_encoded(w.encoder.encode(d, lab, c, 99, 0.0))
+        with pytest.raises(ShardError, match="label values"):
+            w.encoder.encode(d, lab + 3, c, 10, 0.0, where=tmp_path / "s.h5")
+    assert open_shard(tmp_path / "s.h5").n_frames == 0
