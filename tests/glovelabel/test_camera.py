@@ -34,3 +34,15 @@ def test_intrinsics_parse_rejects_garbage():
 
     with pytest.raises(InputError):
         Intrinsics.parse("1,2,3", 640, 480)
+
+
+def test_atomic_write_gives_normal_permissions(tmp_path):
+    import os
+
+    from glovelabel.atomic import write_text
+
+    p = tmp_path / "x.txt"
+    write_text(p, "hi")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert p.read_text() == "hi" and (p.stat().st_mode & 0o777) == (0o666 & ~mask)
