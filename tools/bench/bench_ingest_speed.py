@@ -2,28 +2,35 @@
 
 Renders `--base` frames with the synthetic generator (glovelabel.synth, scene `easy`), then
 writes a `--frames`-frame recording in the same container layout by cycling through them
-(rendering hundreds of frames would take minutes). In the same run it times:
+(rendering hundreds of frames would take minutes). Once per run it times, on one thread:
+  label     Labeller.label on decoded frames alone (CPU and wall ms/frame)
+  write     ShardWriter.append alone (JPEG colour + deflate depth/labels)
+then `--repeat` interleaved rounds of (so each row sees the same machine load):
   decode    glovelabel.readers decode_only(): demux, decode, registration (the floor)
-  label     Labeller.label on decoded frames alone (ms/frame, one thread)
-  write     ShardWriter.append alone (JPEG colour + lzf depth/labels; ms/frame)
-  serial    ingest(threads=False): decode, label, write on one thread
-  threads   ingest(): decode, label, write on three threads (the default)
-  no-colour the same without storing colour (--color-format none), and no-col,raw also
-            without lzf compression: how much of the cost is the shard writer's
+  threads   ingest(): decode / label+encode / write on threads (the default)
+  serial    ingest(threads=False): one Python thread (FFmpeg and OpenCV still thread)
+  lzf       ingest(compression="lzf"): the previous default filter, through h5py (baseline)
+  no-colour ingest(color_format="none"): without the JPEG for review
+and once:
   process   decode + write in this process, labelling in a 1-worker process pool (the
             alternative to threads: frames are pickled both ways)
-and prints frames/s for each plus the ratios ingest/decode (target >= 0.5) and the absolute
-target (>= 150 frames/s on the 2-core dev machine). Ingest timings include opening the
-recording, the automatic colour proposal and hashing the source, as a user would see them.
+For each it prints the median frames/s (range over rounds), end to end (opening, automatic
+colour model, hashing included, as a user sees it) and for the frame loop alone, the CPU time
+per frame of the frame loop (all threads; process CPU after the first frame is written), and
+the ratio to decode-only; then the targets: end to end >= 150 frames/s and >= 0.5 x decode-only.
+Machine load (1-minute load average) is printed before and after: wall figures on a shared
+machine move with it, CPU ms/frame much less.
 
-    .venv/bin/python tools/bench/bench_ingest_speed.py [--frames 300] [--base 12] [--workdir DIR]
+    .venv/bin/python tools/bench/bench_ingest_speed.py [--frames 300] [--base 12] [--repeat 3] [--workdir DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -89,67 +96,103 @@ def process_pipeline(path: Path, out: Path, model) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def _ingest_row(path: Path, out: Path, **kw) -> tuple[float, float, float]:
+    """(end-to-end frames/s, frame-loop frames/s, frame-loop CPU ms/frame) of one ingest run."""
+    shutil.rmtree(out, ignore_errors=True)
+    first = []
+
+    def on_frame(n, _idx):
+        if n == 1:
+            first.append(time.process_time())
+
+    r = ingest(path, IngestOptions(out_dir=str(out), **kw), progress=False, on_frame=on_frame)
+    cpu_ms = (time.process_time() - first[0]) / max(1, r.n_written - 1) * 1e3
+    return r.fps, r.loop_fps, cpu_ms
+
+
+def _fmt(vals: list[float]) -> str:
+    med = statistics.median(vals)
+    return f"{med:7.1f} ({min(vals):.0f}-{max(vals):.0f})" if len(vals) > 1 else f"{med:7.1f}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--base", type=int, default=12, help="rendered frames the recording cycles through")
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds of the decode/ingest rows")
     ap.add_argument("--workdir", type=Path, default=None, help="keep the recordings here (reused if present)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_ingest_speed_"))
     workdir = args.workdir or tmp
     workdir.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()[0]
     try:
         path = make_recording(workdir, args.frames, args.base)
         from glovelabel.label import Labeller
         from glovelabel.shards import ShardMeta, ShardWriter
 
         with open_recording(path) as rec:
-            dec = decode_only(rec)
-        with open_recording(path) as rec:
             frames = list(rec.frames(end=60))
             intr = rec.intrinsics
         res = ingest(path, IngestOptions(out_dir=str(tmp / "warm"), end=30), progress=False)  # warm caches
         model = res.model
         lab = Labeller(model)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         labels = [lab.label(f.color, f.depth) for f in frames]
-        label_ms = (time.perf_counter() - t0) / len(frames) * 1e3
-        t0 = time.perf_counter()
+        label_ms = (time.perf_counter() - t0) / len(frames) * 1e3, (time.process_time() - c0) / len(frames) * 1e3
+        t0, c0 = time.perf_counter(), time.process_time()
         with ShardWriter(tmp / "w.h5", ShardMeta("b", "s", "f", "-", intr), overwrite=True) as w:
             for f, lb in zip(frames, labels, strict=True):
                 w.append(f.depth, lb, f.color, f.index, f.timestamp)
-        write_ms = (time.perf_counter() - t0) / len(frames) * 1e3
+        write_ms = (time.perf_counter() - t0) / len(frames) * 1e3, (time.process_time() - c0) / len(frames) * 1e3
 
-        rows, loop, cpu = {}, {}, {}
-        runs = (("serial", dict(threads=False)), ("threads", dict()),
-                ("no-colour", dict(color_format="none")), ("no-col,raw", dict(color_format="none", compression="none")))
-        for name, kw in runs:
-            out = tmp / name
-            shutil.rmtree(out, ignore_errors=True)
-            c0 = time.process_time()
-            r = ingest(path, IngestOptions(out_dir=str(out), **kw), progress=False)
-            cpu[name] = (time.process_time() - c0) / r.n_written * 1e3
-            rows[name] = r.fps
-            loop[name] = r.loop_fps
-            if name == "threads":
-                setup = r.setup_seconds
-        rows["process"] = process_pipeline(path, tmp / "proc.h5", model)
+        runs = (("threads", dict()), ("serial", dict(threads=False)), ("lzf", dict(compression="lzf")),
+                ("no-colour", dict(color_format="none")))
+        dec: list[float] = []
+        dec_cpu: list[float] = []
+        e2e: dict[str, list[float]] = {n: [] for n, _ in runs}
+        loop: dict[str, list[float]] = {n: [] for n, _ in runs}
+        cpu: dict[str, list[float]] = {n: [] for n, _ in runs}
+        setup = []
+        for _ in range(args.repeat):
+            with open_recording(path) as rec:
+                c0 = time.process_time()
+                d = decode_only(rec)
+                dec_cpu.append((time.process_time() - c0) / d.n_frames * 1e3)
+            dec.append(d.fps)
+            n_dec = d.n_frames
+            for name, kw in runs:
+                fps, lfps, c = _ingest_row(path, tmp / name, **kw)
+                e2e[name].append(fps)
+                loop[name].append(lfps)
+                cpu[name].append(c)
+            setup.append(args.frames / e2e["threads"][-1] - args.frames / loop["threads"][-1])
+        proc = process_pipeline(path, tmp / "proc.h5", model)
+        load1 = os.getloadavg()[0]
 
-        print(f"recording: {path.name}, {dec.n_frames} frames 640x480 (cycling {args.base} rendered frames)")
-        print(f"{'stage':<14} {'frames/s':>9} {'ms/frame':>9}  ratio to decode")
-        print(f"{'decode':<14} {dec.fps:9.1f} {1e3 / dec.fps:9.2f}  1.00")
-        print(f"{'label':<14} {1e3 / label_ms:9.1f} {label_ms:9.2f}  (labelling alone, one thread)")
-        print(f"{'write':<14} {1e3 / write_ms:9.1f} {write_ms:9.2f}  (shard append alone)")
-        for name, fps in rows.items():
-            extra = f"  (frame loop alone {loop[name]:.1f} frames/s; CPU {cpu[name]:.2f} ms/frame)" \
-                if name in loop else ""
-            print(f"{'ingest-' + name:<14} {fps:9.1f} {1e3 / fps:9.2f}  {fps / dec.fps:.2f}{extra}")
-        print(f"ingest setup (open, auto colour model over 150 frames, sha256): {setup:.2f} s")
-        best = rows["threads"]
-        print(f"ingest (threads, default) / decode-only = {best / dec.fps:.2f} (target >= 0.5); "
-              f"{best:.0f} frames/s (target >= 150) -> {'OK' if best >= 150 and best / dec.fps >= 0.5 else 'BELOW'}")
-        print(f"threads vs serial: {rows['threads'] / rows['serial']:.2f}x; "
-              f"threads vs process pool: {rows['threads'] / rows['process']:.2f}x")
+        dmed = statistics.median(dec)
+        print(f"recording: {path.name}, {n_dec} frames 640x480 (cycling {args.base} rendered frames); "
+              f"{args.repeat} round(s), median (range); load average {load0:.1f} -> {load1:.1f} on "
+              f"{os.cpu_count()} CPUs")
+        print(f"label alone   {label_ms[0]:6.2f} ms/frame wall, {label_ms[1]:.2f} ms CPU (one thread)")
+        print(f"write alone   {write_ms[0]:6.2f} ms/frame wall, {write_ms[1]:.2f} ms CPU (ShardWriter.append)")
+        print(f"{'row':<16} {'end-to-end fps':>20} {'frame loop fps':>20} {'CPU ms/frame':>13}  e2e/decode")
+        print(f"{'decode-only':<16} {_fmt(dec):>20} {_fmt(dec):>20} {statistics.median(dec_cpu):13.2f}  1.00")
+        for name, _ in runs:
+            print(f"{'ingest-' + name:<16} {_fmt(e2e[name]):>20} {_fmt(loop[name]):>20} "
+                  f"{statistics.median(cpu[name]):13.2f}  {statistics.median(e2e[name]) / dmed:.2f}"
+                  f"  (loop/decode {statistics.median(loop[name]) / dmed:.2f})")
+        print(f"{'ingest-process':<16} {proc:>20.1f}")
+        print(f"ingest setup (open, auto colour model from 8 frames over 150, sha256): "
+              f"{statistics.median(setup):.2f} s")
+        best = statistics.median(e2e["threads"])
+        ratio = best / dmed
+        print(f"ingest (default) end to end: {best:.0f} frames/s (target >= 150), {ratio:.2f} x decode-only "
+              f"(target >= 0.5) -> {'OK' if best >= 150 and ratio >= 0.5 else 'BELOW'}")
+        print(f"default vs lzf (previous default): {best / statistics.median(e2e['lzf']):.2f}x end to end, CPU "
+              f"{statistics.median(cpu['threads']):.2f} vs {statistics.median(cpu['lzf']):.2f} ms/frame; "
+              f"threads vs serial {best / statistics.median(e2e['serial']):.2f}x; "
+              f"threads vs process pool {best / proc:.2f}x")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

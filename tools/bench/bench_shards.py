@@ -96,8 +96,9 @@ def main() -> None:
     args = ap.parse_args()
     depths, labels, colors, src = load_frames()
     frames = (depths, labels, colors)
-    settings = [(DEFAULT_COMPRESSION, "jpeg"), ("gzip-1", "jpeg"), ("none", "jpeg"),
-                ("lzf", "none"), ("gzip-1", "none"), ("lzf", "raw"), ("gzip-1", "raw")]
+    # lzf + jpeg was the default before "deflate" (writer-side ISA-L/zlib chunks): the baseline row
+    settings = [(DEFAULT_COMPRESSION, "jpeg"), ("lzf", "jpeg"), ("gzip-1", "jpeg"), ("none", "jpeg"),
+                (DEFAULT_COMPRESSION, "none"), ("lzf", "none"), ("gzip-1", "none"), ("lzf", "raw"), ("gzip-1", "raw")]
     print(f"shard bench: {args.frames} frames 640x480 per setting from {src}, {args.reads} random reads, "
           f"{os.cpu_count()} CPUs")
     print("write fr/s = wall clock; CPU fr/s = frames per second of CPU time (all threads), which is what "
