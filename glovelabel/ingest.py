@@ -1,9 +1,10 @@
 """The ingest pipeline: recording -> colour model -> §3.2 labels -> HDF5 shards (+ model JSON, manifest).
 
 Three stages overlap on separate threads, joined by bounded queues: decoding (PyAV / cv2 /
-LZFSE, which release the GIL while they decode), labelling (cv2, releases the GIL) and
-writing (JPEG + lzf + HDF5, on the calling thread). See docs/ingest.md for the measured
-choice of threads over processes.
+LZFSE, which release the GIL while they decode), labelling + encoding (cv2 labels, then the
+shard chunks: deflate of depth and labels, JPEG of the colour; all release the GIL) and
+writing (HDF5 calls only, on the calling thread). See docs/ingest.md for the measured
+choices (threads over processes, what each stage costs).
 
 Segments: the selected source frames ``range(start, end, every)`` are cut into segments of
 ``shard_frames`` *selected positions*; segment ``s`` covers source indices
