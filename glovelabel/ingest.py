@@ -477,6 +477,13 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         bar = _Progress(progress, n_expected, f"ingest {rid}")
         setup_seconds = time.perf_counter() - t0
         stream = _threaded(frames, label_one, stop) if opts.threads else map(label_one, frames)
+        import cv2
+
+        cv2_threads = cv2.getNumThreads()
+        if opts.threads:
+            # the stages already keep the cores busy; OpenCV's own worker threads on top cost
+            # ~0.3 ms CPU per frame in synchronisation for no wall-time gain (measured)
+            cv2.setNumThreads(1)
         try:
             with bar:
                 for index, (h, w), encoded in stream:
@@ -518,6 +525,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 stream.close()  # joins the decode and label threads
             if jpeg_pool is not None:
                 jpeg_pool.shutdown(wait=True)
+            cv2.setNumThreads(cv2_threads)
         if n_written == 0 and s0 == 0:
             raise RecordingError(path, f"no frames decoded in the selected range (start {opts.start}, "
                                        f"end {opts.end}, every {opts.every})")
