@@ -6,7 +6,7 @@
 #   the user's clicks) -> shards -> hpe-train seg train (each variant, on the auto labels = unreviewed
 #   frames) -> seg eval on the held-out test recordings against the renderer's ground truth -> compare.
 # Usage: bash tools/train_seg.sh 8 16 32 64        (make train-seg VARIANTS="8 16 32 64")
-# Sizing (env): TRAIN_RECORDINGS=14 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=20 SCENE=easy THREADS=2
+# Sizing (env): TRAIN_RECORDINGS=14 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=30 SCENE=easy THREADS=2
 #   TRAIN_ARGS (default "--lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto": the
 #   recipe that converges within a CPU budget; TRAIN_ARGS="" trains with the thesis's Adam 2e-4 / batch 32).
 #   DATA=datasets/synth-seg RUNS=runs/seg DATA_ONLY=1 (stop after the shards).
@@ -19,7 +19,7 @@ PY=${PY:-.venv/bin/python}
 TRAIN_RECORDINGS=${TRAIN_RECORDINGS:-14}
 TEST_RECORDINGS=${TEST_RECORDINGS:-2}
 FRAMES=${FRAMES:-100}
-EPOCHS=${EPOCHS:-20}
+EPOCHS=${EPOCHS:-30}
 SCENE=${SCENE:-easy}
 THREADS=${THREADS:-2}
 TRAIN_ARGS=${TRAIN_ARGS---lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto}

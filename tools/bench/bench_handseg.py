@@ -53,7 +53,7 @@ def main() -> None:
         sps = train_samples_per_s(m, a.batch, a.train_steps)
         print(f"handseg-{c}: params {count_params(m):,}  mult-adds {count_mult_adds(m, (1, 240, 320)) / 1e6:.2f} M")
         print(f"  inference batch 1: {ms:.2f} ms/frame (target <= 10 ms) | iPhone X 22-25 ms: {22 / ms:.1f}-"
-              f"{25 / ms:.1f}x faster | DESIGN anchor 9.5 ms: {9.5 / ms:.2f}x")
+              f"{25 / ms:.1f}x faster | DESIGN anchor 9.5 ms: {9.5 / ms:.2f}x faster")
         print(f"  training batch {a.batch}: {sps:.1f} samples/s ({1000 / sps:.1f} ms/sample)")
 
 
