@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+from concurrent.futures import Future
 from dataclasses import dataclass, field, fields
 from datetime import datetime, timezone
 from enum import IntEnum
@@ -262,13 +263,13 @@ class EncodedFrame:
     """One frame ready for :meth:`ShardWriter.append_encoded`: chunks already compressed.
 
     ``depth`` / ``labels`` are the chunk bytes (``deflate`` / ``none``) or the arrays (filters
-    h5py applies itself); ``color`` is JPEG bytes, an HxWx3 array or None; ``key`` ties it to
-    the encoder settings it was made with.
+    h5py applies itself); ``color`` is JPEG bytes, a Future of them (still encoding on a pool),
+    an HxWx3 array or None; ``key`` ties it to the encoder settings it was made with.
     """
 
     depth: bytes | np.ndarray
     labels: bytes | np.ndarray
-    color: np.ndarray | None
+    color: np.ndarray | Future | None
     source_index: int
     timestamp: float
     status: int
@@ -298,9 +299,11 @@ class FrameEncoder:
 
     def encode(self, depth_m: np.ndarray, labels: np.ndarray, color: np.ndarray | None, source_index: int,
                timestamp: float, status: Status | int = Status.UNREVIEWED, *, where: Path | str = "frame",
-               jpeg_pool=None) -> EncodedFrame:
+               jpeg_pool=None, wait_jpeg: bool = True) -> EncodedFrame:
         """Check and encode one frame (arguments as :meth:`ShardWriter.append`); ShardError naming
-        ``where`` on bad input. With ``jpeg_pool`` (an Executor) the JPEG runs beside the deflate."""
+        ``where`` on bad input. With ``jpeg_pool`` (an Executor) the JPEG runs beside the deflate;
+        with ``wait_jpeg=False`` too the frame carries the pending Future and the caller's thread
+        moves on (``append_encoded`` waits for it)."""
         h, w = self.height, self.width
         depth_m = np.asarray(depth_m)
         labels = np.asarray(labels)
@@ -334,7 +337,10 @@ class FrameEncoder:
         else:
             d_chunk, l_chunk = raw, labels
         if self.color_format == "jpeg":
-            color = jpeg.result() if jpeg is not None else encode_jpeg(color, self.jpeg_quality)
+            if jpeg is None:
+                color = encode_jpeg(color, self.jpeg_quality)
+            else:
+                color = jpeg.result() if wait_jpeg else jpeg
         return EncodedFrame(d_chunk, l_chunk, color, int(source_index), float(timestamp), code, self.key)
 
 
@@ -478,7 +484,7 @@ class ShardWriter:
             self._depth[i] = frame.depth
             self._labels[i] = frame.labels
         if self._color is not None:
-            self._color[i] = frame.color
+            self._color[i] = frame.color.result() if isinstance(frame.color, Future) else frame.color
         self._meta_rows.append((frame.status, frame.source_index, frame.timestamp))
         self.n_frames = i + 1
 

@@ -385,8 +385,10 @@ def test_frames_encoded_on_worker_threads_then_appended(tmp_path):
 
     frames = _frames(6, seed=4)
     p = tmp_path / "s.h5"
-    with ShardWriter(p, _meta()) as w, ThreadPoolExecutor(3) as pool:
-        jobs = [pool.submit(w.encoder.encode, d, lab, c, 10 + k, k / 30) for k, (d, lab, c) in enumerate(frames)]
+    with ShardWriter(p, _meta()) as w, ThreadPoolExecutor(3) as pool, ThreadPoolExecutor(1) as jpeg:
+        # half the frames leave their JPEG pending: append_encoded must wait for it
+        jobs = [pool.submit(w.encoder.encode, d, lab, c, 10 + k, k / 30, jpeg_pool=jpeg, wait_jpeg=k % 2 == 0)
+                for k, (d, lab, c) in enumerate(frames)]
         for j in jobs:
             w.append_encoded(j.result())
     ref = _write(tmp_path / "ref.h5", frames, compression="deflate")
