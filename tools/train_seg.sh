@@ -9,6 +9,7 @@
 # Sizing (env): TRAIN_RECORDINGS=14 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=30 SCENE=easy THREADS=2
 #   TRAIN_ARGS (default "--lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto": the
 #   recipe that converges within a CPU budget; TRAIN_ARGS="" trains with the thesis's Adam 2e-4 / batch 32).
+#   EVAL_ARGS (default "": e.g. "--tta-flip"; every report has raw, largest-component and component-vote scores).
 #   DATA=datasets/synth-seg RUNS=runs/seg DATA_ONLY=1 (stop after the shards).
 # Everything already made is reused, so a rerun after a kill continues where it stopped.
 # The body is one { ... } block so bash parses it whole: editing the file mid-run is harmless.
@@ -23,6 +24,7 @@ EPOCHS=${EPOCHS:-30}
 SCENE=${SCENE:-easy}
 THREADS=${THREADS:-2}
 TRAIN_ARGS=${TRAIN_ARGS---lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto}
+EVAL_ARGS=${EVAL_ARGS:-}
 DATA=${DATA:-datasets/synth-seg}
 RUNS=${RUNS:-runs/seg}
 VARIANTS=("$@")
@@ -76,7 +78,7 @@ for c in "${VARIANTS[@]}"; do
       --threads "$THREADS" "${resume[@]}" $TRAIN_ARGS
   fi
   echo "== eval handseg-$c on held-out recordings (ground-truth labels)"
-  $HT seg eval --checkpoint "$run/best.pt" --data "$DATA/test" --out "$run/eval" --force --quiet
+  $HT seg eval --checkpoint "$run/best.pt" --data "$DATA/test" --out "$run/eval" --force --quiet $EVAL_ARGS
   $HT seg report "$run" --force >/dev/null
 done
 $HT seg compare "${runs[@]}" --out "$RUNS/compare" --force

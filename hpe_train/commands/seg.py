@@ -90,12 +90,19 @@ def register(app: typer.Typer) -> None:
         samples: int = typer.Option(6, "--samples", min=0, help="Frames shown in samples.png."),
         median: int = typer.Option(0, "--median", min=0,
                                    help="Median blur kernel (px, odd) before the largest-component step (0 = none)."),
+        split_fraction: float = typer.Option(
+            0.25, "--split-fraction", min=0.0, max=1.0,
+            help="Component vote: a foreground component whose minority hand covers at least this fraction "
+                 "is taken as two touching hands and keeps per-pixel labels (1 = always vote)."),
+        tta_flip: bool = typer.Option(False, "--tta-flip",
+                                      help="Average the prediction with that of the mirrored frame (hands "
+                                           "swapped back); twice the network time. Not in the thesis."),
         device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing report in --out."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
     ) -> None:
-        """Evaluate a checkpoint: global confusion matrix, per-class precision / recall / F1 (raw and
-        with largest-component post-processing), written as Markdown + JSON + PNG."""
+        """Evaluate a checkpoint: global confusion matrix, per-class precision / recall / F1 (raw, with
+        the thesis's largest-component post-processing, and with the component vote), as Markdown + JSON + PNG."""
         from glovelabel.errors import ConfigError
         from hpe_train.seg.evaluate import evaluate
         from hpe_train.seg.report import check_out_dir, write_eval_report
@@ -105,9 +112,10 @@ def register(app: typer.Typer) -> None:
         check_out_dir(out, "report.json", force)  # refuse before spending time on the evaluation
         res = evaluate(checkpoint, [str(p) for p in data], include_unreviewed=include_unreviewed,
                        batch_size=batch_size, workers=workers, device=device, n_samples=samples,
-                       median_ksize=median, progress=not quiet)
+                       median_ksize=median, split_fraction=split_fraction, tta_flip=tta_flip, progress=not quiet)
         write_eval_report(res, out, force=True)
-        typer.echo(f"raw argmax:\n{res.raw}\nlargest component per hand:\n{res.post}\nreport: {out / 'report.md'}")
+        typer.echo(f"raw argmax:\n{res.raw}\nlargest component per hand:\n{res.post}\n"
+                   f"component vote:\n{res.vote}\nreport: {out / 'report.md'}")
 
     @seg.command("report")
     def report(

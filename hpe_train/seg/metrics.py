@@ -137,3 +137,36 @@ def keep_largest_components(labels: np.ndarray, classes: tuple[int, ...] = HAND_
         biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
         out[comp == biggest] = c
     return out
+
+
+def component_vote(probs: np.ndarray, split_fraction: float = 0.25) -> np.ndarray:
+    """Post-processing beyond the thesis: label whole hands, not pixels.
+
+    ``probs`` is the softmax output (3, H, W) float (background, left, right) at the network's
+    resolution. Pixels whose argmax is a hand form the foreground; each 8-connected foreground
+    component takes the hand whose summed probability over the component is larger, which removes
+    left/right mixing inside one hand. A component whose argmax minority hand still covers at least
+    ``split_fraction`` of it is taken as two touching hands and keeps its per-pixel labels. Then,
+    per hand, only the largest component is kept (as :func:`keep_largest_components`).
+    Returns HxW uint8 labels."""
+    import cv2
+
+    pred = np.argmax(probs, axis=0).astype(np.uint8)
+    fg = (pred > 0).astype(np.uint8)
+    n, comp = cv2.connectedComponents(fg, connectivity=8)
+    if n <= 1:
+        return np.zeros_like(pred)
+    flat = comp.ravel()
+    p_left = np.bincount(flat, weights=probs[1].ravel(), minlength=n)
+    p_right = np.bincount(flat, weights=probs[2].ravel(), minlength=n)
+    n_left = np.bincount(flat, weights=(pred.ravel() == 1), minlength=n)
+    n_right = np.bincount(flat, weights=(pred.ravel() == 2), minlength=n)
+    minority = np.minimum(n_left, n_right) / np.maximum(n_left + n_right, 1)
+    # Per component: 1 or 2 = voted hand, 0 = keep per-pixel labels (touching hands), index 0 = background.
+    vote = np.where(p_left >= p_right, 1, 2).astype(np.uint8)
+    vote[minority >= split_fraction] = 0
+    vote[0] = 0
+    voted = vote[comp]
+    out = np.where(voted > 0, voted, pred).astype(np.uint8)
+    out[fg == 0] = 0
+    return keep_largest_components(out)

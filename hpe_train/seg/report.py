@@ -50,13 +50,15 @@ def check_out_dir(out: str | Path, marker: str, force: bool) -> Path:
     return out
 
 
-def _scores_table(raw: SegScores, post: SegScores) -> list[str]:
-    rows = ["| class | precision | recall | F1 | precision (post) | recall (post) | F1 (post) | GT pixels |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for a, b in zip(raw.classes, post.classes, strict=True):
-        rows.append(f"| {a.name} | {a.precision:.4f} | {a.recall:.4f} | {a.f1:.4f} | {b.precision:.4f} | "
-                    f"{b.recall:.4f} | {b.f1:.4f} | {a.support:,} |")
-    rows.append(f"| **macro hand F1** | | | **{raw.hand_f1:.4f}** | | | **{post.hand_f1:.4f}** | |")
+def _scores_table(raw: SegScores, post: SegScores, vote: SegScores | None = None) -> list[str]:
+    sets = [("", raw), (" (largest)", post)] + ([(" (vote)", vote)] if vote is not None else [])
+    head = "| class | " + " | ".join(f"precision{t} | recall{t} | F1{t}" for t, _ in sets) + " | GT pixels |"
+    rows = [head, "|---|" + "---:|" * (3 * len(sets) + 1)]
+    for i, a in enumerate(raw.classes):
+        cells = " | ".join(f"{s.classes[i].precision:.4f} | {s.classes[i].recall:.4f} | {s.classes[i].f1:.4f}"
+                           for _, s in sets)
+        rows.append(f"| {a.name} | {cells} | {a.support:,} |")
+    rows.append("| **macro hand F1** | " + " | ".join(f" | | **{s.hand_f1:.4f}**" for _, s in sets) + " | |")
     return rows
 
 
@@ -67,25 +69,26 @@ def _confusion_md(s: SegScores) -> list[str]:
     return rows
 
 
-def plot_scores(raw: SegScores, post: SegScores, path: Path, title: str) -> None:
-    """Grouped bars: precision, recall, F1 per class, raw and post-processed."""
+def plot_scores(raw: SegScores, post: SegScores, path: Path, title: str, vote: SegScores | None = None) -> None:
+    """Grouped bars: precision, recall, F1 per class, raw, largest component and component vote."""
     plt = _plt()
+    sets = [("raw argmax", raw), ("largest component", post)] + ([("component vote", vote)] if vote else [])
+    width = 0.8 / len(sets)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharey=True)
     x = np.arange(len(CLASS_NAMES))
     for ax, metric in zip(axes, ("precision", "recall", "f1"), strict=True):
-        a = [getattr(c, metric) for c in raw.classes]
-        b = [getattr(c, metric) for c in post.classes]
-        ax.bar(x - 0.2, a, 0.4, label="raw argmax")
-        ax.bar(x + 0.2, b, 0.4, label="largest component")
-        for xi, (va, vb) in enumerate(zip(a, b, strict=True)):
-            ax.text(xi - 0.2, va + 0.01, f"{va:.3f}", ha="center", fontsize=7)
-            ax.text(xi + 0.2, vb + 0.01, f"{vb:.3f}", ha="center", fontsize=7)
+        for k, (label, sc) in enumerate(sets):
+            off = (k - (len(sets) - 1) / 2) * width
+            vals = [getattr(c, metric) for c in sc.classes]
+            ax.bar(x + off, vals, width, label=label)
+            for xi, v in enumerate(vals):
+                ax.text(xi + off, v + 0.01, f"{v:.3f}", ha="center", fontsize=6)
         ax.set_xticks(x, CLASS_NAMES)
         ax.set_title(metric if metric != "f1" else "F1")
         ax.set_ylim(0, 1.08)
         ax.grid(axis="y", alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, -0.06))
+    fig.legend(handles, labels, loc="lower center", ncol=len(sets), fontsize=8, bbox_to_anchor=(0.5, -0.06))
     fig.suptitle(title, y=1.02)
     _save_fig(fig, path)
 
@@ -96,14 +99,15 @@ def colorize(labels: np.ndarray) -> np.ndarray:
 
 
 def plot_samples(samples, path: Path) -> None:
-    """Grid, one row per frame: depth input, ground truth, prediction, post-processed."""
+    """Grid, one row per frame: depth input, ground truth, prediction, largest component, vote."""
     plt = _plt()
     n = len(samples.names)
-    fig, axes = plt.subplots(n, 4, figsize=(12, 2.4 * n), squeeze=False)
+    fig, axes = plt.subplots(n, 5, figsize=(15, 2.4 * n), squeeze=False)
     for i in range(n):
         d = np.where(samples.depth[i] < 0, np.nan, samples.depth[i])
         panels = [(d, "depth (eq. 1)"), (colorize(samples.truth[i]), "ground truth"),
-                  (colorize(samples.pred[i]), "prediction"), (colorize(samples.post[i]), "largest component")]
+                  (colorize(samples.pred[i]), "prediction"), (colorize(samples.post[i]), "largest component"),
+                  (colorize(samples.vote[i]), "component vote")]
         for j, (img, title) in enumerate(panels):
             ax = axes[i, j]
             ax.imshow(img, cmap="viridis_r" if j == 0 else None, interpolation="nearest")
@@ -122,8 +126,10 @@ def write_eval_report(result, out: str | Path, force: bool = False) -> Path:
     out = check_out_dir(out, "report.json", force)
     info = result.info
     data = {"kind": "hpe_train.seg.eval", "tool_version": __version__, "info": info,
-            "raw": result.raw.to_dict(), "postprocessed": result.post.to_dict()}
-    plot_scores(result.raw, result.post, out / "scores.png", f"{info['model']} on {info['frames']} frames")
+            "raw": result.raw.to_dict(), "postprocessed": result.post.to_dict(),
+            "component_vote": result.vote.to_dict()}
+    plot_scores(result.raw, result.post, out / "scores.png", f"{info['model']} on {info['frames']} frames",
+                vote=result.vote)
     if len(result.samples.names):
         plot_samples(result.samples, out / "samples.png")
     md = [f"# HandSeg evaluation: {info['model']}", "",
@@ -134,13 +140,19 @@ def write_eval_report(result, out: str | Path, force: bool = False) -> Path:
           f"{result.raw.pixels:,} test pixels",
           "- post-processing: keep the largest 8-connected component per hand class"
           + (f" after a {info['postprocess']['median_ksize']}px median blur" if info["postprocess"]["median_ksize"]
-             else ""),
+             else "") + " (thesis; columns \"largest\")",
+          "- component vote (beyond the thesis; columns \"vote\"): each 8-connected foreground component takes "
+          "the hand with the larger summed softmax probability (components where the minority hand covers >= "
+          f"{info['postprocess']['component_vote']['split_fraction']:.2f} keep per-pixel labels as two touching "
+          "hands), then the largest component per hand",
+          "- prediction: mean softmax of the frame and its mirror image (--tta-flip)"
+          if info["postprocess"].get("tta_flip") else "- prediction: softmax of the frame (no test-time augmentation)",
           f"- network time {info['net_ms_per_frame']:.2f} ms/frame on {info['device']} (batch {info['batch_size']})",
           f"- tool version {__version__}"]
     if info["overlap_with_training"]:
         md.append(f"- **warning**: recordings {', '.join(info['overlap_with_training'])} were also used for "
                   "training; these scores are not held-out scores")
-    md += ["", "## Scores", "", *_scores_table(result.raw, result.post), "",
+    md += ["", "## Scores", "", *_scores_table(result.raw, result.post, result.vote), "",
            "## Confusion matrix (raw argmax, pixels)", "", *_confusion_md(result.raw), "",
            "![scores](scores.png)", ""]
     if len(result.samples.names):

@@ -3,7 +3,8 @@
 Prints, for handseg-8 (and --variants): eval-mode forward latency (median of timed runs),
 the ratio to the thesis's iPhone X (22-25 ms) and to the DESIGN anchor for Listing 1 in PyTorch
 on one core (~9.5 ms), and training throughput (forward + cross-entropy + backward + Adam step,
-batch 32, random inputs, so data loading is excluded). Usage:
+batch 32, random inputs, so data loading is excluded), and the post-processing cost per 320x240
+frame: the thesis's largest component per hand (baseline) against the component vote. Usage:
 
     .venv/bin/python tools/bench/bench_handseg.py [--variants 8 16] [--threads 1] [--train-steps 5]
 """
@@ -34,6 +35,33 @@ def train_samples_per_s(model, batch: int, steps: int, h: int = 240, w: int = 32
     return batch / statistics.median(times)
 
 
+def postprocess_ms(iters: int = 200) -> tuple[float, float]:
+    """Median ms per 320x240 frame of keep_largest_components and component_vote on a frame with
+    two hand blobs, a left/right mix inside one of them and stray blobs (what a weak net outputs)."""
+    import numpy as np
+
+    from hpe_train.seg.metrics import component_vote, keep_largest_components
+
+    rng = np.random.default_rng(0)
+    lab = np.zeros((240, 320), np.uint8)
+    lab[60:140, 40:100] = 1
+    lab[100:140, 80:100] = 2
+    lab[70:160, 200:260] = 2
+    lab[rng.random((240, 320)) < 0.002] = 1
+    probs = np.full((3, 240, 320), 0.1, np.float32)
+    for c in range(3):
+        probs[c][lab == c] = 0.8
+    out = []
+    for fn, arg in ((keep_largest_components, lab), (component_vote, probs)):
+        times = []
+        for _ in range(iters):
+            t0 = time.perf_counter()
+            fn(arg)
+            times.append(time.perf_counter() - t0)
+        out.append(1000 * statistics.median(times))
+    return out[0], out[1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variants", type=int, nargs="+", default=[8])
@@ -55,6 +83,9 @@ def main() -> None:
         print(f"  inference batch 1: {ms:.2f} ms/frame (target <= 10 ms) | iPhone X 22-25 ms: {22 / ms:.1f}-"
               f"{25 / ms:.1f}x faster | DESIGN anchor 9.5 ms: {9.5 / ms:.2f}x faster")
         print(f"  training batch {a.batch}: {sps:.1f} samples/s ({1000 / sps:.1f} ms/sample)")
+    lc, cv = postprocess_ms()
+    print(f"post-processing 320x240: largest component {lc:.2f} ms/frame (baseline), component vote "
+          f"{cv:.2f} ms/frame ({cv / lc:.2f}x the baseline)")
 
 
 if __name__ == "__main__":

@@ -126,14 +126,19 @@ def test_eval_report_compare_export(trained, blob_shards, tmp_path, capsys):
     assert d["info"]["frames"] == 8 and d["info"]["recordings"] == ["rec-c"] and d["info"]["overlap_with_training"] == []
     cm = np.array(d["raw"]["confusion"])
     assert cm.sum() == 8 * 48 * 64 == np.array(d["postprocessed"]["confusion"]).sum()
-    for part in ("raw", "postprocessed"):
+    assert np.array(d["component_vote"]["confusion"]).sum() == cm.sum()
+    # Post-processing only ever turns hand pixels into background or into the other hand: the
+    # ground-truth rows (supports) are the same in all three matrices.
+    for part in ("postprocessed", "component_vote"):
+        assert (np.array(d[part]["confusion"]).sum(1) == cm.sum(1)).all()
+    for part in ("raw", "postprocessed", "component_vote"):
         for c in ("background", "left", "right"):
             assert 0 <= d[part]["classes"][c]["f1"] <= 1
     assert d["raw"]["classes"]["left"]["support"] == cm[1].sum() > 0
     for f in ("report.md", "scores.png", "samples.png"):
         assert (rep / f).stat().st_size > 100
     assert (rep / "samples.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "macro hand F1" in (rep / "report.md").read_text()
+    assert "macro hand F1" in (rep / "report.md").read_text() and "F1 (vote)" in (rep / "report.md").read_text()
     # Refuses to overwrite without --force.
     assert run_app(app, ["seg", "eval", "--checkpoint", str(trained / "best.pt"), "--data", str(blob_shards[2]),
                          "--out", str(rep), "--quiet"]) == 2
