@@ -24,7 +24,8 @@ def compare_runs(run_dirs: list[str | Path], out: str | Path, *, iters: int = 30
                              input_shape=(1, info["input_size"][1], info["input_size"][0]))
         rows.append({"run": str(run), "model": info["model"], "params": prof.params, "mult_adds": prof.mult_adds,
                      "ms_per_frame": prof.ms_per_sample, "frames": info["frames"], "recordings": info["recordings"],
-                     "epoch": info["epoch"], "raw": rep["raw"], "postprocessed": rep["postprocessed"]})
+                     "epoch": info["epoch"], "raw": rep["raw"], "postprocessed": rep["postprocessed"],
+                     "component_vote": rep.get("component_vote")})
     rows.sort(key=lambda r: r["params"])
     write_comparison(rows, out, force=force)
     return rows

@@ -220,6 +220,14 @@ def write_comparison(rows: list[dict], out: str | Path, force: bool = False) -> 
                 cells.append(f"{r['raw']['classes'][hand][m]:.4f} ({r['postprocessed']['classes'][hand][m]:.4f})")
         md.append(f"| {r['model']} | {r['params']:,} | {r['mult_adds'] / 1e6:.2f} M | {r['ms_per_frame']:.2f} | "
                   + " | ".join(cells) + f" | {r['frames']:,} |")
+    voted = [r for r in rows if r.get("component_vote")]
+    if voted:  # reports written before the component vote existed have none
+        md += ["", "With the component vote (beyond the thesis; see report.md of each run):", "",
+               "| model | P left | R left | F1 left | P right | R right | F1 right |", "|---|" + "---:|" * 6]
+        for r in voted:
+            c = r["component_vote"]["classes"]
+            md.append(f"| {r['model']} | " + " | ".join(f"{c[h][m]:.4f}" for h in ("left", "right")
+                                                         for m in ("precision", "recall", "f1")) + " |")
     md += ["", "![precision](precision.png)", "", "![recall](recall.png)", "", "![f1](f1.png)", ""]
     write_json(out / "comparison.json", {"kind": "hpe_train.seg.compare", "tool_version": __version__, "runs": rows})
     write_text(out / "comparison.md", "\n".join(md))

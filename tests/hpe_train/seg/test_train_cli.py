@@ -153,6 +153,8 @@ def test_eval_report_compare_export(trained, blob_shards, tmp_path, capsys):
     c = json.loads((cmp_dir / "comparison.json").read_text())
     assert c["runs"][0]["params"] == 78_795 and c["runs"][0]["mult_adds"] == 81_868_800 * 64 * 48 // (320 * 240)
     assert c["runs"][0]["ms_per_frame"] > 0
+    assert c["runs"][0]["component_vote"] == d["component_vote"]
+    assert "With the component vote" in (cmp_dir / "comparison.md").read_text()
     for f in ("precision.png", "recall.png", "f1.png", "comparison.md"):
         assert (cmp_dir / f).is_file()
 
