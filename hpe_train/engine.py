@@ -102,11 +102,20 @@ def setup_distributed(device: str = "auto") -> DistContext:
 
 
 def cleanup_distributed(ctx: DistContext) -> None:
-    """Leave the process group (no-op for a single process)."""
+    """Leave the process group (no-op for a single process).
+
+    Drop every reference to DDP-wrapped models first: a DDP reducer still alive when the
+    interpreter exits makes gloo abort the process ("terminate called without an active
+    exception", exit -6) in about one run in four, even after destroy_process_group.
+    """
     if ctx.world_size > 1:
+        import gc
+
         import torch.distributed as dist
 
         if dist.is_initialized():
+            gc.collect()  # DDP objects sit in reference cycles: free the unreachable ones now
+            dist.barrier()  # no rank tears down its gloo pairs while another still uses them
             dist.destroy_process_group()
 
 

@@ -266,6 +266,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
         engine.barrier(ctx)
         return summary
     finally:
+        model = net = opt = None  # see engine.cleanup_distributed: no live DDP reducer at exit
         engine.cleanup_distributed(ctx)
 
 

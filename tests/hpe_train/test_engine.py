@@ -177,6 +177,7 @@ DDP_SCRIPT = textwrap.dedent("""
     out = json.dumps({"rank": ctx.rank, "world": ctx.world_size, "backend": ctx.backend, "seen": seen,
                       "total": total.item(), "w": w})
     open(f"rank{ctx.rank}.json", "w").write(out)
+    del model, opt, loader  # as the trainers do: no live DDP reducer at exit
     engine.cleanup_distributed(ctx)
 """)
 
