@@ -27,6 +27,7 @@ import h5py
 import numpy as np
 
 from glovelabel import __version__
+from glovelabel.atomic import json_default
 from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M, Intrinsics
 from glovelabel.errors import ShardError
 
@@ -135,7 +136,7 @@ class ShardMeta:
             if isinstance(v, Intrinsics):
                 v = json.dumps(v.to_dict())
             elif isinstance(v, dict):
-                v = json.dumps(v, sort_keys=True, default=_json_default)
+                v = json.dumps(v, sort_keys=True, default=json_default)
             elif isinstance(v, tuple):
                 v = np.asarray(v)
             out[f.name] = v
@@ -174,15 +175,6 @@ class ShardMeta:
         d["source_frame_range"] = list(self.source_frame_range)
         return d
 
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def shard_name(recording_id: str, segment_index: int) -> str:

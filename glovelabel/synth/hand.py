@@ -54,24 +54,14 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from glovelabel.joints import FINGER_JOINTS, JOINT_NAMES, N_JOINTS, PALM_JOINTS  # noqa: F401  (re-exported)
+
 N_DOF = 26
-N_JOINTS = 21
 #: Rounded cones (phalanges) in the SDF: 5 fingers x 3; index N_CONES is the padding cone.
 N_CONES = 15
 DUMMY_CONE = N_CONES
 
-#: Joint names in MSRA order (DESIGN §7).
-JOINT_NAMES: tuple[str, ...] = (
-    "wrist",
-    "index_mcp", "index_pip", "index_dip", "index_tip",
-    "middle_mcp", "middle_pip", "middle_dip", "middle_tip",
-    "ring_mcp", "ring_pip", "ring_dip", "ring_tip",
-    "little_mcp", "little_pip", "little_dip", "little_tip",
-    "thumb_mcp", "thumb_pip", "thumb_dip", "thumb_tip",
-)
 FINGER_NAMES: tuple[str, ...] = ("index", "middle", "ring", "little", "thumb")
-PALM_JOINTS: tuple[int, ...] = (0, 1, 5, 9, 13, 17)
-FINGER_JOINTS: tuple[int, ...] = tuple(j for j in range(N_JOINTS) if j not in PALM_JOINTS)
 
 #: Parent of each joint in the kinematic tree (-1 for the wrist).
 PARENTS: tuple[int, ...] = (-1,) + tuple(0 if j % 4 == 1 else j - 1 for j in range(1, N_JOINTS))

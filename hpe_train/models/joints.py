@@ -7,9 +7,8 @@ roughly on the palm plane; the finger set is the other 15 joints in ascending in
 
 from __future__ import annotations
 
-NUM_JOINTS = 21
-PALM_JOINTS: tuple[int, ...] = (0, 1, 5, 9, 13, 17)
-FINGER_JOINTS: tuple[int, ...] = tuple(j for j in range(NUM_JOINTS) if j not in PALM_JOINTS)
+from glovelabel.joints import FINGER_JOINTS, PALM_JOINTS
+from glovelabel.joints import N_JOINTS as NUM_JOINTS
 
 # Heatmaps of every pose head are predicted at this size (pixels, for a 96x96 input crop).
 HEATMAP_SIZE = 24

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from glovelabel.camera import Intrinsics
+from glovelabel.joints import FINGER_JOINTS, JOINT_NAMES, N_JOINTS, PALM_JOINTS  # noqa: F401  (re-exported)
 from glovelabel.errors import ConfigError, InputError
 
 #: Gesture folder names in MSRA15, in the order used for gesture ids.
@@ -30,17 +31,6 @@ GESTURES: tuple[str, ...] = ("1", "2", "3", "4", "5", "6", "7", "8", "9",
 SUBJECTS: tuple[str, ...] = tuple(f"P{i}" for i in range(9))
 #: MSRA15 intrinsics (pixels at 320 x 240).
 MSRA_INTRINSICS = Intrinsics(241.42, 241.42, 160.0, 120.0, 320, 240)
-N_JOINTS = 21
-JOINT_NAMES: tuple[str, ...] = (
-    "wrist",
-    "index_mcp", "index_pip", "index_dip", "index_tip",
-    "middle_mcp", "middle_pip", "middle_dip", "middle_tip",
-    "ring_mcp", "ring_pip", "ring_dip", "ring_tip",
-    "little_mcp", "little_pip", "little_dip", "little_tip",
-    "thumb_mcp", "thumb_pip", "thumb_dip", "thumb_tip",
-)
-PALM_JOINTS: tuple[int, ...] = (0, 1, 5, 9, 13, 17)
-FINGER_JOINTS: tuple[int, ...] = tuple(i for i in range(N_JOINTS) if i not in PALM_JOINTS)
 
 _HEADER_BYTES = 24
 _BIN_RE = re.compile(r"^(\d+)_depth\.bin$")

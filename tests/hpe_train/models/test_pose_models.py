@@ -61,7 +61,8 @@ def batch():
 
 
 def test_registry_has_every_thesis_variant():
-    assert set(list_models(task="pose")) == set(THESIS)
+    # Other test modules may register "test-*" stand-ins in the same process.
+    assert {n for n in list_models(task="pose") if not n.startswith("test-")} == set(THESIS)
 
 
 def test_joint_sets_partition_msra_joints():
