@@ -37,6 +37,11 @@ def register(app: typer.Typer) -> None:
                                                "frequency) or w_bg,w_left,w_right."),
         augment: bool = typer.Option(True, "--augment/--no-augment",
                                      help="Thesis augmentation: rotation ±45°, shift [-20,52]% W / ±20% H, flip."),
+        translate_x: str = typer.Option("-0.20,0.52", "--translate-x",
+                                        help="Augmentation shift range MIN,MAX as fractions of the width "
+                                             "(thesis: -0.20,0.52)."),
+        flip_prob: float = typer.Option(0.5, "--flip-prob", min=0.0, max=1.0,
+                                        help="Probability of the mirror flip (hands swapped); thesis 0.5."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
         force: bool = typer.Option(False, "--force", help="Start over even if --out already has a checkpoint."),
         workers: int = typer.Option(2, "--workers", min=0, help="DataLoader worker processes per training process."),
@@ -54,6 +59,7 @@ def register(app: typer.Typer) -> None:
         """
         import torch
 
+        from hpe_train.seg.augment import AugmentParams
         from hpe_train.seg.train import TrainConfig
         from hpe_train.seg.train import train as run_train
 
@@ -66,11 +72,18 @@ def register(app: typer.Typer) -> None:
             assert len(wh) == 2 and min(wh) > 0
         except (ValueError, AssertionError):
             raise ConfigError(f"--size must look like 320x240, got {size!r}") from None
+        try:
+            tx = tuple(float(v) for v in translate_x.split(","))
+            assert len(tx) == 2 and -1 < tx[0] <= tx[1] < 1
+        except (ValueError, AssertionError):
+            raise ConfigError(f"--translate-x must be MIN,MAX with -1 < MIN <= MAX < 1, got {translate_x!r}") from None
+        aug = AugmentParams(translate_x=tx, flip_prob=flip_prob)
         cfg = TrainConfig(data=tuple(map(str, data)), out=str(out), model=model, epochs=epochs, batch_size=batch_size,
                           lr=lr, betas=(beta1, beta2), val_recordings=tuple(val_recordings or ()),
                           val_fraction=val_fraction, include_unreviewed=include_unreviewed, augment=augment,
                           workers=workers, seed=seed, device=device, size=wh, cache=cache,
-                          class_weights=class_weights, lr_schedule=lr_schedule)
+                          class_weights=class_weights, lr_schedule=lr_schedule,
+                          augment_params=aug)
         summary = run_train(cfg, resume=resume, force=force, progress=not quiet)
         best = summary["best"]
         if summary["is_main"]:

@@ -35,6 +35,8 @@ def test_train_writes_checkpoints_and_metrics(trained):
     assert ck["epoch"] == 2 and ck["config"]["model"] == "handseg-8" and ck["config"]["lr"] == 2e-4
     assert ck["config"]["betas"] == [0.5, 0.999] and ck["config"]["val_data"]["recordings"] == ["rec-b"]
     assert ck["config"]["train_data"]["recordings"] == ["rec-a"]
+    aug = ck["config"]["augment_params"]  # the CLI defaults are the thesis's ranges
+    assert aug["translate_x"] == [-0.20, 0.52] and aug["flip_prob"] == 0.5 and aug["rotation_deg"] == 45.0
     rows = [json.loads(r) for r in (trained / "metrics.jsonl").read_text().splitlines()]
     assert [(r["step"], r["split"]) for r in rows] == [(1, "train"), (1, "val"), (2, "train"), (2, "val")]
     assert all(np.isfinite(r["loss"]) for r in rows if r["split"] == "train")
@@ -98,6 +100,10 @@ def test_bad_options_exit_2(tmp_path, blob_shards, capsys):
     assert _train(blob_shards, tmp_path / "r", "--lr-schedule", "step") == 2
     assert _train(blob_shards, tmp_path / "r", "--size", "100x50") == 2
     assert "multiple of 16" in capsys.readouterr().err
+    for bad in ("0.5", "0.3,-0.1", "a,b"):
+        assert _train(blob_shards, tmp_path / "r", "--translate-x", bad) == 2
+        err = capsys.readouterr().err
+        assert "--translate-x" in err and err.count("\n") == 1
     assert not (tmp_path / "r" / "last.pt").exists()
 
 
