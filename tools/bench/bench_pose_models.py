@@ -29,23 +29,9 @@ from hpe_train.models.blocks import subnetwork_counts  # noqa: E402
 from hpe_train.profiling import count_mult_adds, count_params, measure_latency  # noqa: E402
 
 INPUT = (1, 96, 96)
-THESIS = {  # Table 3: params, mult-adds per sample
-    "crossinfonet": (23_936_648, 571_304_480),
-    "crossinfomobilenet-640": (10_768_376, 240_580_968),
-    "crossinfomobilenet-640-d0.4": (10_768_376, 240_580_968),
-    "crossinfomobilenet-640-d0.6": (10_768_376, 240_580_968),
-    "crossinfomobilenet-1024": (16_765_304, 246_576_360),
-    "crossinfomobilenet-512": (8_900_472, 238_713_576),
-    "crossinfomobilenet-128": (3_689_976, 233_504_616),
-    "crossinfomobilenet-64": (2_878_904, 232_693_800),
-}
-THESIS_PARTS = {  # §6 / §6.3 text, given to 2-4 significant digits
-    "crossinfonet": {"extractor": (1.4e6, 349.007e6), "refiner": (1.36e6, 201.132e6),
-                     "regressor": (21.16e6, 21.165e6)},
-    "crossinfomobilenet-640": {"extractor": (1.0e6, 74.4e6), "refiner": (1.08e6, 157.4e6),
-                               "regressor": (8.68e6, 8.68e6)},
-}
-THESIS_MS = {"crossinfonet": 0.94, "crossinfomobilenet-640": 0.60}
+from hpe_train.models.thesis import THESIS_MS_PER_SAMPLE as THESIS_MS  # noqa: E402
+from hpe_train.models.thesis import THESIS_PARTS  # noqa: E402
+from hpe_train.models.thesis import THESIS_SIZES as THESIS  # noqa: E402
 PAIR = ("crossinfonet", "crossinfomobilenet-640")
 
 
