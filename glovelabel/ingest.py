@@ -25,7 +25,7 @@ import threading
 import time
 from functools import reduce
 from math import gcd
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,6 +84,7 @@ class IngestOptions:
     depth_unit_m: float = 0.001  #: metres per stored uint16 depth step
     label: LabelParams = field(default_factory=LabelParams)
     threads: bool = True  #: overlap decode / label / write on threads (False: one thread, for tests)
+    workers: int | None = None  #: labelling threads (None: one per core, at most 4; 1 with temporal/adapt)
 
     def __post_init__(self) -> None:
         if self.start < 0:
@@ -92,6 +93,8 @@ class IngestOptions:
             raise ConfigError(f"--end ({self.end}) must be greater than --start ({self.start})")
         if self.every < 1:
             raise ConfigError(f"--every must be >= 1, got {self.every}")
+        if self.workers is not None and self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.shard_frames < 1:
             raise ConfigError(f"--shard-frames must be >= 1, got {self.shard_frames}")
         if not re.fullmatch(r"[A-Za-z0-9_.\-]+", self.subject_id):
@@ -127,6 +130,16 @@ class IngestResult:
         """Frames written per second of the frame loop alone (decode + label + write)."""
         dt = self.seconds - self.setup_seconds
         return self.n_written / dt if dt > 0 else 0.0
+
+
+def label_workers(opts: IngestOptions) -> int:
+    """Labelling threads for ``opts``: ``opts.workers``, else one per core (at most 4: decoding
+    is the limit beyond that); 1 when temporal/adaptive labelling carries state between frames."""
+    if opts.label.temporal or opts.label.adapt:
+        return 1
+    if opts.workers is not None:
+        return opts.workers
+    return max(1, min(4, os.cpu_count() or 1))
 
 
 def sanitise_id(text: str) -> str:
@@ -267,65 +280,48 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> None:
 _END = object()
 
 
-def _threaded(source: Iterator, fn: Callable, stop: threading.Event) -> Iterator:
-    """Yield ``fn(x)`` for x in ``source``, with ``source`` and ``fn`` on two threads.
+def _threaded(source: Iterator, fn: Callable, stop: threading.Event, workers: int = 1) -> Iterator:
+    """Yield ``fn(x)`` for x in ``source`` in source order, with ``source`` on its own thread and
+    ``fn`` on a pool of ``workers`` threads (``fn`` must then be safe to call concurrently).
 
-    An exception in either thread is re-raised in the consumer; ``stop`` ends both threads.
+    An exception in either is re-raised in the consumer; ``stop`` ends the producer. At most
+    ``_QUEUE_DEPTH`` frames wait between the stages.
     """
-    q1: queue.Queue = queue.Queue(_QUEUE_DEPTH)
-    q2: queue.Queue = queue.Queue(_QUEUE_DEPTH)
+    pool = ThreadPoolExecutor(max(1, workers), thread_name_prefix="ingest-label")
+    q: queue.Queue = queue.Queue(_QUEUE_DEPTH)  # futures, in source order
 
     def produce():
         try:
             for x in source:
-                _put(q1, x, stop)
-            _put(q1, _END, stop)
+                _put(q, pool.submit(fn, x), stop)
+            _put(q, _END, stop)
         except _Stop:
             pass
         except BaseException as e:  # handed to the consumer, which re-raises it
-            _put_quiet(q1, e, stop)
+            _put_quiet(q, e, stop)
 
-    def work():
-        try:
-            while True:
-                try:
-                    x = q1.get(timeout=0.1)
-                except queue.Empty:
-                    if stop.is_set():
-                        return
-                    continue
-                if x is _END or isinstance(x, BaseException):
-                    _put(q2, x, stop)
-                    return
-                _put(q2, fn(x), stop)
-        except _Stop:
-            pass
-        except BaseException as e:
-            _put_quiet(q2, e, stop)
-
-    threads = [threading.Thread(target=produce, name="ingest-decode", daemon=True),
-               threading.Thread(target=work, name="ingest-label", daemon=True)]
-    for t in threads:
-        t.start()
+    thread = threading.Thread(target=produce, name="ingest-decode", daemon=True)
+    thread.start()
     try:
         while True:
-            item = q2.get()
+            item = q.get()
             if item is _END:
                 return
             if isinstance(item, BaseException):
                 raise item
-            yield item
+            yield item.result()
     finally:
         stop.set()
-        # drain so a blocked producer sees the stop flag
-        for q in (q1, q2):
-            while True:
-                try:
-                    q.get_nowait()
-                except queue.Empty:
-                    break
-        for t in threads:
-            t.join(timeout=5)
+        # drain so a blocked producer sees the stop flag; queued work is cancelled
+        while True:
+            try:
+                item = q.get_nowait()
+            except queue.Empty:
+                break
+            if isinstance(item, Future):
+                item.cancel()
+        thread.join(timeout=5)
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _put_quiet(q: queue.Queue, item, stop: threading.Event) -> None:
@@ -436,13 +432,12 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
 
         label_seg = [None]
         enc: list = [None]  # the FrameEncoder, made for the first frame's size
-        jpeg_pool = ThreadPoolExecutor(1, thread_name_prefix="ingest-jpeg") if opts.threads else None
+        workers = label_workers(opts)
 
         def label_one(fr):
-            # Everything heavy per frame happens here, off the writing thread, in calls that
-            # release the GIL: labelling, depth to uint16, deflate; the JPEG runs on its own pool
-            # thread and only the writer waits for it (waiting here made this thread the
-            # bottleneck: 4.0 ms/frame, 1.9 of them waiting for the JPEG; measured)
+            # Everything heavy per frame happens here, on `workers` threads, off the writing
+            # thread, in calls that release the GIL: labelling, depth to uint16, deflate, JPEG.
+            # Frames are labelled independently unless temporal/adapt carry state (then one worker).
             _check_frame(path, fr, params)
             # temporal/adaptive state restarts at each segment so a resumed segment is labelled
             # exactly as in an uninterrupted run
@@ -457,8 +452,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 h, w = fr.depth.shape
                 enc[0] = FrameEncoder(h, w, color_format=opts.color_format, compression=opts.compression,
                                       depth_unit_m=opts.depth_unit_m)
-            return fr.index, fr.depth.shape, enc[0].encode(raw, lab, fr.color, fr.index, fr.timestamp,
-                                                           where=path, jpeg_pool=jpeg_pool, wait_jpeg=False)
+            return fr.index, fr.depth.shape, enc[0].encode(raw, lab, fr.color, fr.index, fr.timestamp, where=path)
 
         if end is not None and first >= end:
             frames = iter(())  # every segment is already complete (killed before the run record)
@@ -478,7 +472,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         cur_seg = None
         bar = _Progress(progress, n_expected, f"ingest {rid}")
         setup_seconds = time.perf_counter() - t0
-        stream = _threaded(frames, label_one, stop) if opts.threads else map(label_one, frames)
+        stream = _threaded(frames, label_one, stop, workers) if opts.threads else map(label_one, frames)
         import cv2
 
         cv2_threads = cv2.getNumThreads()
@@ -525,8 +519,6 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         finally:
             if hasattr(stream, "close"):
                 stream.close()  # joins the decode and label threads
-            if jpeg_pool is not None:
-                jpeg_pool.shutdown(wait=True)
             cv2.setNumThreads(cv2_threads)
         if n_written == 0 and s0 == 0:
             raise RecordingError(path, f"no frames decoded in the selected range (start {opts.start}, "

@@ -66,9 +66,12 @@ class LabelParams:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
-#: (x, y, w, h) bounding box in pixels and the blob's bool mask inside it
+#: (x, y, w, h) bounding box in pixels and the blob's mask inside it (uint8, 0 or 1)
 Blob = tuple[tuple[int, int, int, int], np.ndarray]
 _OVERLAP_LUT = np.array([0, 1, 2, 0] + [0] * 252, np.uint8)  # 1+2 = 3 (both gloves) -> background
+#: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over R_D (a
+#: cv2 call that releases the GIL, unlike np.median; 1 mm against a 10 cm tolerance)
+_SNAP_BIN_M = 0.001
 
 
 def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int) -> Blob | None:
@@ -83,32 +86,38 @@ def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int)
         ov = np.bincount(lab[prev], minlength=n)[1:]
         if ov.max() > 0:
             best = 1 + int(np.argmax(ov))
-    if stats[best, cv2.CC_STAT_AREA] < min_area:
+    x, y, w, h, area = stats[best].tolist()
+    if area < min_area:
         return None
     # everything after this works inside the blob's bounding box: a glove covers a few % of
-    # the frame, and numpy work there is cheap and short between GIL-free cv2 calls
-    x, y, w, h = (int(v) for v in stats[best, :4])
-    return (x, y, w, h), lab[y:y + h, x:x + w] == best
+    # the frame. The per-pixel work is in cv2 calls, which release the GIL, so ingest's
+    # labelling threads run side by side (numpy's boolean indexing and median hold it).
+    return (x, y, w, h), cv2.compare(lab[y:y + h, x:x + w], best, cv2.CMP_EQ) // 255
 
 
-def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float) -> Blob:
-    """Drop blob pixels whose depth (metres) is more than ``tol_m`` from the blob's median depth."""
+def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float, depth_range_m: tuple[float, float]) -> Blob:
+    """Drop blob pixels whose depth (metres) is more than ``tol_m`` from the blob's median depth
+    (to 1 mm; only depths inside ``depth_range_m`` count, the others become background anyway)."""
     (x, y, w, h), m = blob
     d = depth[y:y + h, x:x + w]
-    z = d[m]
-    z = z[np.isfinite(z)]
-    if len(z) == 0:
+    if d.dtype != np.float32:
+        d = d.astype(np.float32)
+    lo, hi = depth_range_m
+    n_bins = max(1, int(round((hi - lo) / _SNAP_BIN_M)))
+    hist = cv2.calcHist([d], [0], m, [n_bins], [lo, hi]).ravel()  # NaN and out-of-range: not counted
+    total = hist.sum()
+    if total <= 0:
         return blob
-    med = float(np.median(z))
-    with np.errstate(invalid="ignore"):
-        keep = np.abs(d - med) <= tol_m  # NaN is dropped here and by the R_D test anyway
-    return (x, y, w, h), m & keep
+    k = int(np.searchsorted(np.cumsum(hist), total / 2.0))
+    med = lo + (k + 0.5) * (hi - lo) / n_bins
+    keep = cv2.inRange(d, med - tol_m, med + tol_m)  # NaN fails the test
+    return (x, y, w, h), cv2.bitwise_and(m, keep // 255)
 
 
 def _grabcut_refine(rgb: np.ndarray, blob: Blob, iterations: int = 2) -> Blob:
     """GrabCut (GC_INIT_WITH_MASK) in the blob's padded bounding box, seeded from the blob."""
     (x, y, w, h), m = blob
-    if m.sum() < 30:
+    if cv2.countNonZero(m) < 30:
         return blob
     H, W = rgb.shape[:2]
     pad = 12
@@ -128,7 +137,7 @@ def _grabcut_refine(rgb: np.ndarray, blob: Blob, iterations: int = 2) -> Blob:
     cv2.setRNGSeed(0)
     cv2.grabCut(np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1]), gc, None, bgd, fgd, iterations,
                 cv2.GC_INIT_WITH_MASK)
-    return (x0, y0, x1 - x0, y1 - y0), (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    return (x0, y0, x1 - x0, y1 - y0), ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
 
 
 class Labeller:
@@ -184,12 +193,12 @@ class Labeller:
             (x, y, w, h), bm = blob
             blob = (x + x0, y + y0, w, h), bm
             if p.refine == "depth":
-                blob = _depth_snap(blob, depth, p.depth_tol_m)
+                blob = _depth_snap(blob, depth, p.depth_tol_m, (p.depth_min_m, p.depth_max_m))
             elif p.refine == "grabcut":
                 blob = _grabcut_refine(rgb, blob)
             (x, y, w, h), bm = blob
             region = out[y:y + h, x:x + w]
-            region[bm] += side
+            cv2.add(region, side, dst=region, mask=bm)  # in place; both gloves -> 3
             blobs[side] = blob
         # §3.2: overlap -> background, depth outside R_D or NaN -> background. Labels are 0
         # outside the blobs' boxes, so both tests run on the union of the boxes only.

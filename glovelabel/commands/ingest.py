@@ -124,6 +124,8 @@ def register(app: typer.Typer) -> None:
                                    "(lighting changes; can lock onto same-coloured clutter)."),
         min_area: int = typer.Option(0, "--min-area", help="Drop blobs smaller than this many pixels."),
         serial: bool = typer.Option(False, "--serial", help="Decode, label and write on one thread."),
+        workers: Optional[int] = typer.Option(None, "--workers", help="Labelling threads (default: one per "
+                                              "core, at most 4; 1 with --temporal/--adapt)."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
         """Auto-label a coloured-glove RGBD recording (§3.2) into HDF5 shards DIR/<rec>-NNNNN.h5,
@@ -139,7 +141,7 @@ def register(app: typer.Typer) -> None:
                              shard_frames=shard_frames, subject_id=subject, recording_id=recording_id, force=force,
                              intrinsics=intrinsics, depth_scale=depth_scale, color_format=color_format,
                              intrinsics_file=str(intrinsics_file) if intrinsics_file else None,
-                             label=params, threads=not serial)
+                             label=params, threads=not serial, workers=workers)
         res = ingest(recording, opts, spec, progress=progress, log=lambda s: typer.echo(s, err=True))
         if res.already_complete:
             typer.echo(f"{res.out_dir}: already complete ({len(res.shards)} shard(s), {res.n_frames} frames); "

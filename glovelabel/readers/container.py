@@ -39,6 +39,34 @@ SEEK_MIN_FRAMES = 60
 DEFAULT_PAIR_TOLERANCE_S = 0.02
 
 
+def frame_rgb(frame) -> np.ndarray:
+    """HxWx3 uint8 RGB of a decoded PyAV video frame.
+
+    yuv420p (what H.264/HEVC decoders give) goes through OpenCV's I420 conversion, which
+    releases the GIL; PyAV's swscale path holds it (~0.2 ms per 640x480 frame, measured
+    with py-spy), and ingest's other threads wait for it. Both use BT.601 video range.
+    """
+    import cv2
+
+    if frame.format.name == "yuv420p" and frame.width % 2 == 0 and frame.height % 2 == 0:
+        return cv2.cvtColor(frame.to_ndarray(), cv2.COLOR_YUV2RGB_I420)
+    return frame.to_ndarray(format="rgb24")
+
+
+def frame_gray16(frame) -> np.ndarray:
+    """HxW native-endian uint16 of a gray16le/gray16be PyAV frame.
+
+    A numpy view of the plane cast to native order in one pass: PyAV's to_ndarray()
+    byte-swaps gray16be in place with the GIL held (0.3 ms per 640x480 frame, measured)."""
+    name = frame.format.name
+    if name not in GRAY16:
+        return frame.to_ndarray()
+    plane = frame.planes[0]
+    h, w = plane.height, plane.width
+    view = np.frombuffer(plane, dtype=">u2" if name == "gray16be" else "<u2")
+    return view.reshape(h, plane.line_size // 2)[:, :w].astype(np.uint16)
+
+
 def open_av(path: Path):
     """``av.open`` with the failure modes turned into one-line RecordingErrors."""
     import av
@@ -290,10 +318,8 @@ class GenericContainerRecording(ContainerRecording):
         return self._convert_raw(color_frame, depth_frame)[:2]
 
     def _convert_raw(self, color_frame, depth_frame):
-        color = color_frame.to_ndarray(format="rgb24")
-        # (to_ndarray(format="gray16le") costs less CPU but went through a reformatter that made
-        # decoding 5x slower in wall time here: numpy's byte swap it is)
-        raw = depth_frame.to_ndarray()
+        color = frame_rgb(color_frame)
+        raw = frame_gray16(depth_frame)
         depth = depth_from_uint16(raw, self._unit_m)
         w, h = self._grid
         same = depth.shape == (h, w)

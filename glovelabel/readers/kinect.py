@@ -38,7 +38,7 @@ import numpy as np
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import ConfigError, RecordingError
 from glovelabel.readers.base import check_registration, color_to_grid
-from glovelabel.readers.container import ContainerRecording, pix_fmt, stream_tags
+from glovelabel.readers.container import ContainerRecording, frame_gray16, frame_rgb, pix_fmt, stream_tags
 
 #: depth mode -> (binned sensor resolution, crop offset, output resolution), pixels (SDK table).
 DEPTH_MODES: dict[str, tuple[tuple[int, int], tuple[int, int], tuple[int, int]]] = {
@@ -354,6 +354,6 @@ class KinectRecording(ContainerRecording):
             self.source_info["scale"] = scale
 
     def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
-        color = self._reg.color(color_frame.to_ndarray(format="rgb24"))
-        depth = self._reg.register(depth_frame.to_ndarray())
+        color = self._reg.color(frame_rgb(color_frame))
+        depth = self._reg.register(frame_gray16(depth_frame))
         return color, depth

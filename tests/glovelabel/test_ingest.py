@@ -273,3 +273,33 @@ def test_container_frames_carry_the_stream_depth_that_ingest_stores(rec, tmp_pat
     ingest(path, IngestOptions(out_dir=str(tmp_path / "o"), end=4), progress=False)
     _, idx, _, deps, _ = _read_all(tmp_path / "o")
     np.testing.assert_array_equal(deps, np.stack([fr.depth_raw for fr in frames]))
+
+
+def test_parallel_labelling_workers_write_the_same_shards_as_one_thread(rec, tmp_path):
+    # frames are labelled on a pool of threads but must reach the shard in source order,
+    # with exactly the serial run's labels, depth and review JPEG
+    path, _ = rec
+    serial = ingest(path, IngestOptions(out_dir=str(tmp_path / "serial"), shard_frames=10, threads=False),
+                    progress=False)
+    pooled = ingest(path, IngestOptions(out_dir=str(tmp_path / "pooled"), shard_frames=10, workers=3),
+                    progress=False)
+    assert [p.name for p in serial.shards] == [p.name for p in pooled.shards]
+    a, b = _read_all(tmp_path / "serial"), _read_all(tmp_path / "pooled")
+    assert b[1].tolist() == list(range(N))
+    for x, y in zip(a[1:], b[1:], strict=True):
+        np.testing.assert_array_equal(x, y)
+    for p, q in zip(serial.shards, pooled.shards, strict=True):
+        with open_shard(p) as s1, open_shard(q) as s2:
+            for i in range(len(s1)):
+                np.testing.assert_array_equal(s1.color(i), s2.color(i))
+
+
+def test_workers_option_is_validated():
+    from glovelabel.errors import ConfigError
+    from glovelabel.ingest import label_workers
+
+    with pytest.raises(ConfigError, match="--workers must be >= 1"):
+        IngestOptions(workers=0)
+    assert label_workers(IngestOptions(workers=3)) == 3
+    assert label_workers(IngestOptions(workers=3, label=LabelParams(temporal=True))) == 1
+    assert 1 <= label_workers(IngestOptions()) <= 4

@@ -410,3 +410,24 @@ def test_append_encoded_refuses_frames_of_other_settings(tmp_path):
         with pytest.raises(ShardError, match="label values"):
             w.encoder.encode(d, lab + 3, c, 10, 0.0, where=tmp_path / "s.h5")
     assert open_shard(tmp_path / "s.h5").n_frames == 0
+
+
+@pytest.mark.parametrize("same_image", [False, True])
+def test_jpeg_colour_written_in_batches_reads_back_frame_by_frame(tmp_path, same_image):
+    # 37 frames: two full batches of 16 plus a short last one; identical images give JPEGs of
+    # equal length, which h5py would otherwise read as one 2-D array
+    from glovelabel.shards import _COLOR_BATCH, decode_jpeg, encode_jpeg
+
+    frames = _frames(37, seed=3)
+    if same_image:
+        frames = [(d, lab, frames[0][2]) for d, lab, _ in frames]
+    m = replace(_meta(), source_frame_range=(0, 0))
+    with ShardWriter(tmp_path / "c.h5", m, compression=DEFAULT_COMPRESSION) as w:
+        for k, (d, lab, c) in enumerate(frames):
+            w.append(d, lab, c, source_index=k, timestamp=k / 30)
+    assert len(frames) > 2 * _COLOR_BATCH
+    with open_shard(tmp_path / "c.h5") as sh:
+        assert len(sh) == 37 and validate_shard(tmp_path / "c.h5") == []
+        for k, (_, lab, c) in enumerate(frames):
+            np.testing.assert_array_equal(sh.color(k), decode_jpeg(encode_jpeg(c)))
+            np.testing.assert_array_equal(sh.labels(k), lab)
