@@ -254,12 +254,13 @@ def _set_rng_state(state: dict) -> None:
 
 def save_checkpoint(path: str | os.PathLike, *, model: nn.Module, optimizer: torch.optim.Optimizer | None,
                     scheduler=None, scaler: torch.amp.GradScaler | None = None, epoch: int, config: dict,
-                    metrics: dict, best: dict | None = None) -> None:
+                    metrics: dict, best: dict | None = None, extra: dict | None = None) -> None:
     """Atomically write a checkpoint (temp file + rename: a kill leaves the previous one).
 
     ``epoch`` is the number of *completed* epochs; ``config`` must be JSON-like (str, int,
     float, bool, lists, dicts) and should hold everything needed to rebuild the model and data
-    pipeline. Call it on the main rank only."""
+    pipeline; ``extra`` adds more top-level entries (tensors allowed, e.g. a second state dict).
+    Call it on the main rank only."""
     payload = {
         "format": CHECKPOINT_FORMAT,
         "format_version": CHECKPOINT_VERSION,
@@ -276,6 +277,7 @@ def save_checkpoint(path: str | os.PathLike, *, model: nn.Module, optimizer: tor
         "scheduler_state": scheduler.state_dict() if scheduler is not None else None,
         "scaler_state": scaler.state_dict() if scaler is not None else None,
         "rng": _rng_state(),
+        **(extra or {}),
     }
     buf = io.BytesIO()
     torch.save(payload, buf)

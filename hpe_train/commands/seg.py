@@ -35,6 +35,8 @@ def register(app: typer.Typer) -> None:
         class_weights: str = typer.Option("none", "--class-weights",
                                           help="Cross-entropy class weights: none, auto (inverse sqrt pixel "
                                                "frequency) or w_bg,w_left,w_right."),
+        ema: float = typer.Option(0.0, "--ema", help="Average the weights over training with this decay per "
+                                  "step (e.g. 0.999; 0 = off); checkpoints then hold the averaged weights."),
         augment: bool = typer.Option(True, "--augment/--no-augment",
                                      help="Thesis augmentation: rotation ±45°, shift [-20,52]% W / ±20% H, flip."),
         translate_x: str = typer.Option("-0.20,0.52", "--translate-x",
@@ -82,7 +84,7 @@ def register(app: typer.Typer) -> None:
                           lr=lr, betas=(beta1, beta2), val_recordings=tuple(val_recordings or ()),
                           val_fraction=val_fraction, include_unreviewed=include_unreviewed, augment=augment,
                           workers=workers, seed=seed, device=device, size=wh, cache=cache,
-                          class_weights=class_weights, lr_schedule=lr_schedule,
+                          class_weights=class_weights, lr_schedule=lr_schedule, ema=ema,
                           augment_params=aug)
         summary = run_train(cfg, resume=resume, force=force, progress=not quiet)
         best = summary["best"]

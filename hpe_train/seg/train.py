@@ -58,6 +58,7 @@ class TrainConfig:
     cache: bool = False  # keep resized frames in memory (with workers=0)
     lr_schedule: str = "constant"  # "constant" (thesis) or "cosine" (decay to 0 over the epochs)
     class_weights: str = "none"  # "none", "auto" (inverse sqrt pixel frequency) or "w0,w1,w2"
+    ema: float = 0.0  # decay per step of an exponential moving average of the weights (0 = off)
     augment_params: AugmentParams = field(default_factory=AugmentParams)
 
     def to_dict(self) -> dict:
@@ -76,6 +77,8 @@ def _check_config(cfg: TrainConfig) -> None:
     if not cfg.lr > 0:
         raise ConfigError(f"--lr must be positive, got {cfg.lr}")
     parse_class_weights(cfg.class_weights)
+    if not 0 <= cfg.ema < 1:
+        raise ConfigError(f"--ema must be in [0, 1) (0 = off), got {cfg.ema}")
     if cfg.lr_schedule not in ("constant", "cosine"):
         raise ConfigError(f"--lr-schedule must be constant or cosine, got {cfg.lr_schedule!r}")
     w, h = cfg.size
@@ -197,10 +200,16 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
     if weights == "auto":
         weights = auto_class_weights(train_ds)
     config["class_weights_used"] = list(weights) if weights else None
+    ema = WeightEMA(engine.unwrap(model), cfg.ema) if cfg.ema > 0 else None
     start, best = 0, None
     if resume:
-        ck = engine.load_checkpoint(out / "last.pt", model=model, optimizer=opt, scheduler=sched, scaler=scaler,
-                                    map_location=ctx.device)
+        ck = engine.load_checkpoint(out / "last.pt", model=ema.model if ema else model, optimizer=opt,
+                                    scheduler=sched, scaler=scaler, map_location=ctx.device)
+        if ema is not None:
+            if "train_model_state" not in ck:
+                raise TrainingError(f"{out / 'last.pt'}: run was trained without --ema; resume it without --ema")
+            engine.unwrap(model).load_state_dict(ck["train_model_state"])
+            ema.steps = int(ck.get("ema_steps", 0))
         if ck["config"].get("model") != cfg.model:
             raise TrainingError(f"{out / 'last.pt'}: run was trained as {ck['config'].get('model')!r}, "
                                 f"not {cfg.model!r}")
@@ -232,6 +241,8 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
                 scaler.scale(loss).backward()
                 scaler.step(opt)
                 scaler.update()
+                if ema is not None:
+                    ema.update(engine.unwrap(model))
                 total += loss.item() * len(x)
                 n_seen += len(x)
                 bar.step(epoch, loss.item())
@@ -246,7 +257,7 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
             log.log(epoch + 1, "train", train_metrics)
             val_metrics = {}
             if val_ds is not None:
-                scores = validate(model, val_ds, ctx, cfg.batch_size, cfg.workers)
+                scores = validate(ema.model if ema else model, val_ds, ctx, cfg.batch_size, cfg.workers)
                 val_metrics = scores.flat()
                 log.log(epoch + 1, "val", val_metrics)
             score = val_metrics.get("hand_f1", -train_metrics["loss"])
@@ -256,12 +267,17 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
                         "criterion": "val hand_f1" if val_ds is not None else "-train loss", **val_metrics}
             if ctx.is_main:
                 metrics = {"train": train_metrics, "val": val_metrics}
-                engine.save_checkpoint(out / "last.pt", model=model, optimizer=opt, scheduler=sched, scaler=scaler,
-                                       epoch=epoch + 1,
-                                       config=config, metrics=metrics, best=best)
+                # with --ema the checkpoint's model_state is the averaged weights (what eval and
+                # export load); the optimiser's own weights travel beside them for --resume
+                saved = ema.model if ema else model
+                extra = {"train_model_state": engine.unwrap(model).state_dict(), "ema_steps": ema.steps} if ema \
+                    else None
+                engine.save_checkpoint(out / "last.pt", model=saved, optimizer=opt, scheduler=sched, scaler=scaler,
+                                       epoch=epoch + 1, config=config, metrics=metrics, best=best, extra=extra)
                 if improved:
-                    engine.save_checkpoint(out / "best.pt", model=model, optimizer=opt, scheduler=sched, scaler=scaler,
-                                           epoch=epoch + 1, config=config, metrics=metrics, best=best)
+                    engine.save_checkpoint(out / "best.pt", model=saved, optimizer=opt, scheduler=sched,
+                                           scaler=scaler, epoch=epoch + 1, config=config, metrics=metrics, best=best,
+                                           extra=extra)
             bar.epoch_done(epoch, train_metrics["loss"], val_metrics.get("hand_f1"))
             engine.barrier(ctx)
     summary = {"run_dir": str(out), "model": cfg.model, "epochs": cfg.epochs, "resumed_from": start if resume else None,
@@ -273,6 +289,34 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
         write_json(out / "summary.json", summary)
         log.close()
     return summary
+
+
+class WeightEMA:
+    """Exponential moving average of a model's weights (beyond the thesis; ``--ema DECAY``).
+
+    After each optimiser step ``ema = d * ema + (1 - d) * weights`` for parameters and float
+    buffers (BatchNorm statistics), integer buffers copied, with the usual warm-up
+    ``d = min(decay, (1 + t) / (10 + t))`` so the first steps do not freeze the random start."""
+
+    def __init__(self, model: nn.Module, decay: float):
+        import copy
+
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.decay = float(decay)
+        self.steps = 0
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        self.steps += 1
+        d = min(self.decay, (1 + self.steps) / (10 + self.steps))
+        src = model.state_dict()
+        for k, v in self.model.state_dict().items():
+            if v.dtype.is_floating_point:
+                v.lerp_(src[k].detach(), 1.0 - d)
+            else:
+                v.copy_(src[k])
 
 
 def _check_all_finite(loss: torch.Tensor, ctx: engine.DistContext, where: str) -> None:

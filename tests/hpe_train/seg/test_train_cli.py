@@ -77,6 +77,30 @@ def test_resume_equals_uninterrupted(tmp_path, blob_shards, monkeypatch):
     assert w[0] == 1.0 and w[1] > 1 and w[2] > 1  # hands are rarer than background
 
 
+def test_ema_checkpoints_hold_averaged_weights_and_resume_exactly(tmp_path, blob_shards, monkeypatch):
+    common = ["--val-recordings", "rec-b", "--seed", "5", "--ema", "0.9"]
+    assert _train(blob_shards[:2], tmp_path / "full", "--epochs", "2", *common) == 0
+    ck = load_checkpoint(tmp_path / "full" / "last.pt", restore_rng=False)
+    avg, raw = ck["model_state"], ck["train_model_state"]
+    assert ck["config"]["ema"] == 0.9 and ck["ema_steps"] > 0 and avg.keys() == raw.keys()
+    # the average lags the optimiser's weights: equal in shape, not in value, and finite
+    w = "blocks.0.conv.weight"
+    assert avg[w].shape == raw[w].shape and not torch.equal(avg[w], raw[w]) and torch.isfinite(avg[w]).all()
+    import hpe_train.seg.train as tr
+
+    def killed(self, epoch, *a):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(tr._Bar, "epoch_done", killed)
+        assert _train(blob_shards[:2], tmp_path / "cut", "--epochs", "2", *common) == 130
+    assert _train(blob_shards[:2], tmp_path / "cut", "--epochs", "2", "--resume", *common) == 0
+    cb = load_checkpoint(tmp_path / "cut" / "last.pt", restore_rng=False)
+    for key in ("model_state", "train_model_state"):
+        assert all(torch.equal(ck[key][k], cb[key][k]) for k in ck[key]), key
+    assert cb["ema_steps"] == ck["ema_steps"]
+
+
 def test_user_errors_exit_2_one_line(tmp_path, make_shard, blob_shards, capsys):
     unrev = make_shard(tmp_path / "u.h5", "u", 3, 0, status=Status.UNREVIEWED)
     assert _train([unrev], tmp_path / "r1", "--val-fraction", "0") == 2
