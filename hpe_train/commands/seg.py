@@ -35,6 +35,9 @@ def register(app: typer.Typer) -> None:
         class_weights: str = typer.Option("none", "--class-weights",
                                           help="Cross-entropy class weights: none, auto (inverse sqrt pixel "
                                                "frequency) or w_bg,w_left,w_right."),
+        crop: Optional[str] = typer.Option(None, "--crop", help="Train on WxH windows of the (augmented) "
+                                           "frames, 70% of them around a hand (multiples of 16, e.g. 160x128); "
+                                           "validation and eval stay on whole frames."),
         ema: float = typer.Option(0.0, "--ema", help="Average the weights over training with this decay per "
                                   "step (e.g. 0.999; 0 = off); checkpoints then hold the averaged weights."),
         augment: bool = typer.Option(True, "--augment/--no-augment",
@@ -74,6 +77,13 @@ def register(app: typer.Typer) -> None:
             assert len(wh) == 2 and min(wh) > 0
         except (ValueError, AssertionError):
             raise ConfigError(f"--size must look like 320x240, got {size!r}") from None
+        crop_wh = None
+        if crop:
+            try:
+                crop_wh = tuple(int(v) for v in crop.lower().split("x"))
+                assert len(crop_wh) == 2 and min(crop_wh) > 0
+            except (ValueError, AssertionError):
+                raise ConfigError(f"--crop must look like 160x128, got {crop!r}") from None
         try:
             tx = tuple(float(v) for v in translate_x.split(","))
             assert len(tx) == 2 and -1 < tx[0] <= tx[1] < 1
@@ -84,7 +94,7 @@ def register(app: typer.Typer) -> None:
                           lr=lr, betas=(beta1, beta2), val_recordings=tuple(val_recordings or ()),
                           val_fraction=val_fraction, include_unreviewed=include_unreviewed, augment=augment,
                           workers=workers, seed=seed, device=device, size=wh, cache=cache,
-                          class_weights=class_weights, lr_schedule=lr_schedule, ema=ema,
+                          class_weights=class_weights, lr_schedule=lr_schedule, ema=ema, crop=crop_wh,
                           augment_params=aug)
         summary = run_train(cfg, resume=resume, force=force, progress=not quiet)
         best = summary["best"]

@@ -70,12 +70,60 @@ def apply_transform(depth_m: np.ndarray, labels: np.ndarray, t: Transform) -> tu
         depth_m = depth_m[:, ::-1]
         labels = swap_hands(labels[:, ::-1])
     h, w = labels.shape
-    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), t.angle_deg, 1.0)
-    m[0, 2] += t.tx_px
-    m[1, 2] += t.ty_px
+    m = transform_matrix(t, w, h)
     d = cv2.warpAffine(np.ascontiguousarray(depth_m, dtype=np.float32), m, (w, h), flags=cv2.INTER_NEAREST,
                        borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))
     lab = cv2.warpAffine(np.ascontiguousarray(labels), m, (w, h), flags=cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return d, lab
+
+
+def transform_matrix(t: Transform, width: int, height: int) -> np.ndarray:
+    """The 2x3 affine matrix (pixels) of ``t``'s rotation and translation (the flip is applied
+    to the arrays before it, as in :func:`apply_transform`)."""
+    import cv2
+
+    m = cv2.getRotationMatrix2D(((width - 1) / 2.0, (height - 1) / 2.0), t.angle_deg, 1.0)
+    m[0, 2] += t.tx_px
+    m[1, 2] += t.ty_px
+    return m
+
+
+def augment_crop(depth_m: np.ndarray, labels: np.ndarray, rng: np.random.Generator, params: AugmentParams | None,
+                 crop: tuple[int, int], hand_prob: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+    """Beyond the thesis: the §3.3.1 transform (when ``params`` is given) and then a
+    ``crop`` = (W, H) pixel window, warped straight into the window so only its pixels are
+    computed. With probability ``hand_prob`` the window holds a random hand pixel of the
+    transformed frame at a uniformly random place inside it; otherwise (or when no hand
+    stays in view) the window is uniform over the frame. Depth (metres, NaN invalid) and
+    labels move together; a flip swaps left and right as in :func:`apply_transform`."""
+    import cv2
+
+    h, w = labels.shape
+    cw, ch = crop
+    if cw > w or ch > h:
+        raise ValueError(f"crop {cw}x{ch} is larger than the {w}x{h} frame")
+    t = draw_transform(rng, params, w, h) if params is not None else Transform(0.0, 0.0, 0.0, False)
+    if t.flip:
+        depth_m = depth_m[:, ::-1]
+        labels = swap_hands(labels[:, ::-1])
+    m = transform_matrix(t, w, h)
+    x0 = y0 = None
+    if rng.random() < hand_prob:
+        ys, xs = np.nonzero(labels)
+        if len(xs):
+            j = int(rng.integers(len(xs)))
+            u, v = m @ np.array([xs[j], ys[j], 1.0])
+            if 0 <= u < w and 0 <= v < h:  # the hand pixel is still in view after the shift
+                x0 = int(np.clip(round(u - rng.uniform(0, cw)), 0, w - cw))
+                y0 = int(np.clip(round(v - rng.uniform(0, ch)), 0, h - ch))
+    if x0 is None:
+        x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
+    m[0, 2] -= x0
+    m[1, 2] -= y0
+    d = cv2.warpAffine(np.ascontiguousarray(depth_m, dtype=np.float32), m, (cw, ch), flags=cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))
+    lab = cv2.warpAffine(np.ascontiguousarray(labels), m, (cw, ch), flags=cv2.INTER_NEAREST,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return d, lab
 

@@ -21,7 +21,7 @@ import torch
 
 from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
 from glovelabel.errors import InputError, TrainingError
-from hpe_train.seg.augment import AugmentParams, augment_pair
+from hpe_train.seg.augment import AugmentParams, augment_crop, augment_pair
 
 #: Network input size (width, height) in pixels: the thesis's 640x480 halved.
 DEFAULT_SIZE = (320, 240)
@@ -198,7 +198,8 @@ class SegDataset(torch.utils.data.Dataset):
     Item k: ``x`` float32 (1, H, W) depth normalised by eq. (1), ``y`` int64 (H, W) labels, at
     ``size`` = (W, H) pixels (default 320x240). With ``augment`` set, frame k in epoch e gets
     the transform drawn from ``default_rng([seed, e, k])``: a function of (seed, epoch, index)
-    only, so resumed and multi-worker runs see exactly the same samples.
+    only, so resumed and multi-worker runs see exactly the same samples. ``crop`` = (W, H)
+    makes training items windows of that size instead (:func:`augment_crop`).
 
     ``cache=True`` keeps each frame, resized, in memory after its first read (stored depth
     units, uint16: 154 KB per 320x240 frame with labels), so later epochs skip the HDF5 read
@@ -208,8 +209,9 @@ class SegDataset(torch.utils.data.Dataset):
     def __init__(self, shards, refs: Sequence[FrameRef], size: tuple[int, int] = DEFAULT_SIZE,
                  augment: AugmentParams | None = None, seed: int = 0,
                  depth_range_m: tuple[float, float] = (DEPTH_MIN_M, DEPTH_MAX_M), depth_resize: str = "nearest",
-                 cache: bool = False):
+                 cache: bool = False, crop: tuple[int, int] | None = None):
         self.shards = list(shards)
+        self.crop = tuple(crop) if crop else None  # (W, H) training window, see augment_crop
         self.refs = list(refs)
         self.size = tuple(size)
         self.augment = augment
@@ -245,7 +247,10 @@ class SegDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         depth, labels = self.raw(k)
-        if self.augment is not None:
+        if self.crop is not None:
+            depth, labels = augment_crop(depth, labels, np.random.default_rng([self.seed, self.epoch, k]),
+                                         self.augment, self.crop)
+        elif self.augment is not None:
             depth, labels = augment_pair(depth, labels, np.random.default_rng([self.seed, self.epoch, k]),
                                          self.augment)
         x = normalize_depth(depth, *self.depth_range_m)

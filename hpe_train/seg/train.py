@@ -58,6 +58,7 @@ class TrainConfig:
     cache: bool = False  # keep resized frames in memory (with workers=0)
     lr_schedule: str = "constant"  # "constant" (thesis) or "cosine" (decay to 0 over the epochs)
     class_weights: str = "none"  # "none", "auto" (inverse sqrt pixel frequency) or "w0,w1,w2"
+    crop: tuple[int, int] | None = None  # (W, H) training windows (augment_crop); None = whole frames
     ema: float = 0.0  # decay per step of an exponential moving average of the weights (0 = off)
     augment_params: AugmentParams = field(default_factory=AugmentParams)
 
@@ -84,6 +85,10 @@ def _check_config(cfg: TrainConfig) -> None:
     w, h = cfg.size
     if w % 16 or h % 16:
         raise ConfigError(f"network input size {w}x{h} must be a multiple of 16 in both directions")
+    if cfg.crop is not None:
+        cw, ch = cfg.crop
+        if cw % 16 or ch % 16 or cw > w or ch > h:
+            raise ConfigError(f"--crop {cw}x{ch} must be multiples of 16 and fit in the {w}x{h} input")
 
 
 def parse_class_weights(text: str) -> tuple[float, float, float] | str | None:
@@ -102,12 +107,14 @@ def parse_class_weights(text: str) -> tuple[float, float, float] | str | None:
 
 def auto_class_weights(ds: SegDataset, max_frames: int = 200) -> tuple[float, float, float]:
     """Inverse square-root pixel frequency of each class over up to ``max_frames`` evenly spaced
-    training frames (un-augmented), scaled so background has weight 1. The square root tempers
-    the ~30x imbalance of hand pixels so precision is not traded away wholesale for recall."""
+    training frames (un-augmented; with ``ds.crop``, the windows training sees, which hold
+    more hand), scaled so background has weight 1. The square root tempers the ~30x imbalance
+    of hand pixels so precision is not traded away wholesale for recall."""
     idx = np.linspace(0, len(ds) - 1, min(max_frames, len(ds))).round().astype(int)
     counts = np.zeros(3, np.int64)
     for k in idx:
-        counts += np.bincount(ds.raw(int(k))[1].ravel(), minlength=3)[:3]
+        lab = ds[int(k)][1].numpy() if ds.crop is not None else ds.raw(int(k))[1]
+        counts += np.bincount(lab.ravel(), minlength=3)[:3]
     freq = np.maximum(counts, 1) / counts.sum()
     w = 1.0 / np.sqrt(freq)
     return tuple(float(v) for v in (w / w[0]))
@@ -132,7 +139,7 @@ def build_datasets(cfg: TrainConfig):
     split = split_by_recording(shards, cfg.val_recordings, cfg.val_fraction, cfg.seed)
     train_refs = select_frames(shards, cfg.include_unreviewed, split.train)
     train_ds = SegDataset(shards, train_refs, cfg.size, cfg.augment_params if cfg.augment else None, cfg.seed,
-                          cfg.depth_range_m, cfg.depth_resize, cache=cfg.cache)
+                          cfg.depth_range_m, cfg.depth_resize, cache=cfg.cache, crop=cfg.crop)
     val_ds = None
     if split.val:
         val_refs = select_frames(shards, cfg.include_unreviewed, split.val)

@@ -7,7 +7,7 @@ import pytest
 
 from glovelabel.errors import InputError, ShardError, TrainingError
 from glovelabel.shards import Status
-from hpe_train.seg.augment import AugmentParams, Transform, apply_transform, augment_pair, swap_hands
+from hpe_train.seg.augment import AugmentParams, Transform, apply_transform, augment_crop, augment_pair, swap_hands
 from hpe_train.seg.dataset import (
     SegDataset,
     discover_shards,
@@ -71,6 +71,28 @@ def test_random_augmentation_keeps_pairs_consistent(make_frame):
         assert np.all((np.abs(d2[hand] - 0.5) < 0.05) | np.isnan(d2[hand]))
 
 
+def test_crop_windows_are_pairs_of_the_transformed_frame_and_usually_hold_a_hand(make_frame):
+    rng = np.random.default_rng(3)
+    d, lab = make_frame(rng)
+    h, w = lab.shape
+    with_hand = 0
+    for seed in range(40):
+        d2, lab2 = augment_crop(d, lab, np.random.default_rng(seed), AugmentParams(), (w // 2, h // 2), 0.7)
+        assert d2.shape == lab2.shape == (h // 2, w // 2) and lab2.dtype == np.uint8
+        hand = lab2 > 0
+        assert np.all((np.abs(d2[hand] - 0.5) < 0.05) | np.isnan(d2[hand]))
+        with_hand += bool(hand.any())
+    assert with_hand >= 24  # ~70 % are placed around a hand pixel, the rest anywhere
+    # without augmentation a window is an exact sub-array of the frame
+    d3, lab3 = augment_crop(d, lab, np.random.default_rng(0), None, (w // 2, h // 2), 1.0)
+    found = [(y0, x0) for y0 in range(h - h // 2 + 1) for x0 in range(w - w // 2 + 1)
+             if np.array_equal(lab[y0:y0 + h // 2, x0:x0 + w // 2], lab3)
+             and np.array_equal(d[y0:y0 + h // 2, x0:x0 + w // 2], d3, equal_nan=True)]
+    assert found and lab3.any()
+    with pytest.raises(ValueError, match="larger than"):
+        augment_crop(d, lab, rng, None, (w + 16, h))
+
+
 def test_dataset_items_and_epoch_determinism(blob_shards):
     shards = open_shards(blob_shards)
     refs = select_frames(shards)
@@ -84,6 +106,9 @@ def test_dataset_items_and_epoch_determinism(blob_shards):
     assert (x == x2).all()  # same (seed, epoch, index) -> same sample
     ds.set_epoch(1)
     assert not (ds[5][0] == x).all()  # a new epoch draws a new transform
+    cropped = SegDataset(shards, refs, size=(32, 32), augment=AugmentParams(), seed=3, crop=(16, 16))
+    xc, yc = cropped[5]
+    assert xc.shape == (1, 16, 16) and yc.shape == (16, 16) and (cropped[5][0] == xc).all()
 
 
 def test_select_frames_statuses(tmp_path, make_shard):
