@@ -33,6 +33,8 @@ from glovelabel.readers.base import (
 )
 
 GRAY16 = ("gray16le", "gray16be")
+#: Depth codecs whose every frame decodes on its own (so undecoded packets cost nothing later).
+INTRA_DEPTH_CODECS = frozenset({"png", "rawvideo", "tiff"})
 #: frames(start=N) seeks instead of decoding from the beginning when N is at least this.
 SEEK_MIN_FRAMES = 60
 #: Pairing tolerance when the frame rate is unknown, seconds.
@@ -166,6 +168,11 @@ class ContainerRecording(Recording):
             cs.thread_type = "AUTO"
             ds.thread_type = "AUTO"
             tol = self._pair_tolerance()
+            # Depth packets of intra-only codecs that no selected colour frame can pair with are
+            # not decoded at all: with --every N, or the colour
+            # proposal's 8 frames over 150, most of the depth decoding (PNG: ~1.3 ms per 640x480
+            # frame) is skipped. A margin of one frame either side keeps timestamp jitter safe.
+            skip_depth = every > 2 and self.fps is not None and ds.codec_context.name in INTRA_DEPTH_CODECS
             cq: deque = deque()  # (colour ordinal, time s, frame)
             dq: deque = deque()  # (time s, frame)
             c_ord = 0
@@ -187,11 +194,22 @@ class ContainerRecording(Recording):
                     self.n_skipped += 1
                     self.source_info["truncated"] = True
                     break
-                try:
-                    decoded = packet.decode()
-                except av.FFmpegError:
-                    self.n_skipped += 1
-                    continue
+                if (skip_depth and t0 is not None and packet.stream.index == self._depth_index
+                        and packet.pts is not None and packet.is_keyframe):
+                    td = float(packet.pts * packet.time_base)
+                    k = round((td - t0) * self.fps)
+                    if not any(select(j, start, end, every) for j in (k - 1, k, k + 1)):
+                        decoded = ()
+                    else:
+                        decoded = None
+                else:
+                    decoded = None
+                if decoded is None:
+                    try:
+                        decoded = packet.decode()
+                    except av.FFmpegError:
+                        self.n_skipped += 1
+                        continue
                 for f in decoded:
                     if f.time is None:
                         self.n_skipped += 1
@@ -203,7 +221,10 @@ class ContainerRecording(Recording):
                         # renumbering everything after it; never go backwards or repeat.
                         if self.fps:
                             c_ord = max(c_ord, round((f.time - t0) * self.fps))
-                        cq.append((c_ord, f.time, f))
+                        if not skip_depth or select(c_ord, start, end, every):
+                            # (with skip_depth only selected colour frames wait for a partner:
+                            # the others may have no decoded depth, on purpose)
+                            cq.append((c_ord, f.time, f))
                         c_ord += 1
                     else:
                         dq.append((f.time, f))
@@ -221,12 +242,13 @@ class ContainerRecording(Recording):
                         self.source_info["unpaired_color"] = self.source_info.get("unpaired_color", 0) + 1
                     else:
                         dq.popleft()
-                        self.source_info["unpaired_depth"] = self.source_info.get("unpaired_depth", 0) + 1
+                        if not skip_depth:  # (with it, the neighbours decoded for the margin are expected)
+                            self.source_info["unpaired_depth"] = self.source_info.get("unpaired_depth", 0) + 1
                 # Every later colour frame has an ordinal >= this: nothing left to select.
                 if end is not None and (cq[0][0] if cq else c_ord) >= end:
                     return
             # Frames left over at the end had no partner (one stream has a frame more).
-            for key, q in (("unpaired_color", cq), ("unpaired_depth", dq)):
+            for key, q in (("unpaired_color", cq), ("unpaired_depth", () if skip_depth else dq)):
                 if q:
                     self.source_info[key] = self.source_info.get(key, 0) + len(q)
         finally:

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from glovelabel.camera import Intrinsics, depth_from_uint16, depth_to_uint16
 
@@ -46,3 +47,17 @@ def test_atomic_write_gives_normal_permissions(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert p.read_text() == "hi" and (p.stat().st_mode & 0o777) == (0o666 & ~mask)
+
+
+@pytest.mark.parametrize("unit", [0.001, 0.0001, 1 / 5000])
+def test_depth_from_uint16_equals_the_numpy_reference_bit_for_bit(unit):
+    from glovelabel.camera import depth_from_uint16
+
+    rng = np.random.default_rng(7)
+    raw = rng.integers(0, 65536, (48, 64)).astype(np.uint16)
+    raw[rng.random(raw.shape) < 0.2] = 0
+    for r in (raw, raw[::2, 1::3], raw.astype(">u2")):  # contiguous, strided, big-endian
+        want = np.asarray(r, np.float32) * np.float32(unit)
+        want[r == 0] = np.nan
+        got = depth_from_uint16(r, unit)
+        assert got.dtype == np.float32 and np.array_equal(got, want, equal_nan=True)

@@ -46,6 +46,38 @@ def test_frame_selection_and_decode_only(container_factory):
     assert stats.n_frames == 10 and stats.fps > 0
 
 
+@pytest.mark.parametrize("name", ["png.mov", "ffv1.mkv"])
+def test_sparse_selection_skips_depth_decoding_but_gives_the_same_frames(container_factory, name, monkeypatch):
+    # PNG depth packets that no selected frame can pair with are not decoded (FFV1: all are)
+    path = container_factory(name, n=20)
+    with open_recording(path) as rec:
+        every1 = {f.index: f for f in rec.frames()}
+    import av.packet
+
+    decoded = []
+    real = av.packet.Packet.decode
+
+    def counting(self):
+        if self.stream.type == "video" and self.size:
+            decoded.append(self.stream.index)
+        return real(self)
+
+    monkeypatch.setattr(av.packet.Packet, "decode", counting)
+    with open_recording(path) as rec:
+        sparse = list(rec.frames(start=1, end=19, every=6))
+        info, depth_index = dict(rec.source_info), rec._depth_index
+    assert [f.index for f in sparse] == [1, 7, 13]
+    for f in sparse:
+        np.testing.assert_array_equal(f.color, every1[f.index].color)
+        np.testing.assert_array_equal(f.depth, every1[f.index].depth)
+    assert "unpaired_color" not in info and "unpaired_depth" not in info
+    n_depth = decoded.count(depth_index)
+    if name.startswith("png"):
+        assert n_depth <= 3 * 3  # each selected frame and its two neighbours
+    else:
+        assert n_depth >= 13
+
+
 def test_one_stream_has_a_frame_more(tmp_path):
     from glovelabel.readers._testdata import write_rgbd_container
 
