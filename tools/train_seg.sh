@@ -6,9 +6,12 @@
 #   the user's clicks) -> shards -> hpe-train seg train (each variant, on the auto labels = unreviewed
 #   frames) -> seg eval on the held-out test recordings against the renderer's ground truth -> compare.
 # Usage: bash tools/train_seg.sh 8 16 32 64        (make train-seg VARIANTS="8 16 32 64")
-# Sizing (env): TRAIN_RECORDINGS=14 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=30 SCENE=easy THREADS=2
-#   TRAIN_ARGS (default "--lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto": the
-#   recipe that converges within a CPU budget; TRAIN_ARGS="" trains with the thesis's Adam 2e-4 / batch 32).
+# Sizing (env): TRAIN_RECORDINGS=45 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=60 SCENE=easy THREADS=2
+#   TRAIN_ARGS (default "--lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto --crop 160x128
+#   --ema 0.999": the recipe that converges within a CPU budget, docs/segmentation.md; TRAIN_ARGS="" trains
+#   with the thesis's Adam 2e-4 / batch 32 on whole frames).
+#   CHECKPOINT (default last: the weights at the end of the cosine schedule, averaged; best = best.pt by
+#   validation F1 on the one held-out training recording, which is noisy at 100 frames).
 #   EVAL_ARGS (default "": e.g. "--tta-flip"; every report has raw, largest-component and component-vote scores).
 #   DATA=datasets/synth-seg RUNS=runs/seg DATA_ONLY=1 (stop after the shards).
 # Everything already made is reused, so a rerun after a kill continues where it stopped.
@@ -17,18 +20,22 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-TRAIN_RECORDINGS=${TRAIN_RECORDINGS:-14}
+TRAIN_RECORDINGS=${TRAIN_RECORDINGS:-45}
 TEST_RECORDINGS=${TEST_RECORDINGS:-2}
 FRAMES=${FRAMES:-100}
-EPOCHS=${EPOCHS:-30}
+EPOCHS=${EPOCHS:-60}
+CHECKPOINT=${CHECKPOINT:-last}
 SCENE=${SCENE:-easy}
 THREADS=${THREADS:-2}
-TRAIN_ARGS=${TRAIN_ARGS---lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto}
+TRAIN_ARGS=${TRAIN_ARGS---lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto --crop 160x128 --ema 0.999}
 EVAL_ARGS=${EVAL_ARGS:-}
 DATA=${DATA:-datasets/synth-seg}
 RUNS=${RUNS:-runs/seg}
 VARIANTS=("$@")
 [ ${#VARIANTS[@]} -gt 0 ] || VARIANTS=(8)
+if [ "$CHECKPOINT" != last ] && [ "$CHECKPOINT" != best ]; then
+  echo "error: CHECKPOINT must be last or best, got '$CHECKPOINT'" >&2; exit 2
+fi
 if [ "$TRAIN_RECORDINGS" -lt 2 ] || [ "$TEST_RECORDINGS" -lt 1 ]; then
   echo "error: need TRAIN_RECORDINGS >= 2 (one is held out for validation) and TEST_RECORDINGS >= 1" >&2; exit 2
 fi
@@ -78,7 +85,7 @@ for c in "${VARIANTS[@]}"; do
       --threads "$THREADS" "${resume[@]}" $TRAIN_ARGS
   fi
   echo "== eval handseg-$c on held-out recordings (ground-truth labels)"
-  $HT seg eval --checkpoint "$run/best.pt" --data "$DATA/test" --out "$run/eval" --force --quiet $EVAL_ARGS
+  $HT seg eval --checkpoint "$run/$CHECKPOINT.pt" --data "$DATA/test" --out "$run/eval" --force --quiet $EVAL_ARGS
   $HT seg report "$run" --force >/dev/null
 done
 $HT seg compare "${runs[@]}" --out "$RUNS/compare" --force
