@@ -6,7 +6,7 @@
 #   the user's clicks) -> shards -> hpe-train seg train (each variant, on the auto labels = unreviewed
 #   frames) -> seg eval on the held-out test recordings against the renderer's ground truth -> compare.
 # Usage: bash tools/train_seg.sh 8 16 32 64        (make train-seg VARIANTS="8 16 32 64")
-# Sizing (env): TRAIN_RECORDINGS=45 TEST_RECORDINGS=2 FRAMES=100 EPOCHS=60 SCENE=easy THREADS=2
+# Sizing (env): TRAIN_RECORDINGS=45 TEST_RECORDINGS=6 FRAMES=100 EPOCHS=60 SCENE=easy THREADS=2
 #   TRAIN_ARGS (default "--lr 2e-3 --batch-size 16 --lr-schedule cosine --class-weights auto --crop 160x128
 #   --ema 0.999": the recipe that converges within a CPU budget, docs/segmentation.md; TRAIN_ARGS="" trains
 #   with the thesis's Adam 2e-4 / batch 32 on whole frames).
@@ -21,7 +21,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 TRAIN_RECORDINGS=${TRAIN_RECORDINGS:-45}
-TEST_RECORDINGS=${TEST_RECORDINGS:-2}
+TEST_RECORDINGS=${TEST_RECORDINGS:-6}
 FRAMES=${FRAMES:-100}
 EPOCHS=${EPOCHS:-60}
 CHECKPOINT=${CHECKPOINT:-last}
