@@ -227,6 +227,14 @@ def test_predictor_matches_eval_model(trained, make_frame):
     np.testing.assert_array_equal(labels[::2, ::2], want)
     import cv2
 
-    post = seg.predict(depth)
-    for c in (1, 2):  # post-processing leaves at most one connected blob per hand
-        assert cv2.connectedComponents((post == c).astype(np.uint8), connectivity=8)[0] - 1 <= 1
+    for mode in ("vote", "largest", True):
+        post = seg.predict(depth, postprocess=mode)
+        for c in (1, 2):  # post-processing leaves at most one connected blob per hand
+            assert cv2.connectedComponents((post == c).astype(np.uint8), connectivity=8)[0] - 1 <= 1
+    from hpe_train.seg.metrics import component_vote
+
+    with torch.no_grad():
+        probs = torch.softmax(model(x)[0], 0).numpy()
+    np.testing.assert_array_equal(seg.predict(depth)[::2, ::2], component_vote(probs))  # the default
+    with pytest.raises(ValueError, match="postprocess must be one of"):
+        seg.predict(depth, postprocess="median")
