@@ -69,9 +69,9 @@ class LabelParams:
 #: (x, y, w, h) bounding box in pixels and the blob's mask inside it (uint8, 0 or 1)
 Blob = tuple[tuple[int, int, int, int], np.ndarray]
 _OVERLAP_LUT = np.array([0, 1, 2, 0] + [0] * 252, np.uint8)  # 1+2 = 3 (both gloves) -> background
-#: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over R_D (a
-#: cv2 call that releases the GIL, unlike np.median; 1 mm against a 10 cm tolerance)
-_SNAP_BIN_M = 0.001
+#: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over 0-16.384 m
+#: (a cv2 call that releases the GIL, unlike np.median; 1 mm against a 10 cm tolerance)
+_SNAP_BINS, _SNAP_MAX_M = 16384, 16.384
 
 
 def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int) -> Blob | None:
@@ -95,21 +95,21 @@ def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int)
     return (x, y, w, h), cv2.compare(lab[y:y + h, x:x + w], best, cv2.CMP_EQ) // 255
 
 
-def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float, depth_range_m: tuple[float, float]) -> Blob:
-    """Drop blob pixels whose depth (metres) is more than ``tol_m`` from the blob's median depth
-    (to 1 mm; only depths inside ``depth_range_m`` count, the others become background anyway)."""
+def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float) -> Blob:
+    """Drop blob pixels whose depth (metres) is more than ``tol_m`` from the median depth of
+    the blob's valid pixels (to 1 mm; depths beyond 16 m do not count)."""
     (x, y, w, h), m = blob
     d = depth[y:y + h, x:x + w]
     if d.dtype != np.float32:
         d = d.astype(np.float32)
-    lo, hi = depth_range_m
-    n_bins = max(1, int(round((hi - lo) / _SNAP_BIN_M)))
-    hist = cv2.calcHist([d], [0], m, [n_bins], [lo, hi]).ravel()  # NaN and out-of-range: not counted
+    # calcHist would count NaN in its last bin: valid pixels only
+    valid = cv2.bitwise_and(m, cv2.compare(d, d, cv2.CMP_EQ) // 255)
+    hist = cv2.calcHist([d], [0], valid, [_SNAP_BINS], [0.0, _SNAP_MAX_M]).ravel()
     total = hist.sum()
     if total <= 0:
         return blob
     k = int(np.searchsorted(np.cumsum(hist), total / 2.0))
-    med = lo + (k + 0.5) * (hi - lo) / n_bins
+    med = (k + 0.5) * _SNAP_MAX_M / _SNAP_BINS
     keep = cv2.inRange(d, med - tol_m, med + tol_m)  # NaN fails the test
     return (x, y, w, h), cv2.bitwise_and(m, keep // 255)
 
@@ -193,7 +193,7 @@ class Labeller:
             (x, y, w, h), bm = blob
             blob = (x + x0, y + y0, w, h), bm
             if p.refine == "depth":
-                blob = _depth_snap(blob, depth, p.depth_tol_m, (p.depth_min_m, p.depth_max_m))
+                blob = _depth_snap(blob, depth, p.depth_tol_m)
             elif p.refine == "grabcut":
                 blob = _grabcut_refine(rgb, blob)
             (x, y, w, h), bm = blob

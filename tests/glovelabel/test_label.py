@@ -90,6 +90,19 @@ def test_depth_refinement_drops_colour_bleeding_onto_wall():
     assert _f1(snapped, truth)[1] > _f1(plain, truth)[1]
 
 
+def test_depth_snap_median_ignores_invalid_depth():
+    # most of the blob has no depth (NaN): the median must come from the valid pixels, not be
+    # dragged to the far end (cv2.calcHist counts NaN in its last bin unless masked out)
+    from glovelabel.label import _depth_snap
+
+    d = np.full((40, 50), np.nan, np.float32)
+    d[:, :20] = 0.55
+    d[:, 20:24] = 0.95  # a sliver of something 40 cm behind
+    m = np.ones(d.shape, np.uint8)
+    (_, _, _, _), kept = _depth_snap(((0, 0, 50, 40), m), d, 0.10)
+    assert kept.dtype == np.uint8 and kept[:, :20].all() and not kept[:, 20:].any()
+
+
 def test_grabcut_refinement_keeps_the_glove():
     rgb, depth, truth = blobs.scene()
     lab = label_frame(rgb, depth, MODEL, LabelParams(refine="grabcut"))
