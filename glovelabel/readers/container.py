@@ -169,10 +169,15 @@ class ContainerRecording(Recording):
             ds.thread_type = "AUTO"
             tol = self._pair_tolerance()
             # Depth packets of intra-only codecs that no selected colour frame can pair with are
-            # not decoded at all: with --every N, or the colour
-            # proposal's 8 frames over 150, most of the depth decoding (PNG: ~1.3 ms per 640x480
-            # frame) is skipped. A margin of one frame either side keeps timestamp jitter safe.
-            skip_depth = every > 2 and self.fps is not None and ds.codec_context.name in INTRA_DEPTH_CODECS
+            # not decoded at all: with --every 6 and up, or the colour proposal's 8 frames over 150,
+            # most of the depth decoding (PNG: ~1.3 ms per 640x480 frame) is skipped. A margin of
+            # one frame either side keeps timestamp jitter safe (so below every 6, with 3 of every
+            # N frames decoded on one thread, it would not pay).
+            skip_depth = every >= 6 and self.fps is not None and ds.codec_context.name in INTRA_DEPTH_CODECS
+            if skip_depth:
+                # a frame-threaded decoder hands a frame out only after more packets went in: with
+                # the next ones skipped, a selected depth frame would wait for the end of the file
+                ds.thread_type = "SLICE"
             cq: deque = deque()  # (colour ordinal, time s, frame)
             dq: deque = deque()  # (time s, frame)
             c_ord = 0

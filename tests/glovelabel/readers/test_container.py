@@ -48,8 +48,9 @@ def test_frame_selection_and_decode_only(container_factory):
 
 @pytest.mark.parametrize("name", ["png.mov", "ffv1.mkv"])
 def test_sparse_selection_skips_depth_decoding_but_gives_the_same_frames(container_factory, name, monkeypatch):
-    # PNG depth packets that no selected frame can pair with are not decoded (FFV1: all are)
-    path = container_factory(name, n=20)
+    # PNG depth packets that no selected frame can pair with are not decoded (FFV1: all are),
+    # and decoding stops soon after the range's end instead of running to the end of the file
+    path = container_factory(name, n=40)
     with open_recording(path) as rec:
         every1 = {f.index: f for f in rec.frames()}
     import av.packet
@@ -64,18 +65,20 @@ def test_sparse_selection_skips_depth_decoding_but_gives_the_same_frames(contain
 
     monkeypatch.setattr(av.packet.Packet, "decode", counting)
     with open_recording(path) as rec:
-        sparse = list(rec.frames(start=1, end=19, every=6))
+        rec.prefetch = 0
+        sparse = list(rec.frames(start=1, end=20, every=6))
         info, depth_index = dict(rec.source_info), rec._depth_index
-    assert [f.index for f in sparse] == [1, 7, 13]
+    assert [f.index for f in sparse] == [1, 7, 13, 19]
     for f in sparse:
         np.testing.assert_array_equal(f.color, every1[f.index].color)
         np.testing.assert_array_equal(f.depth, every1[f.index].depth)
     assert "unpaired_color" not in info and "unpaired_depth" not in info
     n_depth = decoded.count(depth_index)
     if name.startswith("png"):
-        assert n_depth <= 3 * 3  # each selected frame and its two neighbours
+        assert n_depth <= 4 * 3  # each selected frame and its two neighbours
     else:
-        assert n_depth >= 13
+        assert n_depth >= 19
+    assert len(decoded) - n_depth < 30  # colour packets: stopped near frame 20 of 40
 
 
 def test_one_stream_has_a_frame_more(tmp_path):
