@@ -162,6 +162,16 @@ def source_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+def _try(fn, *args) -> Future:
+    """``fn(*args)`` as a completed Future (its result or its exception)."""
+    f: Future = Future()
+    try:
+        f.set_result(fn(*args))
+    except BaseException as e:  # re-raised by .result() in the caller's thread
+        f.set_exception(e)
+    return f
+
+
 def open_recording_for(path: str | os.PathLike, opts: IngestOptions):
     """Open ``path`` with the readers of ``glovelabel.readers`` and the intrinsics/depth overrides."""
     from glovelabel.readers import open_recording
@@ -371,8 +381,16 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         out_dir = Path(opts.out_dir) if opts.out_dir else Path.cwd() / f"{rid}.shards"
         if out_dir.exists() and not out_dir.is_dir():
             raise InputError(out_dir, "output path exists and is not a directory")
+        # the source's SHA-256 (seconds for a multi-GB recording; hashlib releases the GIL) is
+        # computed while the colour model is built; a daemon thread, so an error in the model
+        # (a bad rectangle, say) is reported at once, not after the hash
+        sha_box: list = []
+        hasher = threading.Thread(target=lambda: sha_box.append(_try(source_sha256, path)),
+                                  name="ingest-sha256", daemon=True)
+        hasher.start()
         model = build_model(path, rec, seed, params, log, start=opts.start)
-        sha = source_sha256(path)
+        hasher.join()
+        sha = sha_box[0].result()
         sparams = shard_params(opts, model)
 
         # -- what is already there -----------------------------------------------------------
