@@ -69,6 +69,33 @@ def frame_gray16(frame) -> np.ndarray:
     return view.reshape(h, plane.line_size // 2)[:, :w].astype(np.uint16)
 
 
+def decoded_frames(rec: Recording, packets, skip=None) -> Iterator[tuple[Any, Any]]:
+    """(packet, frame) for every frame the demuxed ``packets`` decode to. An undecodable packet
+    is skipped and counted in ``rec.n_skipped``; a demuxer error (a truncated or corrupt tail)
+    ends the stream, counted too, with ``rec.source_info["truncated"]``. Packets for which
+    ``skip(packet)`` is true are not decoded at all."""
+    import av
+
+    while True:
+        try:
+            packet = next(packets)
+        except StopIteration:
+            return
+        except av.FFmpegError:  # truncated / corrupt tail: keep what decoded
+            rec.n_skipped += 1
+            rec.source_info["truncated"] = True
+            return
+        if skip is not None and skip(packet):
+            continue
+        try:
+            decoded = packet.decode()
+        except av.FFmpegError:
+            rec.n_skipped += 1
+            continue
+        for f in decoded:
+            yield packet, f
+
+
 def open_av(path: Path):
     """``av.open`` with the failure modes turned into one-line RecordingErrors."""
     import av
@@ -158,7 +185,6 @@ class ContainerRecording(Recording):
         return start if end is None or start < end else None
 
     def _decode(self, start: int, end: int | None, every: int, seek: bool) -> Iterator[Frame]:
-        import av
 
         container = open_av(self.path)
         try:
@@ -189,50 +215,32 @@ class ContainerRecording(Recording):
                 # Land on the keyframe before the frame ahead of `start`; decode forward from it.
                 target = t0 + (start - 1) / self.fps
                 container.seek(int(target / cs.time_base), stream=cs, backward=True, any_frame=False)
-            packets = container.demux(cs, ds)
-            while True:
-                try:
-                    packet = next(packets)
-                except StopIteration:
-                    break
-                except av.FFmpegError:  # truncated / corrupt tail: keep what decoded
-                    self.n_skipped += 1
-                    self.source_info["truncated"] = True
-                    break
-                if (skip_depth and t0 is not None and packet.stream.index == self._depth_index
+
+            def skip(packet) -> bool:  # a depth packet no selected colour frame can pair with
+                if not (skip_depth and t0 is not None and packet.stream.index == self._depth_index
                         and packet.pts is not None and packet.is_keyframe):
-                    td = float(packet.pts * packet.time_base)
-                    k = round((td - t0) * self.fps)
-                    if not any(select(j, start, end, every) for j in (k - 1, k, k + 1)):
-                        decoded = ()
-                    else:
-                        decoded = None
+                    return False
+                k = round((float(packet.pts * packet.time_base) - t0) * self.fps)
+                return not any(select(j, start, end, every) for j in (k - 1, k, k + 1))
+
+            for packet, f in decoded_frames(self, container.demux(cs, ds), skip):
+                if f.time is None:
+                    self.n_skipped += 1
+                    continue
+                if packet.stream.index == self._color_index:
+                    if t0 is None:
+                        t0 = f.time
+                    # Number frames by time so a dropped packet leaves a gap instead of
+                    # renumbering everything after it; never go backwards or repeat.
+                    if self.fps:
+                        c_ord = max(c_ord, round((f.time - t0) * self.fps))
+                    if not skip_depth or select(c_ord, start, end, every):
+                        # (with skip_depth only selected colour frames wait for a partner:
+                        # the others may have no decoded depth, on purpose)
+                        cq.append((c_ord, f.time, f))
+                    c_ord += 1
                 else:
-                    decoded = None
-                if decoded is None:
-                    try:
-                        decoded = packet.decode()
-                    except av.FFmpegError:
-                        self.n_skipped += 1
-                        continue
-                for f in decoded:
-                    if f.time is None:
-                        self.n_skipped += 1
-                        continue
-                    if packet.stream.index == self._color_index:
-                        if t0 is None:
-                            t0 = f.time
-                        # Number frames by time so a dropped packet leaves a gap instead of
-                        # renumbering everything after it; never go backwards or repeat.
-                        if self.fps:
-                            c_ord = max(c_ord, round((f.time - t0) * self.fps))
-                        if not skip_depth or select(c_ord, start, end, every):
-                            # (with skip_depth only selected colour frames wait for a partner:
-                            # the others may have no decoded depth, on purpose)
-                            cq.append((c_ord, f.time, f))
-                        c_ord += 1
-                    else:
-                        dq.append((f.time, f))
+                    dq.append((f.time, f))
                 while cq and dq:
                     idx, tc, cf = cq[0]
                     td, df = dq[0]

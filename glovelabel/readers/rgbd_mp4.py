@@ -23,7 +23,7 @@ import numpy as np
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import RecordingError
 from glovelabel.readers.base import Frame, check_registration, select
-from glovelabel.readers.container import ContainerRecording, open_av, pix_fmt
+from glovelabel.readers.container import ContainerRecording, decoded_frames, open_av, pix_fmt
 
 #: Bytes at the end of the file searched for the intrinsics JSON.
 TAIL_BYTES = 1 << 20
@@ -93,7 +93,6 @@ class RGBDMp4Recording(ContainerRecording):
         })
 
     def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
-        import av
 
         container = open_av(self.path)
         try:
@@ -101,31 +100,16 @@ class RGBDMp4Recording(ContainerRecording):
             s.thread_type = "AUTO"
             t0 = None
             i = -1
-            packets = container.demux(s)
-            while True:
-                try:
-                    packet = next(packets)
-                except StopIteration:
+            for _packet, f in decoded_frames(self, container.demux(s)):
+                i += 1
+                t0 = f.time if t0 is None else t0
+                if end is not None and i >= end:
                     return
-                except av.FFmpegError:
-                    self.n_skipped += 1
-                    self.source_info["truncated"] = True
-                    return
-                try:
-                    decoded = packet.decode()
-                except av.FFmpegError:
-                    self.n_skipped += 1
+                if not select(i, start, end, every):
                     continue
-                for f in decoded:
-                    i += 1
-                    t0 = f.time if t0 is None else t0
-                    if end is not None and i >= end:
-                        return
-                    if not select(i, start, end, every):
-                        continue
-                    rgb = f.to_ndarray(format="rgb24")
-                    w = rgb.shape[1] // 2
-                    yield Frame(i, float((f.time or 0.0) - (t0 or 0.0)), np.ascontiguousarray(rgb[:, w:]),
-                                decode_hue_depth(rgb[:, :w]))
+                rgb = f.to_ndarray(format="rgb24")  # (swscale, as the hue-depth decoding was calibrated)
+                w = rgb.shape[1] // 2
+                yield Frame(i, float((f.time or 0.0) - (t0 or 0.0)), np.ascontiguousarray(rgb[:, w:]),
+                            decode_hue_depth(rgb[:, :w]))
         finally:
             container.close()
