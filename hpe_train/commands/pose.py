@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -57,6 +58,24 @@ _H = {
 }
 
 
+# The training options `pose train` and `pose loo` share (defaults stay in the signatures: the
+# thesis's §6.7 recipe, see hpe_train.pose.train.TrainConfig).
+_Model = Annotated[str, typer.Option(help=_H["model"])]
+_Epochs = Annotated[int, typer.Option(min=1, help=_H["epochs"])]
+_BatchSize = Annotated[int, typer.Option(min=1, help=_H["batch_size"])]
+_Lr = Annotated[float, typer.Option(help=_H["lr"])]
+_WeightDecay = Annotated[float, typer.Option(help=_H["weight_decay"])]
+_LrDecay = Annotated[float, typer.Option(help=_H["lr_decay"])]
+_HeatmapWeight = Annotated[float, typer.Option(help=_H["heatmap_weight"])]
+_CubeMm = Annotated[float, typer.Option(help=_H["cube_mm"])]
+_Augment = Annotated[bool, typer.Option(help=_H["augment"])]
+_Workers = Annotated[int, typer.Option(min=0, help=_H["workers"])]
+_Seed = Annotated[int, typer.Option(help=_H["seed"])]
+_Threads = Annotated[int, typer.Option(min=0, help=_H["threads"])]
+_MaxTrainFrames = Annotated[int, typer.Option(min=0, help=_H["max_train_frames"])]
+_ChannelsLast = Annotated[bool, typer.Option(help=_H["channels_last"])]
+
+
 def _config(**kw):
     from hpe_train.pose.train import TrainConfig
 
@@ -70,21 +89,21 @@ def _register_pose(pose: typer.Typer) -> None:
         out: Path = typer.Option(..., help="Run folder (checkpoints, metrics, eval)."),
         test_subjects: str = typer.Option(..., help="Held-out subject(s), comma-separated, e.g. P2."),
         train_subjects: str = typer.Option(None, help="Training subjects (default: all others)."),
-        model: str = typer.Option("crossinfomobilenet-640", help=_H["model"]),
-        epochs: int = typer.Option(30, min=1, help=_H["epochs"]),
-        batch_size: int = typer.Option(128, min=1, help=_H["batch_size"]),
-        lr: float = typer.Option(1e-3, help=_H["lr"]),
-        weight_decay: float = typer.Option(1e-5, help=_H["weight_decay"]),
-        lr_decay: float = typer.Option(0.97, help=_H["lr_decay"]),
-        heatmap_weight: float = typer.Option(0.01, help=_H["heatmap_weight"]),
-        cube_mm: float = typer.Option(175.0, help=_H["cube_mm"]),
-        augment: bool = typer.Option(True, help=_H["augment"]),
-        workers: int = typer.Option(2, min=0, help=_H["workers"]),
-        seed: int = typer.Option(0, help=_H["seed"]),
+        model: _Model = "crossinfomobilenet-640",
+        epochs: _Epochs = 30,
+        batch_size: _BatchSize = 128,
+        lr: _Lr = 1e-3,
+        weight_decay: _WeightDecay = 1e-5,
+        lr_decay: _LrDecay = 0.97,
+        heatmap_weight: _HeatmapWeight = 0.01,
+        cube_mm: _CubeMm = 175.0,
+        augment: _Augment = True,
+        workers: _Workers = 2,
+        seed: _Seed = 0,
         device: str = typer.Option("auto", help=_H["device"]),
-        threads: int = typer.Option(0, min=0, help=_H["threads"]),
-        max_train_frames: int = typer.Option(0, min=0, help=_H["max_train_frames"]),
-        channels_last: bool = typer.Option(True, help=_H["channels_last"]),
+        threads: _Threads = 0,
+        max_train_frames: _MaxTrainFrames = 0,
+        channels_last: _ChannelsLast = True,
         resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.pt (same options)."),
         force: bool = typer.Option(False, "--force", help="Start over, replacing a run in OUT."),
         progress: bool = typer.Option(True, help="Show progress bars."),
@@ -110,21 +129,21 @@ def _register_pose(pose: typer.Typer) -> None:
         fold: str = typer.Option(None, help="Run only this fold (subject name or index), e.g. one per GPU."),
         fold_devices: str = typer.Option(None, help="Run folds concurrently as child processes, one per "
                                                     "device in this list, e.g. cuda:0,cuda:1."),
-        model: str = typer.Option("crossinfomobilenet-640", help=_H["model"]),
-        epochs: int = typer.Option(30, min=1, help=_H["epochs"]),
-        batch_size: int = typer.Option(128, min=1, help=_H["batch_size"]),
-        lr: float = typer.Option(1e-3, help=_H["lr"]),
-        weight_decay: float = typer.Option(1e-5, help=_H["weight_decay"]),
-        lr_decay: float = typer.Option(0.97, help=_H["lr_decay"]),
-        heatmap_weight: float = typer.Option(0.01, help=_H["heatmap_weight"]),
-        cube_mm: float = typer.Option(175.0, help=_H["cube_mm"]),
-        augment: bool = typer.Option(True, help=_H["augment"]),
-        workers: int = typer.Option(2, min=0, help=_H["workers"]),
-        seed: int = typer.Option(0, help=_H["seed"]),
+        model: _Model = "crossinfomobilenet-640",
+        epochs: _Epochs = 30,
+        batch_size: _BatchSize = 128,
+        lr: _Lr = 1e-3,
+        weight_decay: _WeightDecay = 1e-5,
+        lr_decay: _LrDecay = 0.97,
+        heatmap_weight: _HeatmapWeight = 0.01,
+        cube_mm: _CubeMm = 175.0,
+        augment: _Augment = True,
+        workers: _Workers = 2,
+        seed: _Seed = 0,
         device: str = typer.Option("auto", help=_H["device"] + " (in-process folds)"),
-        threads: int = typer.Option(0, min=0, help=_H["threads"]),
-        max_train_frames: int = typer.Option(0, min=0, help=_H["max_train_frames"]),
-        channels_last: bool = typer.Option(True, help=_H["channels_last"]),
+        threads: _Threads = 0,
+        max_train_frames: _MaxTrainFrames = 0,
+        channels_last: _ChannelsLast = True,
         progress: bool = typer.Option(True, help="Show progress bars."),
     ) -> None:
         """Leave-one-subject-out: one model per held-out subject (finished folds skipped, interrupted resumed).
