@@ -79,6 +79,7 @@ class IngestOptions:
     intrinsics: str | None = None  #: "fx,fy,cx,cy" override (pixels of the colour image)
     depth_scale: float | None = None  #: raw depth units per metre override (e.g. 1000 for mm)
     intrinsics_file: str | None = None
+    min_confidence: int = 0  #: Record3D .r3d: depth below this confidence (0..2) is invalid (0 keeps all)
     color_format: str = "jpeg"  #: colour stored for review: jpeg, raw or none
     compression: str = "deflate"  #: lossless filter of depth/labels (see glovelabel.shards)
     depth_unit_m: float = 0.001  #: metres per stored uint16 depth step
@@ -93,6 +94,8 @@ class IngestOptions:
             raise ConfigError(f"--end ({self.end}) must be greater than --start ({self.start})")
         if self.every < 1:
             raise ConfigError(f"--every must be >= 1, got {self.every}")
+        if self.min_confidence not in (0, 1, 2):
+            raise ConfigError(f"--min-confidence must be 0, 1 or 2, got {self.min_confidence}")
         if self.workers is not None and self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.shard_frames < 1:
@@ -182,7 +185,7 @@ def open_recording_for(path: str | os.PathLike, opts: IngestOptions):
     if p.is_file() and p.stat().st_size == 0:
         raise RecordingError(p, "empty file, not a recording")
     return open_recording(p, intrinsics=opts.intrinsics, depth_scale=opts.depth_scale,
-                          intrinsics_file=opts.intrinsics_file)
+                          intrinsics_file=opts.intrinsics_file, min_confidence=opts.min_confidence)
 
 
 def _check_frame(path: Path, fr, params: LabelParams) -> None:
@@ -269,6 +272,8 @@ def shard_params(opts: IngestOptions, model: ColourModel) -> dict:
          "color_format": opts.color_format, "compression": opts.compression,
          "depth_unit_m": opts.depth_unit_m, "intrinsics_override": opts.intrinsics,
          "depth_scale_override": opts.depth_scale}
+    if opts.min_confidence:  # only when set: shards made before the option existed still resume
+        d["min_confidence"] = opts.min_confidence
     return json.loads(json.dumps(d, sort_keys=True))
 
 

@@ -112,6 +112,8 @@ def register(app: typer.Typer) -> None:
         intrinsics_file: Optional[Path] = typer.Option(None, "--intrinsics-file", help="Intrinsics JSON "
                                                        "({fx, fy, cx, cy, width, height}, pixels)."),
         color_format: str = typer.Option("jpeg", "--color-format", help="Colour stored for review: jpeg, raw, none."),
+        min_confidence: int = typer.Option(0, "--min-confidence", help="Record3D .r3d: treat depth below this "
+                                           "confidence (0 low, 1 medium, 2 high) as invalid; 0 keeps all."),
         median: int = typer.Option(5, "--median", help="Median blur kernel, pixels (odd; 1 = off)."),
         depth_min: float = typer.Option(0.15, "--depth-min", help="R_D lower bound, metres."),
         depth_max: float = typer.Option(1.5, "--depth-max", help="R_D upper bound, metres."),
@@ -141,7 +143,7 @@ def register(app: typer.Typer) -> None:
                              shard_frames=shard_frames, subject_id=subject, recording_id=recording_id, force=force,
                              intrinsics=intrinsics, depth_scale=depth_scale, color_format=color_format,
                              intrinsics_file=str(intrinsics_file) if intrinsics_file else None,
-                             label=params, threads=not serial, workers=workers)
+                             min_confidence=min_confidence, label=params, threads=not serial, workers=workers)
         res = ingest(recording, opts, spec, progress=progress, log=lambda s: typer.echo(s, err=True))
         if res.already_complete:
             typer.echo(f"{res.out_dir}: already complete ({len(res.shards)} shard(s), {res.n_frames} frames); "

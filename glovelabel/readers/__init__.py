@@ -29,7 +29,8 @@ _ZIP_MAGIC = b"PK\x03\x04"
 
 def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | None = None,
                    depth_scale: float | None = None, intrinsics_file: str | os.PathLike | None = None,
-                   registration: str = "auto", scale: float = 1.0, prefetch: int | None = None) -> Recording:
+                   registration: str = "auto", scale: float = 1.0, prefetch: int | None = None,
+                   min_confidence: int = 0) -> Recording:
     """Open an RGBD recording of any supported format; raises RecordingError if it cannot.
 
     ``intrinsics``: "fx,fy,cx,cy" (pixels at colour resolution) or an Intrinsics, used only
@@ -40,6 +41,7 @@ def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | No
     grid; .r3d, folders, containers with smaller aligned depth), ``color-raw`` (Kinect:
     keep the distorted colour image). ``scale`` in (0, 1]: shrink the common grid.
     ``prefetch``: frames decoded ahead in a background thread (default 4; 0 = none).
+    ``min_confidence``: Record3D .r3d only: depth below this confidence (0..2) becomes invalid.
     """
     path = Path(path)
     if not path.exists():
@@ -65,7 +67,7 @@ def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | No
         if suffix == ".r3d" or head.startswith(_ZIP_MAGIC):
             from glovelabel.readers.r3d import R3DRecording
 
-            rec = R3DRecording(path, **kw)
+            rec = R3DRecording(path, min_confidence=min_confidence, **kw)
         elif suffix in CONTAINER_SUFFIXES or suffix == "":
             from glovelabel.readers.container import open_container
 

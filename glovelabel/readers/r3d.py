@@ -3,7 +3,8 @@
 Layout: ``metadata`` (JSON: ``w``, ``h`` RGB size; ``dw``, ``dh`` depth size; ``fps``; ``K``
 9 values column-major, pixels at RGB resolution; ``frameTimestamps`` seconds),
 ``rgbd/N.jpg``, ``rgbd/N.depth`` (LZFSE of dh*dw float32 metres, NaN/0 invalid),
-``rgbd/N.conf`` (LZFSE uint8 confidence 0/1/2, optional).
+``rgbd/N.conf`` (LZFSE uint8 confidence 0/1/2 per depth pixel, optional). ``min_confidence``
+1 or 2 makes depth below that confidence invalid (NaN); 0 (default) keeps every measurement.
 
 The depth map is lower resolution than the colour image. ``registration``:
 ``color`` (= ``auto``): depth upsampled nearest-neighbour to the colour grid, so colour
@@ -23,7 +24,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from glovelabel.camera import Intrinsics
-from glovelabel.errors import RecordingError
+from glovelabel.errors import ConfigError, RecordingError
 from glovelabel.readers.base import Frame, Recording, check_registration, color_to_grid, depth_to_color_grid, select
 
 _FRAME_RE = re.compile(r"^rgbd/(\d+)\.(jpg|depth|conf)$")
@@ -34,9 +35,12 @@ class R3DRecording(Recording):
 
     format_name = "record3d-r3d"
 
-    def __init__(self, path: Path, *, registration: str = "auto", **_ignored: Any):
+    def __init__(self, path: Path, *, registration: str = "auto", min_confidence: int = 0, **_ignored: Any):
         super().__init__(path)
         check_registration(path, registration, ("auto", "color", "depth"))
+        if min_confidence not in (0, 1, 2):
+            raise ConfigError(f"--min-confidence must be 0, 1 or 2 (Record3D confidence), got {min_confidence}")
+        self._min_conf = int(min_confidence)
         try:
             self._zip = zipfile.ZipFile(path)
         except zipfile.BadZipFile:
@@ -83,6 +87,7 @@ class R3DRecording(Recording):
             "rgb_size": [self._w, self._h], "depth_size": [self._dw, self._dh],
             "depth_unit_m": "float32 metres", "intrinsics_source": "recording (metadata K)",
             "has_confidence": any("conf" in entries[i] for i in self._indices),
+            "min_confidence": self._min_conf,
             "registration": ("colour area-downsampled to the depth grid" if registration == "depth"
                              else "depth upsampled nearest-neighbour to the colour grid"),
         })
@@ -106,11 +111,29 @@ class R3DRecording(Recording):
             return None
         depth = np.frombuffer(raw, dtype=np.float32).reshape(self._dh, self._dw).copy()
         depth[~(depth > 0)] = np.nan  # 0 and NaN both mean "no measurement"
+        if self._min_conf:
+            conf = self._confidence(i)
+            if conf is None:  # no (readable) map for this frame: its depth is kept, and counted
+                self.source_info["frames_without_confidence"] = self.source_info.get("frames_without_confidence", 0) + 1
+            else:
+                depth[conf < self._min_conf] = np.nan
         color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         if color.shape[:2] != (self._h, self._w):
             return None
         w, h = self._grid
         return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h)
+
+    def _confidence(self, i: int) -> np.ndarray | None:
+        """The dh x dw uint8 confidence map of frame ``i`` (0 low .. 2 high), or None."""
+        import liblzfse
+
+        try:
+            raw = liblzfse.decompress(self._zip.read(f"rgbd/{i}.conf"))
+        except (KeyError, zipfile.BadZipFile, zlib.error, OSError, EOFError, liblzfse.error):
+            return None
+        if len(raw) != self._dw * self._dh:
+            return None
+        return np.frombuffer(raw, np.uint8).reshape(self._dh, self._dw)
 
     def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
         for i in self._indices:

@@ -199,6 +199,23 @@ def test_r3d_ingest(tmp_path):
         assert (lab == 1).sum() > 500 and (lab == 2).sum() > 500  # both gloves labelled on the r3d grid
 
 
+def test_r3d_min_confidence_invalidates_low_confidence_depth(tmp_path):
+    r3d = tmp_path / "take.r3d"
+    blobs.write_r3d(r3d, n=3, low_conf_rows=60)  # the top half of the 160x120 depth grid is low
+    keep = ingest(r3d, IngestOptions(out_dir=str(tmp_path / "all")), progress=False)
+    drop = ingest(r3d, IngestOptions(out_dir=str(tmp_path / "conf"), min_confidence=1), progress=False)
+    with open_shard(keep.shards[0]) as a, open_shard(drop.shards[0]) as b:
+        da, db = a.depth_raw(0), b.depth_raw(0)
+        assert (da[:120] > 0).mean() > 0.9 and (db[:120] == 0).all()  # colour grid: 2x the depth rows
+        np.testing.assert_array_equal(da[120:], db[120:])
+        assert (b.labels(0)[:120] == 0).all() and b.meta.params["min_confidence"] == 1
+        assert "min_confidence" not in a.meta.params  # unset: shards of older versions still resume
+    from glovelabel.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--min-confidence must be 0, 1 or 2"):
+        IngestOptions(min_confidence=3)
+
+
 def test_cli_ingest_and_seed(rec, tmp_path):
     path, gts = rec
     x, y, w, h = blobs.rect_of(gts[0], 1, 12)

@@ -83,8 +83,10 @@ def write_recording(path: Path, n: int = 24, h: int = 240, w: int = 320, depth_f
     return gts
 
 
-def write_r3d(path: Path, n: int = 4, h: int = 240, w: int = 320) -> None:
-    """A Record3D .r3d of blob frames: JPEG colour at w x h, LZFSE float32 depth at half size."""
+def write_r3d(path: Path, n: int = 4, h: int = 240, w: int = 320, low_conf_rows: int = 0) -> None:
+    """A Record3D .r3d of blob frames: JPEG colour at w x h, LZFSE float32 depth at half size;
+    with ``low_conf_rows`` > 0 also confidence maps, 0 (low) in the first that many depth rows
+    and 2 (high) below."""
     import json
     import zipfile
 
@@ -99,6 +101,10 @@ def write_r3d(path: Path, n: int = 4, h: int = 240, w: int = 320) -> None:
             ok, jpg = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
             z.writestr(f"rgbd/{i}.jpg", jpg.tobytes())
             z.writestr(f"rgbd/{i}.depth", liblzfse.compress(np.ascontiguousarray(depth[::2, ::2]).tobytes()))
+            if low_conf_rows:
+                conf = np.full((h // 2, w // 2), 2, np.uint8)
+                conf[:low_conf_rows] = 0
+                z.writestr(f"rgbd/{i}.conf", liblzfse.compress(conf.tobytes()))
 
 
 def write_colour_only(path: Path, n: int = 3, h: int = 240, w: int = 320) -> None:

@@ -35,7 +35,7 @@ def scene(i: int, h: int = H, w: int = W) -> tuple[np.ndarray, np.ndarray]:
 
 def write_r3d(path: Path, n: int = 3, *, w: int = 64, h: int = 48, dw: int = 16, dh: int = 12,
               K=(60.0, 0, 0, 0, 61.0, 0, 31.5, 23.5, 1), skip: tuple[str, ...] = (),
-              bad_depth: tuple[int, ...] = ()) -> dict:
+              bad_depth: tuple[int, ...] = (), conf=None) -> dict:
     """A tiny Record3D .r3d; returns the depth maps (metres) and colours it stored."""
     import cv2
     import liblzfse
@@ -60,7 +60,9 @@ def write_r3d(path: Path, n: int = 3, *, w: int = 64, h: int = 48, dw: int = 16,
             if not (i == n - 1 and "depth" in skip):
                 data = b"\x00garbage" if i in bad_depth else liblzfse.compress(d.tobytes())
                 z.writestr(f"rgbd/{i}.depth", data)
-            z.writestr(f"rgbd/{i}.conf", liblzfse.compress(np.full((dh, dw), 2, np.uint8).tobytes()))
+            c = np.full((dh, dw), 2, np.uint8) if conf is None else conf(i)
+            if c is not None:
+                z.writestr(f"rgbd/{i}.conf", liblzfse.compress(np.ascontiguousarray(c, np.uint8).tobytes()))
     return {"depths": depths, "colors": colors, "meta": meta}
 
 

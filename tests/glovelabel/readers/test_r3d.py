@@ -34,6 +34,37 @@ def test_read_upsampled_to_colour_grid(tmp_path):
         assert np.abs(f.color[10, 60].astype(int) - (20, 40, 220)).max() < 12
 
 
+def test_min_confidence_drops_low_confidence_depth(tmp_path):
+    path = tmp_path / "take.r3d"
+
+    def conf(i):  # frame 1 has no map at all
+        if i == 1:
+            return None
+        c = np.full((12, 16), 2, np.uint8)
+        c[:, :4] = 0
+        c[:, 4:8] = 1
+        return c
+
+    truth = write_r3d(path, n=3, conf=conf)
+    with open_recording(path) as rec:
+        every = list(rec.frames())
+    for level, dropped_cols in ((1, 4), (2, 8)):
+        with open_recording(path, registration="depth", min_confidence=level) as rec:
+            got = list(rec.frames())
+            info = dict(rec.source_info)
+        for f, d in zip(got, truth["depths"], strict=True):
+            if f.index == 1:  # no confidence map: depth kept as recorded
+                np.testing.assert_array_equal(f.depth, every[1].depth[::4, ::4])
+                continue
+            assert np.isnan(f.depth[:, :dropped_cols]).all()
+            np.testing.assert_array_equal(f.depth[1:, dropped_cols:], d[1:, dropped_cols:])
+        assert info["frames_without_confidence"] == 1 and info["min_confidence"] == level
+    from glovelabel.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--min-confidence must be 0, 1 or 2"):
+        open_recording(path, min_confidence=5)
+
+
 def test_registration_depth_grid(tmp_path):
     path = tmp_path / "take.r3d"
     truth = write_r3d(path, n=2)
