@@ -128,6 +128,11 @@ def test_bad_options_exit_2(tmp_path, blob_shards, capsys):
         assert _train(blob_shards, tmp_path / "r", "--translate-x", bad) == 2
         err = capsys.readouterr().err
         assert "--translate-x" in err and err.count("\n") == 1
+    # SMALL trains at 64x48: a window must be multiples of 16 inside it
+    for opt, bad in (("--crop", "16x"), ("--crop", "24x16"), ("--crop", "80x48"), ("--ema", "1.5")):
+        assert _train(blob_shards, tmp_path / "r", opt, bad) == 2
+        err = capsys.readouterr().err
+        assert opt in err and err.count("\n") == 1 and "Traceback" not in err
     assert not (tmp_path / "r" / "last.pt").exists()
 
 
