@@ -104,8 +104,8 @@ def depth_from_uint16(raw: np.ndarray, unit_m: float = 0.001) -> np.ndarray:
     """uint16 depth in ``unit_m`` steps (0 invalid) to float32 metres with NaN invalid.
 
     Three OpenCV calls (scale, compare, masked OR of the NaN bit pattern into the zeros):
-    0.12 ms per 640x480 frame against 0.55 ms for numpy's cast + boolean assignment, the
-    same values bit for bit, and the GIL released throughout (every reader pays this)."""
+    the same values bit for bit as numpy's cast + boolean assignment, several times faster
+    in a one-off timing, and the GIL released throughout (every reader pays this)."""
     import cv2
 
     raw = np.asarray(raw)

@@ -4,9 +4,12 @@ Prints, for handseg-8 (and --variants): eval-mode forward latency (median of tim
 the ratio to the thesis's iPhone X (22-25 ms) and to the DESIGN anchor for Listing 1 in PyTorch
 on one core (~9.5 ms), and training throughput (forward + cross-entropy + backward + Adam step,
 batch 32, random inputs, so data loading is excluded), and the post-processing cost per 320x240
-frame: the thesis's largest component per hand (baseline) against the component vote. Usage:
+frame: the thesis's largest component per hand (baseline) against the component vote; with
+--crop WxH also training throughput on WxH windows (`seg train --crop`), as a ratio to whole
+320x240 frames measured in the same run. Usage:
 
     .venv/bin/python tools/bench/bench_handseg.py [--variants 8 16] [--threads 1] [--train-steps 5]
+                                                  [--batch 32] [--crop 160x128]
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=50)
     ap.add_argument("--train-steps", type=int, default=5)
     ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--crop", default=None, help="also time training on WxH windows, e.g. 160x128")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     from hpe_train.models.registry import create_model
@@ -83,6 +87,11 @@ def main() -> None:
         print(f"  inference batch 1: {ms:.2f} ms/frame (target <= 10 ms) | iPhone X 22-25 ms: {22 / ms:.1f}-"
               f"{25 / ms:.1f}x faster | DESIGN anchor 9.5 ms: {9.5 / ms:.2f}x faster")
         print(f"  training batch {a.batch}: {sps:.1f} samples/s ({1000 / sps:.1f} ms/sample)")
+        if a.crop:
+            cw, ch = (int(v) for v in a.crop.lower().split("x"))
+            cps = train_samples_per_s(m, a.batch, a.train_steps, h=ch, w=cw)
+            print(f"  training batch {a.batch} on {cw}x{ch} windows: {cps:.1f} samples/s "
+                  f"({cps / sps:.2f}x whole frames)")
     lc, cv = postprocess_ms()
     print(f"post-processing 320x240: largest component {lc:.2f} ms/frame (baseline), component vote "
           f"{cv:.2f} ms/frame ({cv / lc:.2f}x the baseline)")
