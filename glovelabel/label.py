@@ -66,7 +66,7 @@ class LabelParams:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
-#: (x, y, w, h) bounding box in pixels and the blob's mask inside it (uint8, 0 or 1)
+#: (x, y, w, h) bounding box in pixels and the blob's mask inside it (uint8, 0 or 255)
 Blob = tuple[tuple[int, int, int, int], np.ndarray]
 _OVERLAP_LUT = np.array([0, 1, 2, 0] + [0] * 252, np.uint8)  # 1+2 = 3 (both gloves) -> background
 #: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over 0-16.384 m
@@ -74,9 +74,38 @@ _OVERLAP_LUT = np.array([0, 1, 2, 0] + [0] * 252, np.uint8)  # 1+2 = 3 (both glo
 _SNAP_BINS, _SNAP_MAX_M = 16384, 16.384
 
 
+#: OpenCV's Python binding reads an array of these shapes next to a number as the Scalar
+#: itself: cv2.compare(a, 2, ...) then returns a 4x1 result, silently wrong for 4x1 input
+_SCALAR_SHAPES = ((1, 1), (4, 1))
+_NP_CMP = {cv2.CMP_EQ: np.equal, cv2.CMP_GE: np.greater_equal}
+
+
+def _compare(a: np.ndarray, value: float, op: int) -> np.ndarray:
+    """``cv2.compare(a, value, op)`` (0/255 uint8) that is also right for 1x1 and 4x1 arrays."""
+    if a.shape in _SCALAR_SHAPES:
+        return _NP_CMP[op](a, value).astype(np.uint8) * np.uint8(255)
+    return cv2.compare(a, value, op)
+
+
+def median_blur_mask(mask: np.ndarray, ksize: int) -> np.ndarray:
+    """``cv2.medianBlur(mask, ksize)`` of a 0/255 uint8 mask, computed as a box count: the median
+    of k*k binary values is 255 exactly when more than half of them are. Same output (both
+    replicate the border), ~6x faster on a glove's box (ksize odd; 1 returns ``mask``)."""
+    if ksize <= 1:
+        return mask
+    k2 = ksize * ksize
+    if k2 * 255 > 65535:  # the sum of 255s must fit in uint16 (ksize <= 15)
+        return cv2.medianBlur(mask, ksize)
+    count = cv2.boxFilter(mask, cv2.CV_16U, (ksize, ksize), normalize=False, borderType=cv2.BORDER_REPLICATE)
+    return _compare(count, (k2 // 2 + 1) * 255, cv2.CMP_GE)
+
+
 def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int) -> Blob | None:
     """The largest 8-connected component (or the one overlapping ``prev`` most) as a :data:`Blob`."""
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask_u8, connectivity=8, ltype=cv2.CV_32S)
+    h, w = mask_u8.shape
+    # 16-bit labels are cheaper to write; a box has at most ceil(h/2)*ceil(w/2) 8-connected blobs
+    ltype = cv2.CV_16U if ((h + 1) // 2) * ((w + 1) // 2) < 65535 else cv2.CV_32S
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask_u8, connectivity=8, ltype=ltype)
     if n <= 1:
         return None
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
@@ -92,7 +121,7 @@ def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int)
     # everything after this works inside the blob's bounding box: a glove covers a few % of
     # the frame. The per-pixel work is in cv2 calls, which release the GIL, so ingest's
     # labelling threads run side by side (numpy's boolean indexing and median hold it).
-    return (x, y, w, h), cv2.compare(lab[y:y + h, x:x + w], best, cv2.CMP_EQ) // 255
+    return (x, y, w, h), _compare(lab[y:y + h, x:x + w], best, cv2.CMP_EQ)
 
 
 def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float) -> Blob:
@@ -103,15 +132,16 @@ def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float) -> Blob:
     if d.dtype != np.float32:
         d = d.astype(np.float32)
     # calcHist would count NaN in its last bin: valid pixels only
-    valid = cv2.bitwise_and(m, cv2.compare(d, d, cv2.CMP_EQ) // 255)
-    hist = cv2.calcHist([d], [0], valid, [_SNAP_BINS], [0.0, _SNAP_MAX_M]).ravel()
-    total = hist.sum()
+    valid = cv2.compare(d, d, cv2.CMP_EQ)
+    cv2.bitwise_and(valid, m, dst=valid)
+    cum = np.cumsum(cv2.calcHist([d], [0], valid, [_SNAP_BINS], [0.0, _SNAP_MAX_M]).ravel())
+    total = cum[-1]
     if total <= 0:
         return blob
-    k = int(np.searchsorted(np.cumsum(hist), total / 2.0))
+    k = int(np.searchsorted(cum, total / 2.0))
     med = (k + 0.5) * _SNAP_MAX_M / _SNAP_BINS
     keep = cv2.inRange(d, med - tol_m, med + tol_m)  # NaN fails the test
-    return (x, y, w, h), cv2.bitwise_and(m, keep // 255)
+    return (x, y, w, h), cv2.bitwise_and(m, keep, dst=keep)
 
 
 def _grabcut_refine(rgb: np.ndarray, blob: Blob, iterations: int = 2) -> Blob:
@@ -123,7 +153,7 @@ def _grabcut_refine(rgb: np.ndarray, blob: Blob, iterations: int = 2) -> Blob:
     pad = 12
     x0, y0, x1, y1 = max(0, x - pad), max(0, y - pad), min(W, x + w + pad), min(H, y + h + pad)
     c = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    c[y - y0:y - y0 + h, x - x0:x - x0 + w] = m
+    c[y - y0:y - y0 + h, x - x0:x - x0 + w] = m // 255
     k = np.ones((5, 5), np.uint8)
     sure = cv2.erode(c, k, iterations=2)
     maybe = cv2.dilate(c, k, iterations=1)
@@ -137,7 +167,7 @@ def _grabcut_refine(rgb: np.ndarray, blob: Blob, iterations: int = 2) -> Blob:
     cv2.setRNGSeed(0)
     cv2.grabCut(np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1]), gc, None, bgd, fgd, iterations,
                 cv2.GC_INIT_WITH_MASK)
-    return (x0, y0, x1 - x0, y1 - y0), ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
+    return (x0, y0, x1 - x0, y1 - y0), ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8) * np.uint8(255)
 
 
 class Labeller:
@@ -184,8 +214,7 @@ class Labeller:
                 continue
             x0, y0, x1, y1 = max(0, bx - r), max(0, by - r), min(W, bx + bw + r), min(H, by + bh + r)
             m = m[y0:y1, x0:x1]
-            if p.median_ksize > 1:
-                m = cv2.medianBlur(m, p.median_ksize)
+            m = median_blur_mask(m, p.median_ksize)
             prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
             blob = _pick_component(m, prev, p.min_area_px)
             if blob is None:
@@ -198,7 +227,10 @@ class Labeller:
                 blob = _grabcut_refine(rgb, blob)
             (x, y, w, h), bm = blob
             region = out[y:y + h, x:x + w]
-            cv2.add(region, side, dst=region, mask=bm)  # in place; both gloves -> 3
+            if region.shape in _SCALAR_SHAPES:
+                region[bm > 0] += np.uint8(side)
+            else:
+                cv2.add(region, side, dst=region, mask=bm)  # in place; both gloves -> 3
             blobs[side] = blob
         # §3.2: overlap -> background, depth outside R_D or NaN -> background. Labels are 0
         # outside the blobs' boxes, so both tests run on the union of the boxes only.

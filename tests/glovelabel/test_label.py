@@ -185,3 +185,30 @@ def test_box_restricted_labelling_equals_the_full_frame_reference(seed):
     got = label_frame(rgb, depth, MODEL, THESIS)
     want = _reference_3_2(rgb, depth, MODEL, THESIS)
     assert want.any() and np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("ksize", [1, 3, 5, 7, 15, 17])
+def test_median_blur_mask_equals_cv2_median_blur(ksize):
+    from glovelabel.label import median_blur_mask
+
+    rng = np.random.default_rng(ksize)
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(1, 60, 2))
+        m = (rng.random((h, w)) < rng.random()).astype(np.uint8) * np.uint8(255)
+        want = m if ksize == 1 else cv2.medianBlur(m, ksize)
+        assert np.array_equal(median_blur_mask(m, ksize), want), (h, w)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (4, 1), (1, 4), (2, 2)])
+@pytest.mark.parametrize("refine", ["none", "depth"])
+def test_tiny_blobs_are_labelled_whole(shape, refine):
+    # OpenCV's binding reads a 1x1 or 4x1 array beside a number as the Scalar itself: a blob
+    # with such a bounding box once raised (1x1) or lost 3 of its 4 pixels (4x1)
+    h, w = shape
+    rgb = np.zeros((30, 40, 3), np.uint8)
+    rgb[10:10 + h, 20:20 + w] = blobs.hsv_to_rgb(blobs.GREEN)
+    depth = np.full((30, 40), 0.6, np.float32)
+    lab = label_frame(rgb, depth, MODEL, LabelParams(median_ksize=1, refine=refine))
+    want = np.zeros((30, 40), np.uint8)
+    want[10:10 + h, 20:20 + w] = 1
+    assert np.array_equal(lab, want)
