@@ -109,7 +109,8 @@ def depth_from_uint16(raw: np.ndarray, unit_m: float = 0.001) -> np.ndarray:
     import cv2
 
     raw = np.asarray(raw)
-    if raw.dtype != np.uint16 or raw.ndim != 2:
+    # (OpenCV's binding would read a 1x1 or 4x1 array beside a number as the Scalar itself)
+    if raw.dtype != np.uint16 or raw.ndim != 2 or raw.shape in ((1, 1), (4, 1)):
         d = raw.astype(np.float32) * np.float32(unit_m)
         d[raw == 0] = np.nan
         return d

@@ -36,6 +36,7 @@ import numpy as np
 from glovelabel import __version__
 from glovelabel.colour import ColourModel, ProposalParams, Rect, propose_model, seed_from_rectangles
 from glovelabel.errors import ConfigError, InputError, RecordingError, ShardError
+from glovelabel.camera import depth_from_uint16
 from glovelabel.label import Labeller, LabelParams
 from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of this module's API)
 
@@ -189,8 +190,8 @@ def open_recording_for(path: str | os.PathLike, opts: IngestOptions):
 
 
 def _check_frame(path: Path, fr, params: LabelParams) -> None:
-    if fr.color.ndim != 3 or fr.color.shape[2] != 3 or fr.color.shape[:2] != fr.depth.shape:
-        raise RecordingError(path, f"frame {fr.index}: colour {fr.color.shape} and depth {fr.depth.shape} "
+    if fr.color.ndim != 3 or fr.color.shape[2] != 3 or fr.color.shape[:2] != fr.shape:
+        raise RecordingError(path, f"frame {fr.index}: colour {fr.color.shape} and depth {fr.shape} "
                                    "are not on the same pixel grid")
 
 
@@ -467,21 +468,26 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             if seg_of(fr.index) != label_seg[0]:
                 labeller.reset()
                 label_seg[0] = seg_of(fr.index)
-            lab = labeller.label(fr.color, fr.depth)
             raw = getattr(fr, "depth_raw", None)
-            if raw is None or getattr(fr, "depth_unit_m", 0.0) != opts.depth_unit_m:
-                raw = depth_to_raw(fr.depth, opts.depth_unit_m)  # the stream's integers are in another unit
+            unit = getattr(fr, "depth_unit_m", 0.0)
+            depth = fr.depth
+            lab = labeller.label(fr.color, depth) if depth is not None else labeller.label(fr.color, raw, unit)
+            if raw is None or unit != opts.depth_unit_m:  # the stream's integers are in another unit
+                raw = depth_to_raw(depth if depth is not None else depth_from_uint16(raw, unit), opts.depth_unit_m)
             if enc[0] is None:
-                h, w = fr.depth.shape
+                h, w = fr.shape
                 enc[0] = FrameEncoder(h, w, color_format=opts.color_format, compression=opts.compression,
                                       depth_unit_m=opts.depth_unit_m)
-            return fr.index, fr.depth.shape, enc[0].encode(raw, lab, fr.color, fr.index, fr.timestamp, where=path)
+            return fr.index, fr.shape, enc[0].encode(raw, lab, fr.color, fr.index, fr.timestamp, where=path,
+                                                   color_i420=getattr(fr, "color_i420", None))
 
         if end is not None and first >= end:
             frames = iter(())  # every segment is already complete (killed before the run record)
         else:
             if opts.threads:
                 rec.prefetch = 0  # the decode thread below is the read-ahead: one hand-off fewer
+            if hasattr(rec, "depth_metres"):
+                rec.depth_metres = False  # labels come from the stream's integers (same labels)
             frames = rec.frames(start=first, end=end, every=opts.every)
         stop = threading.Event()
         written: list[Path] = [keep[s] for s in range(s0)]

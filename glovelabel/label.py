@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, fields
 import cv2
 import numpy as np
 
-from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
+from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M, depth_from_uint16
 from glovelabel.colour import ColourModel, HSVRange
 from glovelabel.errors import ConfigError
 
@@ -124,11 +124,13 @@ def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int)
     return (x, y, w, h), _compare(lab[y:y + h, x:x + w], best, cv2.CMP_EQ)
 
 
-def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float) -> Blob:
+def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float, origin: tuple[int, int] = (0, 0)) -> Blob:
     """Drop blob pixels whose depth (metres) is more than ``tol_m`` from the median depth of
-    the blob's valid pixels (to 1 mm; depths beyond 16 m do not count)."""
+    the blob's valid pixels (to 1 mm; depths beyond 16 m do not count). ``depth`` is a window
+    of the frame whose top-left pixel is ``origin`` (x, y)."""
     (x, y, w, h), m = blob
-    d = depth[y:y + h, x:x + w]
+    ox, oy = origin
+    d = depth[y - oy:y - oy + h, x - ox:x - ox + w]
     if d.dtype != np.float32:
         d = d.astype(np.float32)
     # calcHist would count NaN in its last bin: valid pixels only
@@ -194,27 +196,45 @@ class Labeller:
         """The (left, right) HSV ranges used for the next frame (differ from the model if adapting)."""
         return self._ranges[LEFT], self._ranges[RIGHT]
 
-    def label(self, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """HxW uint8 labels of one frame: RGB uint8 HxWx3, depth float32 HxW metres (NaN invalid)."""
+    def label(self, rgb: np.ndarray, depth: np.ndarray, depth_unit_m: float | None = None) -> np.ndarray:
+        """HxW uint8 labels of one frame: RGB uint8 HxWx3, depth float32 HxW metres (NaN invalid),
+        or the depth's uint16 integers (0 invalid) with ``depth_unit_m`` metres per step: then
+        only the windows around the gloves are converted to metres (the labels are the same)."""
         p = self.params
         if rgb.shape[:2] != depth.shape:
             raise ConfigError(f"colour {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} "
                               "are not on the same pixel grid")
+        raw = depth_unit_m is not None
+        if raw and depth.dtype != np.uint16:
+            raise ConfigError(f"depth_unit_m is for uint16 depth, got {depth.dtype}")
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
         out = np.zeros(depth.shape, np.uint8)
-        blobs: dict[int, Blob] = {}
         H, W = depth.shape
         r = p.median_ksize // 2
+        # blur and label only the box around each colour mask (+ the blur radius): outside it
+        # everything is 0, so the result equals the full-frame one at a fraction of the cost
+        masks = {}
         for side in (LEFT, RIGHT):
             m = self._ranges[side].mask_u8(hsv)
-            # blur and label only the box around the colour mask (+ the blur radius): outside it
-            # everything is 0, so the result equals the full-frame one at a fraction of the cost
             bx, by, bw, bh = cv2.boundingRect(m)
-            if bw == 0:
-                continue
-            x0, y0, x1, y1 = max(0, bx - r), max(0, by - r), min(W, bx + bw + r), min(H, by + bh + r)
-            m = m[y0:y1, x0:x1]
-            m = median_blur_mask(m, p.median_ksize)
+            if bw:
+                masks[side] = m, (max(0, bx - r), max(0, by - r), min(W, bx + bw + r), min(H, by + bh + r))
+        if not masks:
+            return self._finish(hsv, out, {})
+        origin = (0, 0)
+        raw_depth = depth
+        if raw:
+            # every blob lies inside the union of the mask boxes: metres for that window only
+            x0 = min(b[0] for _, b in masks.values())
+            y0 = min(b[1] for _, b in masks.values())
+            x1 = max(b[2] for _, b in masks.values())
+            y1 = max(b[3] for _, b in masks.values())
+            depth = depth_from_uint16(depth[y0:y1, x0:x1], depth_unit_m)
+            origin = (x0, y0)
+        ox, oy = origin
+        blobs: dict[int, Blob] = {}
+        for side, (m, (x0, y0, x1, y1)) in masks.items():
+            m = median_blur_mask(m[y0:y1, x0:x1], p.median_ksize)
             prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
             blob = _pick_component(m, prev, p.min_area_px)
             if blob is None:
@@ -222,7 +242,7 @@ class Labeller:
             (x, y, w, h), bm = blob
             blob = (x + x0, y + y0, w, h), bm
             if p.refine == "depth":
-                blob = _depth_snap(blob, depth, p.depth_tol_m)
+                blob = _depth_snap(blob, depth, p.depth_tol_m, origin)
             elif p.refine == "grabcut":
                 blob = _grabcut_refine(rgb, blob)
             (x, y, w, h), bm = blob
@@ -239,8 +259,17 @@ class Labeller:
             x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
             x1, y1 = max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes)
             sub = cv2.LUT(out[y0:y1, x0:x1], _OVERLAP_LUT)
-            ok = cv2.inRange(depth[y0:y1, x0:x1], p.depth_min_m, p.depth_max_m)  # NaN fails the test
+            dh, dw = depth.shape
+            if x0 >= ox and y0 >= oy and x1 - ox <= dw and y1 - oy <= dh:
+                d = depth[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
+            else:  # a GrabCut box grew past the window
+                d = depth_from_uint16(raw_depth[y0:y1, x0:x1], depth_unit_m)
+            ok = cv2.inRange(d, p.depth_min_m, p.depth_max_m)  # NaN fails the test
             out[y0:y1, x0:x1] = cv2.bitwise_and(sub, ok)
+        return self._finish(hsv, out, blobs)
+
+    def _finish(self, hsv: np.ndarray, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
+        p = self.params
         if p.temporal:
             for side in (LEFT, RIGHT):
                 self._prev[side] = out == side

@@ -212,6 +212,48 @@ def encode_jpeg(color_rgb: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> n
     return buf.reshape(-1)
 
 
+#: BT.601 video range (Y 16..235, Cb/Cr 16..240) to the full range JFIF assumes, as 256-entry LUTs
+_Y_FULL = np.clip(np.round((np.arange(256) - 16) * (255.0 / 219.0)), 0, 255).astype(np.uint8)
+_C_FULL = np.clip(np.round((np.arange(256) - 128) * (255.0 / 224.0) + 128), 0, 255).astype(np.uint8)
+
+
+def _simplejpeg():
+    try:
+        import simplejpeg
+
+        return simplejpeg
+    except ImportError:  # an optional speed-up: without it colour goes through RGB and OpenCV
+        return None
+
+
+def encode_jpeg_i420(i420: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> np.ndarray | None:
+    """JPEG bytes (1-D uint8) straight from a decoder's I420 planes: ``(3H/2) x W`` uint8, Y then
+    U then V, BT.601 video range (what H.264/HEVC decoders give). None if simplejpeg is missing
+    or the layout does not fit (the caller then encodes RGB with :func:`encode_jpeg`).
+
+    Decodes to the same colours as the RGB that :func:`glovelabel.readers.container.frame_rgb`
+    makes of the planes, ~0.2 ms cheaper per 640x480 frame than RGB through OpenCV, and it
+    keeps the decoder's chroma instead of subsampling an upsampled copy a second time.
+    """
+    sj = _simplejpeg()
+    rows, w = i420.shape
+    h = rows * 2 // 3
+    if sj is None or i420.dtype != np.uint8 or h * 3 != rows * 2 or h % 2 or w % 2:
+        return None
+    import cv2
+
+    full = cv2.LUT(i420[:h], _Y_FULL), cv2.LUT(i420[h:], _C_FULL).reshape(-1)
+    q = (h // 2) * (w // 2)
+    u = full[1][:q].reshape(h // 2, w // 2)
+    v = full[1][q:].reshape(h // 2, w // 2)
+    return np.frombuffer(sj.encode_jpeg_yuv_planes(full[0], u, v, quality=int(quality)), np.uint8)
+
+
+def _encode_review_jpeg(color_rgb: np.ndarray, i420: np.ndarray | None, quality: int) -> np.ndarray:
+    out = encode_jpeg_i420(i420, quality) if i420 is not None else None
+    return out if out is not None else encode_jpeg(color_rgb, quality)
+
+
 def decode_jpeg(data: np.ndarray) -> np.ndarray:
     """JPEG bytes (1-D uint8) to HxWx3 uint8 RGB; ValueError if undecodable."""
     import cv2
@@ -292,11 +334,12 @@ class FrameEncoder:
 
     def encode(self, depth_m: np.ndarray, labels: np.ndarray, color: np.ndarray | None, source_index: int,
                timestamp: float, status: Status | int = Status.UNREVIEWED, *, where: Path | str = "frame",
-               jpeg_pool=None, wait_jpeg: bool = True) -> EncodedFrame:
+               jpeg_pool=None, wait_jpeg: bool = True, color_i420: np.ndarray | None = None) -> EncodedFrame:
         """Check and encode one frame (arguments as :meth:`ShardWriter.append`); ShardError naming
         ``where`` on bad input. With ``jpeg_pool`` (an Executor) the JPEG runs beside the deflate;
         with ``wait_jpeg=False`` too the frame carries the pending Future and the caller's thread
-        moves on (``append_encoded`` waits for it)."""
+        moves on (``append_encoded`` waits for it). ``color_i420``: the decoder's planes that
+        ``color`` was converted from (see :func:`encode_jpeg_i420`), encoded instead of ``color``."""
         h, w = self.height, self.width
         depth_m = np.asarray(depth_m)
         labels = np.asarray(labels)
@@ -318,7 +361,10 @@ class FrameEncoder:
         code = int(Status.parse(status))
         jpeg = None
         if self.color_format == "jpeg":
-            jpeg = jpeg_pool.submit(encode_jpeg, color, self.jpeg_quality) if jpeg_pool is not None else None
+            if color_i420 is not None and color_i420.shape != (h * 3 // 2, w):
+                color_i420 = None
+            jpeg = jpeg_pool.submit(_encode_review_jpeg, color, color_i420, self.jpeg_quality) \
+                if jpeg_pool is not None else None
         raw = depth_m if depth_m.dtype == np.uint16 else depth_to_raw(depth_m, self.depth_unit_m)
         if self.compression in _DIRECT:
             raw_b = np.ascontiguousarray(raw).data
@@ -331,7 +377,7 @@ class FrameEncoder:
             d_chunk, l_chunk = raw, labels
         if self.color_format == "jpeg":
             if jpeg is None:
-                color = encode_jpeg(color, self.jpeg_quality)
+                color = _encode_review_jpeg(color, color_i420, self.jpeg_quality)
             else:
                 color = jpeg.result() if wait_jpeg else jpeg
         return EncodedFrame(d_chunk, l_chunk, color, int(source_index), float(timestamp), code, self.key)

@@ -16,7 +16,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from glovelabel.camera import Intrinsics
+from glovelabel.camera import Intrinsics, depth_from_uint16
 from glovelabel.errors import ConfigError, RecordingError
 
 #: How many leading frames must all lack valid depth before a recording is rejected.
@@ -123,7 +123,7 @@ class Recording(ABC):
     @staticmethod
     def _resized(it: Iterator[Frame], w: int, h: int) -> Iterator[Frame]:
         for f in it:
-            yield Frame(f.index, f.timestamp, color_to_grid(f.color, w, h), depth_to_color_grid(f.depth, w, h))
+            yield Frame(f.index, f.timestamp, color_to_grid(f.color, w, h), depth_to_color_grid(frame_depth_m(f), w, h))
 
     def _checked(self, it: Iterator[Frame]) -> Iterator[Frame]:
         skipped0 = self.n_skipped
@@ -135,7 +135,7 @@ class Recording(ABC):
         if not head and self.n_skipped > skipped0:
             raise RecordingError(self.path, f"no frame could be decoded ({self.n_skipped - skipped0} undecodable "
                                  "packets or frames skipped)")
-        if head and not any(np.isfinite(f.depth).any() for f in head):
+        if head and not any(_any_valid_depth(f) for f in head):
             raise RecordingError(self.path, f"depth is invalid (0 / NaN) everywhere in the first {len(head)} "
                                  "frame(s): wrong depth stream or depth unit?")
         yield from head
@@ -210,6 +210,21 @@ def prefetched(it: Iterator[Frame], depth: int) -> Iterator[Frame]:
     finally:
         stop.set()
         thread.join()
+
+
+def frame_depth_m(frame: Frame) -> np.ndarray:
+    """The frame's depth in metres, float32 HxW, NaN invalid, also for a frame that carries only
+    its stream's integers (``depth`` None, ``depth_raw`` + ``depth_unit_m``: see
+    ``ContainerRecording.depth_metres``)."""
+    if frame.depth is not None:
+        return frame.depth
+    return depth_from_uint16(frame.depth_raw, frame.depth_unit_m)  # type: ignore[attr-defined]
+
+
+def _any_valid_depth(frame: Frame) -> bool:
+    if frame.depth is None:
+        return bool(np.any(frame.depth_raw))  # type: ignore[attr-defined]
+    return bool(np.isfinite(frame.depth).any())
 
 
 def decode_only(recording: Recording, start: int = 0, end: int | None = None, every: int = 1) -> DecodeStats:

@@ -48,11 +48,20 @@ def frame_rgb(frame) -> np.ndarray:
     releases the GIL; PyAV's swscale path holds it (~0.2 ms per 640x480 frame, measured
     with py-spy), and ingest's other threads wait for it. Both use BT.601 video range.
     """
+
+    return frame_rgb_i420(frame)[0]
+
+
+def frame_rgb_i420(frame) -> tuple[np.ndarray, np.ndarray | None]:
+    """(:func:`frame_rgb`, the decoder's I420 planes as one ``(3H/2) x W`` uint8 array, or None
+    when the frame is not yuv420p with even sides). Ingest encodes the review JPEG from the
+    planes (:func:`glovelabel.shards.encode_jpeg_i420`)."""
     import cv2
 
     if frame.format.name == "yuv420p" and frame.width % 2 == 0 and frame.height % 2 == 0:
-        return cv2.cvtColor(frame.to_ndarray(), cv2.COLOR_YUV2RGB_I420)
-    return frame.to_ndarray(format="rgb24")
+        i420 = frame.to_ndarray()
+        return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), i420
+    return frame.to_ndarray(format="rgb24"), None
 
 
 def frame_gray16(frame) -> np.ndarray:
@@ -141,6 +150,15 @@ class ContainerFrame(Frame):
 
     depth_raw: np.ndarray | None = None
     depth_unit_m: float = 0.0
+    #: the colour as the decoder gave it, when ``color`` is exactly its conversion: I420 planes,
+    #: ``(3H/2) x W`` uint8, BT.601 video range (see :func:`frame_rgb_i420`); else None
+    color_i420: np.ndarray | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width) of the common grid, pixels (``depth`` may be None: see
+        :attr:`ContainerRecording.depth_metres`)."""
+        return (self.depth if self.depth is not None else self.depth_raw).shape  # type: ignore[union-attr]
 
 
 class ContainerRecording(Recording):
@@ -151,16 +169,22 @@ class ContainerRecording(Recording):
 
     _color_index: int
     _depth_index: int
+    #: False: a frame whose depth needs no resampling carries ``depth=None`` and only
+    #: ``depth_raw`` + ``depth_unit_m``; ingest labels from the integers and so skips a
+    #: full-frame conversion to metres (~0.2 ms per 640x480 frame)
+    depth_metres: bool = True
 
     def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
         """(uint8 HxWx3 RGB, float32 HxW metres NaN-invalid) on the common grid."""
         raise NotImplementedError
 
-    def _convert_raw(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, float]:
+    def _convert_raw(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, float,
+                                                               np.ndarray | None]:
         """:meth:`_convert` plus the stream's uint16 depth and its unit (metres), when depth is
-        on the common grid unchanged (else None, 0)."""
+        on the common grid unchanged (else None, 0), and the colour's I420 planes when colour
+        is on the grid unchanged (else None)."""
         color, depth = self._convert(color_frame, depth_frame)
-        return color, depth, None, 0.0
+        return color, depth, None, 0.0, None
 
     def _pair_tolerance(self) -> float:
         return 0.5 / self.fps if self.fps else DEFAULT_PAIR_TOLERANCE_S
@@ -248,8 +272,8 @@ class ContainerRecording(Recording):
                         cq.popleft()
                         dq.popleft()
                         if select(idx, start, end, every):
-                            color, depth, raw, unit = self._convert_raw(cf, df)
-                            yield ContainerFrame(idx, float(tc - (t0 or 0.0)), color, depth, raw, unit)
+                            color, depth, raw, unit, i420 = self._convert_raw(cf, df)
+                            yield ContainerFrame(idx, float(tc - (t0 or 0.0)), color, depth, raw, unit, i420)
                     elif tc < td:  # a colour frame without depth: drop it, depth may match the next
                         cq.popleft()
                         self.source_info["unpaired_color"] = self.source_info.get("unpaired_color", 0) + 1
@@ -353,13 +377,15 @@ class GenericContainerRecording(ContainerRecording):
         return self._convert_raw(color_frame, depth_frame)[:2]
 
     def _convert_raw(self, color_frame, depth_frame):
-        color = frame_rgb(color_frame)
+        color, i420 = frame_rgb_i420(color_frame)
         raw = frame_gray16(depth_frame)
-        depth = depth_from_uint16(raw, self._unit_m)
         w, h = self._grid
-        same = depth.shape == (h, w)
-        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h), (raw if same else None), \
-            (self._unit_m if same else 0.0)
+        same = raw.shape == (h, w)
+        same_c = color.shape[:2] == (h, w)
+        depth = None if same and not self.depth_metres else \
+            depth_to_color_grid(depth_from_uint16(raw, self._unit_m), w, h)
+        return color_to_grid(color, w, h), depth, (raw if same else None), \
+            (self._unit_m if same else 0.0), (i420 if same_c else None)
 
 
 def open_container(path: Path, *, intrinsics: Intrinsics | str | None = None, depth_scale: float | None = None,

@@ -292,6 +292,48 @@ def test_container_frames_carry_the_stream_depth_that_ingest_stores(rec, tmp_pat
     np.testing.assert_array_equal(deps, np.stack([fr.depth_raw for fr in frames]))
 
 
+def test_ingest_labels_from_the_stream_integers_as_from_metres(rec, tmp_path):
+    # ingest asks the container reader for depth_raw only (depth_metres=False: no full-frame
+    # conversion); the frames and the labels must be those of the metres path
+    from glovelabel.label import Labeller
+    from glovelabel.readers import open_recording
+    from glovelabel.readers.base import frame_depth_m
+
+    path, _ = rec
+    with open_recording(path) as r:
+        full = list(r.frames(end=6))
+    with open_recording(path) as r:
+        r.depth_metres = False
+        lean = list(r.frames(end=6))
+    res = ingest(path, IngestOptions(out_dir=str(tmp_path / "o"), end=6), progress=False)
+    lab = Labeller(res.model)
+    labels = _read_all(tmp_path / "o")[2]
+    for a, b, stored in zip(full, lean, labels, strict=True):
+        assert b.depth is None and b.shape == a.shape and np.array_equal(b.depth_raw, a.depth_raw)
+        np.testing.assert_array_equal(frame_depth_m(b), a.depth)
+        want = lab.label(a.color, a.depth)
+        np.testing.assert_array_equal(lab.label(b.color, b.depth_raw, b.depth_unit_m), want)
+        np.testing.assert_array_equal(stored, want)
+
+
+def test_review_jpeg_from_the_decoders_planes_matches_the_rgb(rec):
+    from glovelabel.readers import open_recording
+    from glovelabel.shards import decode_jpeg, encode_jpeg, encode_jpeg_i420
+
+    path, _ = rec
+    with open_recording(path) as r:
+        fr = next(iter(r.frames(end=1)))
+    assert fr.color_i420 is not None and fr.color_i420.shape == (fr.shape[0] * 3 // 2, fr.shape[1])
+    planes = encode_jpeg_i420(fr.color_i420)
+    if planes is None:
+        pytest.skip("simplejpeg not installed")
+    via_rgb = cv2.PSNR(decode_jpeg(encode_jpeg(fr.color)), fr.color)
+    via_planes = cv2.PSNR(decode_jpeg(planes), fr.color)
+    # same colours (video range expanded to JFIF's full range), no worse than through RGB
+    assert via_planes > 38 and via_planes > via_rgb - 1.5, (via_planes, via_rgb)
+    assert encode_jpeg_i420(fr.color_i420[:-1]) is None  # not an I420 layout: caller falls back
+
+
 def test_parallel_labelling_workers_write_the_same_shards_as_one_thread(rec, tmp_path):
     # frames are labelled on a pool of threads but must reach the shard in source order,
     # with exactly the serial run's labels, depth and review JPEG

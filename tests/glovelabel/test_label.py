@@ -212,3 +212,24 @@ def test_tiny_blobs_are_labelled_whole(shape, refine):
     want = np.zeros((30, 40), np.uint8)
     want[10:10 + h, 20:20 + w] = 1
     assert np.array_equal(lab, want)
+
+
+@pytest.mark.parametrize("refine", ["none", "depth", "grabcut"])
+def test_labels_from_uint16_depth_equal_labels_from_metres(refine):
+    # the integer path converts only the windows around the gloves to metres
+    from glovelabel.camera import depth_from_uint16
+    from glovelabel.shards import depth_to_raw
+
+    rgb, depth, _ = blobs.scene()
+    rng = np.random.default_rng(3)
+    depth[rng.random(depth.shape) < 0.05] = np.nan
+    depth[:40, :] = 1.7  # beyond R_D
+    raw = depth_to_raw(depth, 0.001)
+    metres = depth_from_uint16(raw, 0.001)
+    p = LabelParams(refine=refine)
+    want = label_frame(rgb, metres, MODEL, p)
+    assert want.any()
+    got = Labeller(MODEL, p).label(rgb, raw, 0.001)
+    assert np.array_equal(got, want)
+    with pytest.raises(ConfigError):
+        Labeller(MODEL, p).label(rgb, metres, 0.001)

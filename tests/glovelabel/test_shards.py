@@ -380,6 +380,28 @@ def test_deflate_with_stdlib_zlib_when_isal_is_missing(tmp_path, monkeypatch):
     assert validate_shard(p) == []
 
 
+@pytest.mark.parametrize("have_simplejpeg", [True, False])
+def test_review_jpeg_from_i420_planes_or_rgb_fallback(tmp_path, monkeypatch, have_simplejpeg):
+    import cv2
+
+    import glovelabel.shards as shards
+
+    if not have_simplejpeg:
+        monkeypatch.setattr(shards, "_simplejpeg", lambda: None)
+    elif shards._simplejpeg() is None:
+        pytest.skip("simplejpeg not installed")
+    d, lab, rgb = _frames(1, seed=4)[0]
+    rgb = cv2.GaussianBlur(rgb, (9, 9), 3)  # camera-like content, so the JPEG error is small
+    i420 = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)
+    rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)  # the colour as a reader would give it
+    enc = FrameEncoder(*d.shape)
+    e = enc.encode(d, lab, rgb, 0, 0.0, color_i420=i420)
+    assert (shards.encode_jpeg_i420(i420) is not None) == have_simplejpeg
+    assert cv2.PSNR(shards.decode_jpeg(e.color), rgb) > 35
+    bad = enc.encode(d, lab, rgb, 0, 0.0, color_i420=i420[:-2])  # wrong layout: encoded from RGB
+    assert np.array_equal(bad.color, shards.encode_jpeg(rgb))
+
+
 def test_frames_encoded_on_worker_threads_then_appended(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 
