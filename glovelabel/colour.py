@@ -369,18 +369,29 @@ def _glove_component(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tu
     """The largest blob whose metric area (from depth and focal lengths) is hand-sized.
 
     Without depth or focal lengths: simply the largest blob. Returns (pixels, rect, centroid
-    column, mask) or (0, None, 0, None).
+    column, mask) or (0, None, 0, None). Blur and components run in the mask's bounding box
+    (+ the blur radius), which gives the full-frame result (outside it everything is 0).
     """
-    m = cv2.medianBlur(mask_u8, ksize)
+    from glovelabel.label import median_blur_mask
+
+    H, W = mask_u8.shape
+    bx, by, bw, bh = cv2.boundingRect(mask_u8)
+    if bw == 0:
+        return 0, None, 0.0, None
+    r = ksize // 2
+    x0, y0 = max(0, bx - r), max(0, by - r)
+    m = median_blur_mask(mask_u8[y0:min(H, by + bh + r), x0:min(W, bx + bw + r)], ksize)
     n, lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
     order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA])
     for i in order:
         a = int(stats[i, cv2.CC_STAT_AREA])
         if a < min_px:
             break
-        blob = lab == i
+        x, y, w, h = (int(v) for v in stats[i, :4])
+        inner = lab[y:y + h, x:x + w] == i
+        x, y = x + x0, y + y0
         if depth is not None and focal_px is not None:
-            z = depth[blob]
+            z = depth[y:y + h, x:x + w][inner]
             z = z[np.isfinite(z)]
             if len(z) == 0:
                 continue
@@ -388,8 +399,9 @@ def _glove_component(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tu
             a_m2 = float(np.median(z)) ** 2 * a / (focal_px[0] * focal_px[1])
             if not area_m2[0] <= a_m2 <= area_m2[1]:
                 continue
-        x, y, w, h = (int(v) for v in stats[i, :4])
-        return a, (x, y, w, h), float(cents[i][0]), blob
+        blob = np.zeros((H, W), bool)
+        blob[y:y + h, x:x + w] = inner
+        return a, (x, y, w, h), float(cents[i][0]) + x0, blob
     return 0, None, 0.0, None
 
 
@@ -426,6 +438,9 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
     hsvs = [cv2.cvtColor(im, cv2.COLOR_RGB2HSV) for im in imgs]
     oks = [valid_depth(d, im.shape[:2], depth_min_m, depth_max_m) for im, d in zip(imgs, deps, strict=True)]
     hist = _hue_histogram(hsvs, oks, params)
+    # chromatic pixels with valid depth, 0/255, once per frame (not once per hue peak)
+    goods = [(ok & _chroma_ok(hsv, params.chroma_min)).view(np.uint8) * np.uint8(255)
+             for hsv, ok in zip(hsvs, oks, strict=True)]
     area_img = imgs[0].shape[0] * imgs[0].shape[1]
     min_area = params.min_area_frac * area_img
 
@@ -440,9 +455,8 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
             continue
         rng = HSVRange((pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180, 0, 255, 0, 255)
         areas, chromas, rects, cxs, ious, prev, masks = [], [], [], [], [], None, []
-        for hsv, ok, dep in zip(hsvs, oks, deps, strict=True):
-            m = rng.mask_u8(hsv)
-            m[~(ok & _chroma_ok(hsv, params.chroma_min))] = 0
+        for hsv, good, dep in zip(hsvs, goods, deps, strict=True):
+            m = cv2.bitwise_and(rng.mask_u8(hsv), good)
             a, r, c, blob = _glove_component(m, dep, focal_px, params.hand_area_m2, min_area)
             rects.append(r if a >= min_area else None)
             cxs.append(c if a >= min_area else None)

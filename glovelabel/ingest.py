@@ -1,9 +1,9 @@
 """The ingest pipeline: recording -> colour model -> §3.2 labels -> HDF5 shards (+ model JSON, manifest).
 
-Three stages overlap on separate threads, joined by bounded queues: decoding (PyAV / cv2 /
-LZFSE, which release the GIL while they decode), labelling + encoding (cv2 labels, then the
-shard chunks: deflate of depth and labels, JPEG of the colour; all release the GIL) and
-writing (HDF5 calls only, on the calling thread). See docs/ingest.md for the measured
+Decoding (PyAV / cv2 / LZFSE, which release the GIL while they decode) and writing (HDF5
+calls only) run on the calling thread; labelling + encoding (cv2 labels, then the shard
+chunks: deflate of depth and labels, JPEG of the colour; all release the GIL) run on a pool
+of threads, at most ``_QUEUE_DEPTH`` frames ahead. See docs/ingest.md for the measured
 choices (threads over processes, what each stage costs).
 
 Segments: the selected source frames ``range(start, end, every)`` are cut into segments of
@@ -18,13 +18,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import queue
 import re
 import sys
 import threading
 import time
 from functools import reduce
 from math import gcd
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -278,73 +278,28 @@ def shard_params(opts: IngestOptions, model: ColourModel) -> dict:
     return json.loads(json.dumps(d, sort_keys=True))
 
 
-class _Stop(Exception):
-    pass
+def _pipelined(source: Iterator, fn: Callable, workers: int = 1) -> Iterator:
+    """Yield ``fn(x)`` for x in ``source`` in source order: ``source`` runs on the calling thread
+    (which also consumes the results), ``fn`` on a pool of ``workers`` threads (``fn`` must then
+    be safe to call concurrently). At most ``_QUEUE_DEPTH`` frames are in flight.
 
-
-def _put(q: queue.Queue, item, stop: threading.Event) -> None:
-    while True:
-        if stop.is_set():
-            raise _Stop
-        try:
-            q.put(item, timeout=0.1)
-            return
-        except queue.Full:
-            continue
-
-
-_END = object()
-
-
-def _threaded(source: Iterator, fn: Callable, stop: threading.Event, workers: int = 1) -> Iterator:
-    """Yield ``fn(x)`` for x in ``source`` in source order, with ``source`` on its own thread and
-    ``fn`` on a pool of ``workers`` threads (``fn`` must then be safe to call concurrently).
-
-    An exception in either is re-raised in the consumer; ``stop`` ends the producer. At most
-    ``_QUEUE_DEPTH`` frames wait between the stages.
+    Decoding and writing share the calling thread, so a frame needs no hand-off between them
+    (a separate decode thread measured ~0.06 ms more CPU per frame and no more frames/s). An
+    exception in ``fn`` is re-raised here; on any exit, work not started is cancelled.
     """
     pool = ThreadPoolExecutor(max(1, workers), thread_name_prefix="ingest-label")
-    q: queue.Queue = queue.Queue(_QUEUE_DEPTH)  # futures, in source order
-
-    def produce():
-        try:
-            for x in source:
-                _put(q, pool.submit(fn, x), stop)
-            _put(q, _END, stop)
-        except _Stop:
-            pass
-        except BaseException as e:  # handed to the consumer, which re-raises it
-            _put_quiet(q, e, stop)
-
-    thread = threading.Thread(target=produce, name="ingest-decode", daemon=True)
-    thread.start()
+    pending: deque[Future] = deque()
     try:
-        while True:
-            item = q.get()
-            if item is _END:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item.result()
+        for x in source:
+            pending.append(pool.submit(fn, x))
+            while pending and (len(pending) >= _QUEUE_DEPTH or pending[0].done()):
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
     finally:
-        stop.set()
-        # drain so a blocked producer sees the stop flag; queued work is cancelled
-        while True:
-            try:
-                item = q.get_nowait()
-            except queue.Empty:
-                break
-            if isinstance(item, Future):
-                item.cancel()
-        thread.join(timeout=5)
+        for f in pending:
+            f.cancel()
         pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _put_quiet(q: queue.Queue, item, stop: threading.Event) -> None:
-    try:
-        _put(q, item, stop)
-    except _Stop:
-        pass
 
 
 def _existing_shards(out_dir: Path, rid: str) -> dict[int, Path]:
@@ -485,11 +440,10 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             frames = iter(())  # every segment is already complete (killed before the run record)
         else:
             if opts.threads:
-                rec.prefetch = 0  # the decode thread below is the read-ahead: one hand-off fewer
+                rec.prefetch = 0  # the labelling pool's queue is the read-ahead: one hand-off fewer
             if hasattr(rec, "depth_metres"):
                 rec.depth_metres = False  # labels come from the stream's integers (same labels)
             frames = rec.frames(start=first, end=end, every=opts.every)
-        stop = threading.Event()
         written: list[Path] = [keep[s] for s in range(s0)]
         n_written = 0
         n_kept = 0
@@ -501,7 +455,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         cur_seg = None
         bar = _Progress(progress, n_expected, f"ingest {rid}")
         setup_seconds = time.perf_counter() - t0
-        stream = _threaded(frames, label_one, stop, workers) if opts.threads else map(label_one, frames)
+        stream = _pipelined(frames, label_one, workers) if opts.threads else map(label_one, frames)
         import cv2
 
         cv2_threads = cv2.getNumThreads()
@@ -540,14 +494,13 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 written.append(writer.path)
                 writer = None
         except BaseException:
-            stop.set()
             stack.__exit__(*sys.exc_info())  # discards the partial shard
             if created_dir and not any(out_dir.iterdir()):
                 out_dir.rmdir()  # a failed first run leaves no empty folder behind
             raise
         finally:
             if hasattr(stream, "close"):
-                stream.close()  # joins the decode and label threads
+                stream.close()  # cancels queued frames and joins the label threads
             cv2.setNumThreads(cv2_threads)
         if n_written == 0 and s0 == 0:
             raise RecordingError(path, f"no frames decoded in the selected range (start {opts.start}, "

@@ -212,9 +212,15 @@ def encode_jpeg(color_rgb: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> n
     return buf.reshape(-1)
 
 
-#: BT.601 video range (Y 16..235, Cb/Cr 16..240) to the full range JFIF assumes, as 256-entry LUTs
-_Y_FULL = np.clip(np.round((np.arange(256) - 16) * (255.0 / 219.0)), 0, 255).astype(np.uint8)
-_C_FULL = np.clip(np.round((np.arange(256) - 128) * (255.0 / 224.0) + 128), 0, 255).astype(np.uint8)
+def _full_range(i420: np.ndarray, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """BT.601 video range (Y 16..235, Cb/Cr 16..240) to the full range JFIF assumes: clamp, then
+    one scale-and-round pass per plane group (half the time of cv2.LUT here, same values)."""
+    import cv2
+
+    ay, ac = 255.0 / 219.0, 255.0 / 224.0
+    y = cv2.convertScaleAbs(cv2.max(i420[:h], 16), alpha=ay, beta=-16.0 * ay)
+    c = cv2.convertScaleAbs(cv2.min(cv2.max(i420[h:], 16), 240), alpha=ac, beta=128.0 - 128.0 * ac)
+    return y, c
 
 
 def _simplejpeg():
@@ -240,13 +246,11 @@ def encode_jpeg_i420(i420: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> n
     h = rows * 2 // 3
     if sj is None or i420.dtype != np.uint8 or h * 3 != rows * 2 or h % 2 or w % 2:
         return None
-    import cv2
-
-    full = cv2.LUT(i420[:h], _Y_FULL), cv2.LUT(i420[h:], _C_FULL).reshape(-1)
+    y, c = _full_range(i420, h)
+    c = c.reshape(-1)
     q = (h // 2) * (w // 2)
-    u = full[1][:q].reshape(h // 2, w // 2)
-    v = full[1][q:].reshape(h // 2, w // 2)
-    return np.frombuffer(sj.encode_jpeg_yuv_planes(full[0], u, v, quality=int(quality)), np.uint8)
+    u, v = c[:q].reshape(h // 2, w // 2), c[q:].reshape(h // 2, w // 2)
+    return np.frombuffer(sj.encode_jpeg_yuv_planes(y, u, v, quality=int(quality)), np.uint8)
 
 
 def _encode_review_jpeg(color_rgb: np.ndarray, i420: np.ndarray | None, quality: int) -> np.ndarray:

@@ -48,7 +48,6 @@ def frame_rgb(frame) -> np.ndarray:
     releases the GIL; PyAV's swscale path holds it (~0.2 ms per 640x480 frame, measured
     with py-spy), and ingest's other threads wait for it. Both use BT.601 video range.
     """
-
     return frame_rgb_i420(frame)[0]
 
 

@@ -453,3 +453,14 @@ def test_jpeg_colour_written_in_batches_reads_back_frame_by_frame(tmp_path, same
         for k, (_, lab, c) in enumerate(frames):
             np.testing.assert_array_equal(sh.color(k), decode_jpeg(encode_jpeg(c)))
             np.testing.assert_array_equal(sh.labels(k), lab)
+
+
+def test_video_to_full_range_matches_the_bt601_formula():
+    import glovelabel.shards as shards
+
+    v = np.arange(256, dtype=np.uint8)
+    i420 = np.tile(v, (6, 1))  # 4 rows of Y, 2 rows of chroma, every value in each
+    y, c = shards._full_range(i420, 4)
+    want_y = np.clip(np.round((v - 16.0) * 255 / 219), 0, 255)
+    want_c = np.clip(np.round((v - 128.0) * 255 / 224 + 128), 0, 255)
+    assert np.array_equal(y[0], want_y) and np.array_equal(c[0], want_c)
