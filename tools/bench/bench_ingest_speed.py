@@ -1,27 +1,30 @@
-"""End-to-end `glovelabel ingest` speed on a 640x480 synthetic recording, against decode alone.
+"""End-to-end `glovelabel ingest` speed on 640x480 synthetic recordings, against decode alone.
 
 Renders `--base` frames with the synthetic generator (glovelabel.synth, scene `easy`), then
-writes a `--frames`-frame recording in the same container layout by cycling through them
-(rendering hundreds of frames would take minutes). Once per run it times, on one thread:
+writes recordings of each `--frames` length (default 300 and 1800: 10 s and 60 s at 30 fps)
+in the same container layout by cycling through them (rendering thousands of frames would
+take many minutes). Once per run it times, on one thread:
   label     Labeller.label on decoded frames alone (CPU and wall ms/frame)
   write     ShardWriter.append alone (JPEG colour + deflate depth/labels)
-then `--repeat` interleaved rounds of (so each row sees the same machine load):
-  decode    glovelabel.readers decode_only(): demux, decode, registration (the floor)
-  threads   ingest(): decode / label+encode / write on threads (the default)
+then, per length, `--repeat` interleaved rounds of (so each row sees the same machine load):
+  decode    open + glovelabel.readers decode_only(): demux, decode, registration, the frames
+            as the reader API gives them (RGB, depth in metres); the floor
+  threads   ingest(): decode + write on the calling thread, label + encode on a pool (the default)
   serial    ingest(threads=False): one Python thread (FFmpeg and OpenCV still thread)
   lzf       ingest(compression="lzf"): the previous default filter, through h5py (baseline)
   no-colour ingest(color_format="none"): without the JPEG for review
-and once:
+and once, on the first length:
   process   decode + write in this process, labelling in a 1-worker process pool (the
             alternative to threads: frames are pickled both ways)
 For each it prints the median frames/s (range over rounds), end to end (opening, automatic
 colour model, hashing included, as a user sees it) and for the frame loop alone, the CPU time
 per frame of the frame loop (all threads; process CPU after the first frame is written), and
 the ratio to decode-only; then the targets: end to end >= 150 frames/s and >= 0.5 x decode-only.
+Ingest's setup (~0.1-0.2 s) weighs on a 10 s recording and much less on a 60 s one.
 Machine load (1-minute load average) is printed before and after: wall figures on a shared
 machine move with it, CPU ms/frame much less.
 
-    .venv/bin/python tools/bench/bench_ingest_speed.py [--frames 300] [--base 12] [--repeat 3] [--workdir DIR]
+    .venv/bin/python tools/bench/bench_ingest_speed.py [--frames 300,1800] [--base 12] [--repeat 3] [--workdir DIR]
 """
 
 from __future__ import annotations
@@ -115,26 +118,86 @@ def _fmt(vals: list[float]) -> str:
     return f"{med:7.1f} ({min(vals):.0f}-{max(vals):.0f})" if len(vals) > 1 else f"{med:7.1f}"
 
 
+def _decode_row(path: Path) -> tuple[float, float, float]:
+    """(end-to-end frames/s including opening the file, frame-loop frames/s, CPU ms/frame)."""
+    t0 = time.perf_counter()
+    with open_recording(path) as rec:
+        c0 = time.process_time()
+        d = decode_only(rec)
+        cpu = (time.process_time() - c0) / d.n_frames * 1e3
+    return d.n_frames / (time.perf_counter() - t0), d.fps, cpu
+
+
+def bench_length(path: Path, n_frames: int, repeat: int, tmp: Path, model, with_process: bool) -> None:
+    runs = (("threads", dict()), ("serial", dict(threads=False)), ("lzf", dict(compression="lzf")),
+            ("no-colour", dict(color_format="none")))
+    dec_e2e: list[float] = []
+    dec: list[float] = []
+    dec_cpu: list[float] = []
+    e2e: dict[str, list[float]] = {n: [] for n, _ in runs}
+    loop: dict[str, list[float]] = {n: [] for n, _ in runs}
+    cpu: dict[str, list[float]] = {n: [] for n, _ in runs}
+    setup = []
+    load0 = os.getloadavg()[0]
+    for _ in range(repeat):
+        a, b, c = _decode_row(path)
+        dec_e2e.append(a)
+        dec.append(b)
+        dec_cpu.append(c)
+        for name, kw in runs:
+            fps, lfps, c = _ingest_row(path, tmp / name, **kw)
+            e2e[name].append(fps)
+            loop[name].append(lfps)
+            cpu[name].append(c)
+        setup.append(n_frames / e2e["threads"][-1] - n_frames / loop["threads"][-1])
+    proc = process_pipeline(path, tmp / "proc.h5", model) if with_process else None
+    load1 = os.getloadavg()[0]
+
+    dmed, dloop = statistics.median(dec_e2e), statistics.median(dec)
+    print(f"\nrecording: {path.name}, {n_frames} frames 640x480 ({n_frames / 30:.0f} s at 30 fps); {repeat} "
+          f"round(s), median (range); load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} CPUs")
+    print(f"{'row':<16} {'end-to-end fps':>20} {'frame loop fps':>20} {'CPU ms/frame':>13}  e2e/decode")
+    print(f"{'decode-only':<16} {_fmt(dec_e2e):>20} {_fmt(dec):>20} {statistics.median(dec_cpu):13.2f}  1.00")
+    for name, _ in runs:
+        print(f"{'ingest-' + name:<16} {_fmt(e2e[name]):>20} {_fmt(loop[name]):>20} "
+              f"{statistics.median(cpu[name]):13.2f}  {statistics.median(e2e[name]) / dmed:.2f}"
+              f"  (loop/decode loop {statistics.median(loop[name]) / dloop:.2f})")
+    if proc is not None:
+        print(f"{'ingest-process':<16} {proc:>20.1f}")
+    print(f"ingest setup (open, auto colour model from 8 frames over 150, sha256): "
+          f"{statistics.median(setup):.2f} s")
+    best = statistics.median(e2e["threads"])
+    ratio = best / dmed
+    print(f"ingest (default) end to end: {best:.0f} frames/s (target >= 150), {ratio:.2f} x decode-only end to "
+          f"end (target >= 0.5) -> {'OK' if best >= 150 and ratio >= 0.5 else 'BELOW'}; frame loops: "
+          f"{statistics.median(loop['threads']) / dloop:.2f} x")
+    print(f"default vs lzf (previous default): {best / statistics.median(e2e['lzf']):.2f}x end to end, CPU "
+          f"{statistics.median(cpu['threads']):.2f} vs {statistics.median(cpu['lzf']):.2f} ms/frame; "
+          f"threads vs serial {best / statistics.median(e2e['serial']):.2f}x"
+          + (f"; threads vs process pool {best / proc:.2f}x" if proc else ""))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--frames", default="300,1800",
+                    help="recording lengths to measure, comma-separated (10 s and 60 s at 30 fps)")
     ap.add_argument("--base", type=int, default=12, help="rendered frames the recording cycles through")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds of the decode/ingest rows")
     ap.add_argument("--workdir", type=Path, default=None, help="keep the recordings here (reused if present)")
     args = ap.parse_args()
+    lengths = [int(x) for x in str(args.frames).split(",") if x.strip()]
     tmp = Path(tempfile.mkdtemp(prefix="bench_ingest_speed_"))
     workdir = args.workdir or tmp
     workdir.mkdir(parents=True, exist_ok=True)
-    load0 = os.getloadavg()[0]
     try:
-        path = make_recording(workdir, args.frames, args.base)
+        paths = [make_recording(workdir, n, args.base) for n in lengths]
         from glovelabel.label import Labeller
         from glovelabel.shards import ShardMeta, ShardWriter
 
-        with open_recording(path) as rec:
+        with open_recording(paths[0]) as rec:
             frames = list(rec.frames(end=60))
             intr = rec.intrinsics
-        res = ingest(path, IngestOptions(out_dir=str(tmp / "warm"), end=30), progress=False)  # warm caches
+        res = ingest(paths[0], IngestOptions(out_dir=str(tmp / "warm"), end=30), progress=False)  # warm caches
         model = res.model
         lab = Labeller(model)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -145,54 +208,10 @@ def main() -> None:
             for f, lb in zip(frames, labels, strict=True):
                 w.append(f.depth, lb, f.color, f.index, f.timestamp)
         write_ms = (time.perf_counter() - t0) / len(frames) * 1e3, (time.process_time() - c0) / len(frames) * 1e3
-
-        runs = (("threads", dict()), ("serial", dict(threads=False)), ("lzf", dict(compression="lzf")),
-                ("no-colour", dict(color_format="none")))
-        dec: list[float] = []
-        dec_cpu: list[float] = []
-        e2e: dict[str, list[float]] = {n: [] for n, _ in runs}
-        loop: dict[str, list[float]] = {n: [] for n, _ in runs}
-        cpu: dict[str, list[float]] = {n: [] for n, _ in runs}
-        setup = []
-        for _ in range(args.repeat):
-            with open_recording(path) as rec:
-                c0 = time.process_time()
-                d = decode_only(rec)
-                dec_cpu.append((time.process_time() - c0) / d.n_frames * 1e3)
-            dec.append(d.fps)
-            n_dec = d.n_frames
-            for name, kw in runs:
-                fps, lfps, c = _ingest_row(path, tmp / name, **kw)
-                e2e[name].append(fps)
-                loop[name].append(lfps)
-                cpu[name].append(c)
-            setup.append(args.frames / e2e["threads"][-1] - args.frames / loop["threads"][-1])
-        proc = process_pipeline(path, tmp / "proc.h5", model)
-        load1 = os.getloadavg()[0]
-
-        dmed = statistics.median(dec)
-        print(f"recording: {path.name}, {n_dec} frames 640x480 (cycling {args.base} rendered frames); "
-              f"{args.repeat} round(s), median (range); load average {load0:.1f} -> {load1:.1f} on "
-              f"{os.cpu_count()} CPUs")
         print(f"label alone   {label_ms[0]:6.2f} ms/frame wall, {label_ms[1]:.2f} ms CPU (one thread)")
         print(f"write alone   {write_ms[0]:6.2f} ms/frame wall, {write_ms[1]:.2f} ms CPU (ShardWriter.append)")
-        print(f"{'row':<16} {'end-to-end fps':>20} {'frame loop fps':>20} {'CPU ms/frame':>13}  e2e/decode")
-        print(f"{'decode-only':<16} {_fmt(dec):>20} {_fmt(dec):>20} {statistics.median(dec_cpu):13.2f}  1.00")
-        for name, _ in runs:
-            print(f"{'ingest-' + name:<16} {_fmt(e2e[name]):>20} {_fmt(loop[name]):>20} "
-                  f"{statistics.median(cpu[name]):13.2f}  {statistics.median(e2e[name]) / dmed:.2f}"
-                  f"  (loop/decode {statistics.median(loop[name]) / dmed:.2f})")
-        print(f"{'ingest-process':<16} {proc:>20.1f}")
-        print(f"ingest setup (open, auto colour model from 8 frames over 150, sha256): "
-              f"{statistics.median(setup):.2f} s")
-        best = statistics.median(e2e["threads"])
-        ratio = best / dmed
-        print(f"ingest (default) end to end: {best:.0f} frames/s (target >= 150), {ratio:.2f} x decode-only "
-              f"(target >= 0.5) -> {'OK' if best >= 150 and ratio >= 0.5 else 'BELOW'}")
-        print(f"default vs lzf (previous default): {best / statistics.median(e2e['lzf']):.2f}x end to end, CPU "
-              f"{statistics.median(cpu['threads']):.2f} vs {statistics.median(cpu['lzf']):.2f} ms/frame; "
-              f"threads vs serial {best / statistics.median(e2e['serial']):.2f}x; "
-              f"threads vs process pool {best / proc:.2f}x")
+        for i, (n, path) in enumerate(zip(lengths, paths, strict=True)):
+            bench_length(path, n, args.repeat, tmp, model, with_process=i == 0)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
