@@ -1,6 +1,6 @@
 """End-to-end `glovelabel ingest` speed on 640x480 synthetic recordings, against decode alone.
 
-Renders `--base` frames with the synthetic generator (glovelabel.synth, scene `easy`), then
+Renders `--base` frames with the synthetic generator (glovelabel.synth, `--scene`, default easy), then
 writes recordings of each `--frames` length (default 300 and 1800: 10 s and 60 s at 30 fps)
 in the same container layout by cycling through them (rendering thousands of frames would
 take many minutes). Once per run it times, on one thread:
@@ -24,7 +24,8 @@ Ingest's setup (~0.1-0.2 s) weighs on a 10 s recording and much less on a 60 s o
 Machine load (1-minute load average) is printed before and after: wall figures on a shared
 machine move with it, CPU ms/frame much less.
 
-    .venv/bin/python tools/bench/bench_ingest_speed.py [--frames 300,1800] [--base 12] [--repeat 3] [--workdir DIR]
+    .venv/bin/python tools/bench/bench_ingest_speed.py [--frames 300,1800] [--base 12] [--scene easy|hard]
+                                                       [--repeat 3] [--workdir DIR]
 """
 
 from __future__ import annotations
@@ -49,15 +50,17 @@ from glovelabel.readers import decode_only, open_recording  # noqa: E402
 _MODEL = None
 
 
-def make_recording(workdir: Path, n_frames: int, n_base: int) -> Path:
+def make_recording(workdir: Path, n_frames: int, n_base: int, scene: str = "easy") -> Path:
     """A 640x480 `n_frames` recording cycling through `n_base` rendered synthetic frames (cached)."""
     from glovelabel.synth.recording import encode_depth_mm, synthesize
     from glovelabel.synth.recording import create_recording as open_writer
 
-    base = workdir / f"base-{n_base}.mov"
+    tag = "" if scene == "easy" else f"{scene}-"  # (easy keeps the names of earlier runs' caches)
+    base = workdir / f"base-{tag}{n_base}.mov"
     if not base.exists():
-        synthesize(base, n_base, seed=1, scene="easy", progress=False)  # seed 1: both gloves in view
-    out = workdir / f"speed-{n_frames}-{n_base}.mov"
+        # seed 1 (easy) / 2 (hard): both gloves in view from the first frame
+        synthesize(base, n_base, seed=1 if scene == "easy" else 2, scene=scene, progress=False)
+    out = workdir / f"speed-{tag}{n_frames}-{n_base}.mov"
     if out.exists():
         return out
     with open_recording(base) as rec:
@@ -182,6 +185,8 @@ def main() -> None:
     ap.add_argument("--frames", default="300,1800",
                     help="recording lengths to measure, comma-separated (10 s and 60 s at 30 fps)")
     ap.add_argument("--base", type=int, default=12, help="rendered frames the recording cycles through")
+    ap.add_argument("--scene", default="easy", choices=("easy", "hard"),
+                    help="synthetic scene preset (hard: clutter in the glove colours, more to label)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds of the decode/ingest rows")
     ap.add_argument("--workdir", type=Path, default=None, help="keep the recordings here (reused if present)")
     args = ap.parse_args()
@@ -190,7 +195,7 @@ def main() -> None:
     workdir = args.workdir or tmp
     workdir.mkdir(parents=True, exist_ok=True)
     try:
-        paths = [make_recording(workdir, n, args.base) for n in lengths]
+        paths = [make_recording(workdir, n, args.base, args.scene) for n in lengths]
         from glovelabel.label import Labeller
         from glovelabel.shards import ShardMeta, ShardWriter
 
