@@ -316,6 +316,18 @@ def test_ingest_labels_from_the_stream_integers_as_from_metres(rec, tmp_path):
         np.testing.assert_array_equal(stored, want)
 
 
+def test_shards_in_another_depth_unit_than_the_stream(rec, tmp_path):
+    # the stream holds millimetres; shards asked for 0.5 mm steps get the integers converted,
+    # and the labels (made from the stream's integers) are those of the default run
+    path, _ = rec
+    ingest(path, IngestOptions(out_dir=str(tmp_path / "mm"), end=4), progress=False)
+    ingest(path, IngestOptions(out_dir=str(tmp_path / "half"), end=4, depth_unit_m=0.0005), progress=False)
+    _, _, lab_mm, dep_mm, _ = _read_all(tmp_path / "mm")
+    _, _, lab_half, dep_half, _ = _read_all(tmp_path / "half")
+    np.testing.assert_array_equal(lab_half, lab_mm)
+    np.testing.assert_array_equal(dep_half, dep_mm.astype(np.uint32) * 2)
+
+
 def test_review_jpeg_from_the_decoders_planes_matches_the_rgb(rec):
     from glovelabel.readers import open_recording
     from glovelabel.shards import decode_jpeg, encode_jpeg, encode_jpeg_i420
@@ -362,3 +374,38 @@ def test_workers_option_is_validated():
     assert label_workers(IngestOptions(workers=3)) == 3
     assert label_workers(IngestOptions(workers=3, label=LabelParams(temporal=True))) == 1
     assert 1 <= label_workers(IngestOptions()) <= 4
+
+
+def test_pipelined_keeps_source_order_and_stops_on_errors():
+    import random
+    import threading
+    import time
+
+    from glovelabel.ingest import _pipelined
+
+    rng = random.Random(0)
+
+    def slow_square(x):
+        time.sleep(rng.random() * 0.002)
+        return x * x
+
+    assert list(_pipelined(iter(range(50)), slow_square, workers=3)) == [x * x for x in range(50)]
+
+    started = []
+    lock = threading.Lock()
+
+    def fails_at_5(x):
+        with lock:
+            started.append(x)
+        if x == 5:
+            raise ValueError("frame 5")
+        return x
+
+    with pytest.raises(ValueError, match="frame 5"):
+        list(_pipelined(iter(range(1000)), fails_at_5, workers=2))
+    assert max(started) < 5 + 16  # the source stops within the queue depth, the rest is never started
+
+    gen = _pipelined(iter(range(1000)), lambda x: x, workers=2)
+    assert next(gen) == 0
+    gen.close()  # a consumer that stops early (an exception while writing) shuts the pool down
+    assert not any(t.name.startswith("ingest-label") and t.is_alive() for t in threading.enumerate())
