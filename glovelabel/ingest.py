@@ -434,7 +434,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 enc[0] = FrameEncoder(h, w, color_format=opts.color_format, compression=opts.compression,
                                       depth_unit_m=opts.depth_unit_m)
             return fr.index, fr.shape, enc[0].encode(raw, lab, fr.color, fr.index, fr.timestamp, where=path,
-                                                   color_i420=getattr(fr, "color_i420", None))
+                                                   color_i420=getattr(fr, "color_i420", None),
+                                                   color_jpeg=getattr(fr, "color_jpeg", None))
 
         if end is not None and first >= end:
             frames = iter(())  # every segment is already complete (killed before the run record)

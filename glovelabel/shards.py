@@ -313,6 +313,7 @@ class EncodedFrame:
     timestamp: float
     status: int
     key: tuple
+    color_from_source: bool = False  #: ``color`` is the recording's own JPEG, stored unchanged
 
 
 class FrameEncoder:
@@ -338,12 +339,15 @@ class FrameEncoder:
 
     def encode(self, depth_m: np.ndarray, labels: np.ndarray, color: np.ndarray | None, source_index: int,
                timestamp: float, status: Status | int = Status.UNREVIEWED, *, where: Path | str = "frame",
-               jpeg_pool=None, wait_jpeg: bool = True, color_i420: np.ndarray | None = None) -> EncodedFrame:
+               jpeg_pool=None, wait_jpeg: bool = True, color_i420: np.ndarray | None = None,
+               color_jpeg: bytes | None = None) -> EncodedFrame:
         """Check and encode one frame (arguments as :meth:`ShardWriter.append`); ShardError naming
         ``where`` on bad input. With ``jpeg_pool`` (an Executor) the JPEG runs beside the deflate;
         with ``wait_jpeg=False`` too the frame carries the pending Future and the caller's thread
         moves on (``append_encoded`` waits for it). ``color_i420``: the decoder's planes that
-        ``color`` was converted from (see :func:`encode_jpeg_i420`), encoded instead of ``color``."""
+        ``color`` was converted from (see :func:`encode_jpeg_i420`), encoded instead of ``color``.
+        ``color_jpeg``: JPEG bytes whose decode is ``color`` (the recording's own), stored as they
+        are instead of encoding again."""
         h, w = self.height, self.width
         depth_m = np.asarray(depth_m)
         labels = np.asarray(labels)
@@ -364,7 +368,8 @@ class FrameEncoder:
             color = None
         code = int(Status.parse(status))
         jpeg = None
-        if self.color_format == "jpeg":
+        from_source = self.color_format == "jpeg" and color_jpeg is not None and color_jpeg[:2] == b"\xff\xd8"
+        if self.color_format == "jpeg" and not from_source:
             if color_i420 is not None and color_i420.shape != (h * 3 // 2, w):
                 color_i420 = None
             jpeg = jpeg_pool.submit(_encode_review_jpeg, color, color_i420, self.jpeg_quality) \
@@ -379,12 +384,15 @@ class FrameEncoder:
                 d_chunk, l_chunk = bytes(raw_b), bytes(lab_b)
         else:
             d_chunk, l_chunk = raw, labels
-        if self.color_format == "jpeg":
+        if from_source:
+            color = np.frombuffer(color_jpeg, np.uint8)
+        elif self.color_format == "jpeg":
             if jpeg is None:
                 color = _encode_review_jpeg(color, color_i420, self.jpeg_quality)
             else:
                 color = jpeg.result() if wait_jpeg else jpeg
-        return EncodedFrame(d_chunk, l_chunk, color, int(source_index), float(timestamp), code, self.key)
+        return EncodedFrame(d_chunk, l_chunk, color, int(source_index), float(timestamp), code, self.key,
+                            from_source)
 
 
 class ShardWriter:
@@ -433,6 +441,7 @@ class ShardWriter:
         # ~0.14 ms of Python/HDF5 time with the GIL held, a batched one ~0.03 ms (measured)
         self._color_rows: list = []
         self._color_at = 0
+        self._n_source_jpeg = 0  # frames whose JPEG is the recording's own (attr of `color`)
         self._pool = None
         self.encoder = FrameEncoder(meta.height, meta.width, color_format=color_format, compression=compression,
                                     jpeg_quality=self.jpeg_quality, depth_unit_m=meta.depth_unit_m)
@@ -538,6 +547,7 @@ class ShardWriter:
             else:
                 self._color[i] = frame.color
         self._meta_rows.append((frame.status, frame.source_index, frame.timestamp))
+        self._n_source_jpeg += frame.color_from_source
         self.n_frames = i + 1
 
     def _flush_color(self) -> None:
@@ -572,6 +582,7 @@ class ShardWriter:
             n = self.n_frames
             if self._color is not None and self.color_format == "jpeg":
                 self._flush_color()
+                self._color.attrs["n_source_jpeg"] = self._n_source_jpeg
             for d in (self._depth, self._labels, self._color):
                 if d is not None:
                     d.resize(n, axis=0)

@@ -52,6 +52,15 @@ class Frame:
 
 
 @dataclass(frozen=True)
+class SourceJpegFrame(Frame):
+    """A :class:`Frame` whose ``color`` is exactly the decode of ``color_jpeg``, the recording's
+    own JPEG bytes (Record3D ``.r3d`` at the colour grid): ingest stores those bytes as the
+    review image instead of encoding the colour again (no second generation of JPEG loss)."""
+
+    color_jpeg: bytes | None = None
+
+
+@dataclass(frozen=True)
 class DecodeStats:
     """Result of :func:`decode_only`: frames decoded, wall seconds, frames per second."""
 

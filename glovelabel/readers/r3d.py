@@ -25,7 +25,8 @@ import numpy as np
 
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import ConfigError, RecordingError
-from glovelabel.readers.base import Frame, Recording, check_registration, color_to_grid, depth_to_color_grid, select
+from glovelabel.readers.base import (Frame, Recording, SourceJpegFrame, check_registration, color_to_grid,
+                                     depth_to_color_grid, select)
 
 _FRAME_RE = re.compile(r"^rgbd/(\d+)\.(jpg|depth|conf)$")
 
@@ -97,12 +98,13 @@ class R3DRecording(Recording):
             return self._timestamps[i]
         return i / self.fps if self.fps else float(i)
 
-    def _read(self, i: int) -> tuple[np.ndarray, np.ndarray] | None:
+    def _read(self, i: int) -> tuple[np.ndarray, np.ndarray, bytes | None] | None:
         import cv2
         import liblzfse
 
         try:
-            jpg = np.frombuffer(self._zip.read(f"rgbd/{i}.jpg"), np.uint8)
+            jpg_bytes = self._zip.read(f"rgbd/{i}.jpg")
+            jpg = np.frombuffer(jpg_bytes, np.uint8)
             raw = liblzfse.decompress(self._zip.read(f"rgbd/{i}.depth"))
         except (zipfile.BadZipFile, zlib.error, OSError, EOFError, liblzfse.error):  # a damaged entry, not a bug
             return None
@@ -121,7 +123,8 @@ class R3DRecording(Recording):
         if color.shape[:2] != (self._h, self._w):
             return None
         w, h = self._grid
-        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h)
+        same = color.shape[:2] == (h, w)  # colour kept as recorded: its JPEG can be stored as is
+        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h), (jpg_bytes if same else None)
 
     def _confidence(self, i: int) -> np.ndarray | None:
         """The dh x dw uint8 confidence map of frame ``i`` (0 low .. 2 high), or None."""
@@ -145,7 +148,7 @@ class R3DRecording(Recording):
             if got is None:  # a damaged entry: skip it, count it
                 self.n_skipped += 1
                 continue
-            yield Frame(i, self._timestamp(i), got[0], got[1])
+            yield SourceJpegFrame(i, self._timestamp(i), got[0], got[1], got[2])
 
     def close(self) -> None:
         """Close the zip archive."""

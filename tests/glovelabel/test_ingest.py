@@ -199,6 +199,30 @@ def test_r3d_ingest(tmp_path):
         assert (lab == 1).sum() > 500 and (lab == 2).sum() > 500  # both gloves labelled on the r3d grid
 
 
+def test_r3d_colour_is_stored_as_the_recordings_own_jpeg(tmp_path):
+    # the .r3d colour is kept on its grid, so its JPEG goes into the shard unchanged (no second
+    # generation of JPEG loss, no encoding); with registration "depth" it is resampled and encoded
+    import zipfile
+
+    import h5py
+
+    from glovelabel.readers import open_recording
+
+    r3d = tmp_path / "take.r3d"
+    blobs.write_r3d(r3d, n=3)
+    res = ingest(r3d, IngestOptions(out_dir=str(tmp_path / "o")), progress=False)
+    with open_recording(r3d) as r:
+        colours = [fr.color for fr in r.frames()]
+    with zipfile.ZipFile(r3d) as z, open_shard(res.shards[0]) as sh, h5py.File(res.shards[0]) as f:
+        assert f["color"].attrs["n_source_jpeg"] == 3
+        for i in range(3):
+            assert f["color"][i].tobytes() == z.read(f"rgbd/{i}.jpg")
+            np.testing.assert_array_equal(sh.color(i), colours[i])
+    with open_recording(r3d, registration="depth") as r:
+        fr = next(iter(r.frames()))
+        assert fr.color_jpeg is None and fr.color.shape[:2] == (120, 160)
+
+
 def test_r3d_min_confidence_invalidates_low_confidence_depth(tmp_path):
     r3d = tmp_path / "take.r3d"
     blobs.write_r3d(r3d, n=3, low_conf_rows=60)  # the top half of the 160x120 depth grid is low

@@ -464,3 +464,21 @@ def test_video_to_full_range_matches_the_bt601_formula():
     want_y = np.clip(np.round((v - 16.0) * 255 / 219), 0, 255)
     want_c = np.clip(np.round((v - 128.0) * 255 / 224 + 128), 0, 255)
     assert np.array_equal(y[0], want_y) and np.array_equal(c[0], want_c)
+
+
+def test_source_jpeg_is_stored_unchanged_and_counted(tmp_path):
+    import h5py
+
+    import glovelabel.shards as shards
+
+    frames = _frames(3, seed=5)
+    src = shards.encode_jpeg(frames[0][2], 80)
+    p = tmp_path / "s.h5"
+    with ShardWriter(p, _meta()) as w:
+        for k, (d, lab, rgb) in enumerate(frames):
+            jpeg = src.tobytes() if k == 0 else (b"not a jpeg" if k == 1 else None)
+            w.append_encoded(w.encoder.encode(d, lab, rgb, 10 + k, 0.0, color_jpeg=jpeg))
+    with h5py.File(p) as f:
+        assert f["color"][0].tobytes() == src.tobytes()  # the source's bytes, not re-encoded at 95
+        assert f["color"].attrs["n_source_jpeg"] == 1  # bytes that are no JPEG were encoded instead
+    assert validate_shard(p) == []
