@@ -14,10 +14,15 @@ labels keep their full resolution and no depth value is invented across an edge;
 
 from __future__ import annotations
 
+import itertools
 import json
+import os
 import re
+import threading
 import zipfile
 import zlib
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -29,6 +34,8 @@ from glovelabel.readers.base import (Frame, Recording, SourceJpegFrame, check_re
                                      depth_to_color_grid, select)
 
 _FRAME_RE = re.compile(r"^rgbd/(\d+)\.(jpg|depth|conf)$")
+#: threads decoding frames (JPEG + LZFSE) ahead of the consumer, at most one per core
+R3D_DECODE_THREADS = 2
 
 
 class R3DRecording(Recording):
@@ -42,6 +49,7 @@ class R3DRecording(Recording):
         if min_confidence not in (0, 1, 2):
             raise ConfigError(f"--min-confidence must be 0, 1 or 2 (Record3D confidence), got {min_confidence}")
         self._min_conf = int(min_confidence)
+        self._zip_lock = threading.Lock()
         try:
             self._zip = zipfile.ZipFile(path)
         except zipfile.BadZipFile:
@@ -98,14 +106,21 @@ class R3DRecording(Recording):
             return self._timestamps[i]
         return i / self.fps if self.fps else float(i)
 
-    def _read(self, i: int) -> tuple[np.ndarray, np.ndarray, bytes | None] | None:
+    def _entry(self, name: str) -> bytes:
+        # one reader of the archive at a time; decoding the bytes runs in parallel (see _frames)
+        with self._zip_lock:
+            return self._zip.read(name)
+
+    def _read(self, i: int) -> tuple[np.ndarray, np.ndarray, bytes | None, bool] | None:
+        """(colour, depth, the JPEG if colour is on its own grid, confidence map missing) of frame
+        ``i``, or None for a damaged entry. Safe to call from several threads."""
         import cv2
         import liblzfse
 
         try:
-            jpg_bytes = self._zip.read(f"rgbd/{i}.jpg")
+            jpg_bytes = self._entry(f"rgbd/{i}.jpg")
             jpg = np.frombuffer(jpg_bytes, np.uint8)
-            raw = liblzfse.decompress(self._zip.read(f"rgbd/{i}.depth"))
+            raw = liblzfse.decompress(self._entry(f"rgbd/{i}.depth"))
         except (zipfile.BadZipFile, zlib.error, OSError, EOFError, liblzfse.error):  # a damaged entry, not a bug
             return None
         bgr = cv2.imdecode(jpg, cv2.IMREAD_COLOR)
@@ -113,10 +128,11 @@ class R3DRecording(Recording):
             return None
         depth = np.frombuffer(raw, dtype=np.float32).reshape(self._dh, self._dw).copy()
         depth[~(depth > 0)] = np.nan  # 0 and NaN both mean "no measurement"
+        no_conf = False
         if self._min_conf:
             conf = self._confidence(i)
             if conf is None:  # no (readable) map for this frame: its depth is kept, and counted
-                self.source_info["frames_without_confidence"] = self.source_info.get("frames_without_confidence", 0) + 1
+                no_conf = True
             else:
                 depth[conf < self._min_conf] = np.nan
         color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
@@ -124,14 +140,15 @@ class R3DRecording(Recording):
             return None
         w, h = self._grid
         same = color.shape[:2] == (h, w)  # colour kept as recorded: its JPEG can be stored as is
-        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h), (jpg_bytes if same else None)
+        return (color_to_grid(color, w, h), depth_to_color_grid(depth, w, h), (jpg_bytes if same else None),
+                no_conf)
 
     def _confidence(self, i: int) -> np.ndarray | None:
         """The dh x dw uint8 confidence map of frame ``i`` (0 low .. 2 high), or None."""
         import liblzfse
 
         try:
-            raw = liblzfse.decompress(self._zip.read(f"rgbd/{i}.conf"))
+            raw = liblzfse.decompress(self._entry(f"rgbd/{i}.conf"))
         except (KeyError, zipfile.BadZipFile, zlib.error, OSError, EOFError, liblzfse.error):
             return None
         if len(raw) != self._dw * self._dh:
@@ -139,16 +156,34 @@ class R3DRecording(Recording):
         return np.frombuffer(raw, np.uint8).reshape(self._dh, self._dw)
 
     def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
-        for i in self._indices:
-            if end is not None and i >= end:
-                return
-            if not select(i, start, end, every):
-                continue
-            got = self._read(i)
-            if got is None:  # a damaged entry: skip it, count it
-                self.n_skipped += 1
-                continue
-            yield SourceJpegFrame(i, self._timestamp(i), got[0], got[1], got[2])
+        todo = iter([i for i in self._indices if (end is None or i < end) and select(i, start, end, every)])
+        # Frames are independent zip entries: JPEG and LZFSE decoding (both release the GIL) run
+        # on a few threads, a few frames ahead, and come out in order; on one thread the reader
+        # decoded about 350 frames/s at 640x480 and bounded ingest (tools/bench/bench_ingest_speed.py
+        # --format r3d).
+        workers = max(1, min(R3D_DECODE_THREADS, os.cpu_count() or 1))
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="r3d-decode")
+        pending: deque = deque()
+        try:
+            for i in itertools.islice(todo, 2 * workers):
+                pending.append((i, pool.submit(self._read, i)))
+            while pending:
+                i, fut = pending.popleft()
+                got = fut.result()
+                nxt = next(todo, None)
+                if nxt is not None:
+                    pending.append((nxt, pool.submit(self._read, nxt)))
+                if got is None:  # a damaged entry: skip it, count it
+                    self.n_skipped += 1
+                    continue
+                if got[3]:
+                    self.source_info["frames_without_confidence"] = \
+                        self.source_info.get("frames_without_confidence", 0) + 1
+                yield SourceJpegFrame(i, self._timestamp(i), got[0], got[1], got[2])
+        finally:
+            for _, fut in pending:
+                fut.cancel()
+            pool.shutdown(wait=True)
 
     def close(self) -> None:
         """Close the zip archive."""

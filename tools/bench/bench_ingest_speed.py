@@ -3,7 +3,7 @@
 Renders `--base` frames with the synthetic generator (glovelabel.synth, `--scene`, default easy), then
 writes recordings of each `--frames` length (default 300 and 1800: 10 s and 60 s at 30 fps)
 in the same container layout by cycling through them (rendering thousands of frames would
-take many minutes). Once per run it times, on one thread:
+take many minutes); `--format r3d` converts them to Record3D files (JPEG + LZFSE). Once per run it times, on one thread:
   label     Labeller.label on decoded frames alone (CPU and wall ms/frame)
   write     ShardWriter.append alone (JPEG colour + deflate depth/labels)
 then, per length, `--repeat` interleaved rounds of (so each row sees the same machine load):
@@ -25,7 +25,7 @@ Machine load (1-minute load average) is printed before and after: wall figures o
 machine move with it, CPU ms/frame much less.
 
     .venv/bin/python tools/bench/bench_ingest_speed.py [--frames 300,1800] [--base 12] [--scene easy|hard]
-                                                       [--repeat 3] [--workdir DIR]
+                                                       [--format mov|r3d] [--repeat 3] [--workdir DIR]
 """
 
 from __future__ import annotations
@@ -48,6 +48,36 @@ from glovelabel.ingest import IngestOptions, ingest  # noqa: E402
 from glovelabel.readers import decode_only, open_recording  # noqa: E402
 
 _MODEL = None
+
+
+def make_r3d(workdir: Path, mov: Path) -> Path:
+    """The frames of ``mov`` as a Record3D .r3d (TrueDepth-like: 640x480 JPEG colour at quality
+    90, 640x480 float32 depth in metres, LZFSE; cached)."""
+    import json
+    import zipfile
+
+    import liblzfse
+    import numpy as np
+
+    out = mov.with_suffix(".r3d")
+    if out.exists():
+        return out
+    with open_recording(mov) as rec:
+        intr = rec.intrinsics
+        tmp = out.with_suffix(".r3d.partial")
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED) as z:
+            n = 0
+            for f in rec.frames():
+                ok, jpg = cv2.imencode(".jpg", f.color[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
+                z.writestr(f"rgbd/{f.index}.jpg", jpg.tobytes())
+                z.writestr(f"rgbd/{f.index}.depth", liblzfse.compress(np.nan_to_num(f.depth).tobytes()))
+                n += 1
+            K = [intr.fx, 0, 0, 0, intr.fy, 0, intr.cx, intr.cy, 1]  # column-major, as Record3D writes it
+            z.writestr("metadata", json.dumps({"w": intr.width, "h": intr.height, "dw": intr.width,
+                                               "dh": intr.height, "fps": 30, "K": K,
+                                               "frameTimestamps": [i / 30 for i in range(n)]}))
+    tmp.rename(out)
+    return out
 
 
 def make_recording(workdir: Path, n_frames: int, n_base: int, scene: str = "easy") -> Path:
@@ -185,6 +215,9 @@ def main() -> None:
     ap.add_argument("--frames", default="300,1800",
                     help="recording lengths to measure, comma-separated (10 s and 60 s at 30 fps)")
     ap.add_argument("--base", type=int, default=12, help="rendered frames the recording cycles through")
+    ap.add_argument("--format", default="mov", choices=("mov", "r3d"),
+                    help="mov: the project's container (H.264 colour, PNG depth); r3d: the same frames as a "
+                         "Record3D file (JPEG colour, LZFSE float depth), like an iPhone TrueDepth recording")
     ap.add_argument("--scene", default="easy", choices=("easy", "hard"),
                     help="synthetic scene preset (hard: clutter in the glove colours, more to label)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds of the decode/ingest rows")
@@ -196,6 +229,8 @@ def main() -> None:
     workdir.mkdir(parents=True, exist_ok=True)
     try:
         paths = [make_recording(workdir, n, args.base, args.scene) for n in lengths]
+        if args.format == "r3d":
+            paths = [make_r3d(workdir, p) for p in paths]
         from glovelabel.label import Labeller
         from glovelabel.shards import ShardMeta, ShardWriter
 

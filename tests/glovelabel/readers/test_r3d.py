@@ -117,3 +117,27 @@ def test_nothing_decodable_is_an_error(tmp_path):
     write_r3d(path, n=2, bad_depth=(0, 1))
     with pytest.raises(RecordingError, match="no frame could be decoded"):
         list(open_recording(path).frames())
+
+
+def test_parallel_decoding_gives_the_frames_of_one_thread_in_order(tmp_path, monkeypatch):
+    import threading
+
+    import glovelabel.readers.r3d as r3d
+
+    path = tmp_path / "p.r3d"
+    write_r3d(path, n=12, bad_depth=(5,))
+    with open_recording(path) as rec:
+        par = list(rec.frames(start=1, end=11, every=2))
+        assert rec.n_skipped == 1  # frame 5
+    monkeypatch.setattr(r3d, "R3D_DECODE_THREADS", 1)
+    with open_recording(path) as rec:
+        one = list(rec.frames(start=1, end=11, every=2))
+    assert [f.index for f in par] == [1, 3, 7, 9] == [f.index for f in one]
+    for a, b in zip(par, one, strict=True):
+        assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth, equal_nan=True)
+    monkeypatch.undo()
+    with open_recording(path) as rec:
+        it = rec.frames()
+        next(iter(it))
+        it.close()  # a consumer that stops early leaves no decoding threads behind
+    assert not any(t.name.startswith("r3d-decode") and t.is_alive() for t in threading.enumerate())
