@@ -24,8 +24,7 @@ import threading
 import time
 from functools import reduce
 from math import gcd
-from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from glovelabel.colour import ColourModel, ProposalParams, Rect, propose_model, 
 from glovelabel.errors import ConfigError, InputError, RecordingError, ShardError
 from glovelabel.camera import depth_from_uint16
 from glovelabel.label import Labeller, LabelParams
+from glovelabel.readers.base import ordered_map
 from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of this module's API)
 
 PARAMS_SCHEMA = "glovelabel.ingest_params"
@@ -281,25 +281,14 @@ def shard_params(opts: IngestOptions, model: ColourModel) -> dict:
 def _pipelined(source: Iterator, fn: Callable, workers: int = 1) -> Iterator:
     """Yield ``fn(x)`` for x in ``source`` in source order: ``source`` runs on the calling thread
     (which also consumes the results), ``fn`` on a pool of ``workers`` threads (``fn`` must then
-    be safe to call concurrently). At most ``_QUEUE_DEPTH`` frames are in flight.
+    be safe to call concurrently), at most ``_QUEUE_DEPTH`` frames in flight.
 
     Decoding and writing share the calling thread, so a frame needs no hand-off between them
     (a separate decode thread measured ~0.06 ms more CPU per frame and no more frames/s). An
     exception in ``fn`` is re-raised here; on any exit, work not started is cancelled.
     """
-    pool = ThreadPoolExecutor(max(1, workers), thread_name_prefix="ingest-label")
-    pending: deque[Future] = deque()
-    try:
-        for x in source:
-            pending.append(pool.submit(fn, x))
-            while pending and (len(pending) >= _QUEUE_DEPTH or pending[0].done()):
-                yield pending.popleft().result()
-        while pending:
-            yield pending.popleft().result()
-    finally:
-        for f in pending:
-            f.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+    for _, out in ordered_map(fn, source, max(1, workers), "ingest-label", ahead=_QUEUE_DEPTH):
+        yield out
 
 
 def _existing_shards(out_dir: Path, rid: str) -> dict[int, Path]:

@@ -7,12 +7,16 @@ A reader yields :class:`Frame` records whose colour and depth share one pixel gr
 
 from __future__ import annotations
 
+import itertools
 import json
+import os
 import time
 from abc import ABC, abstractmethod
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -219,6 +223,48 @@ def prefetched(it: Iterator[Frame], depth: int) -> Iterator[Frame]:
     finally:
         stop.set()
         thread.join()
+
+
+def ordered_map(fn: Callable, items: Iterable, workers: int, name: str,
+                ahead: int | None = None) -> Iterator[tuple[Any, Any]]:
+    """``(item, fn(item))`` for each of ``items`` in order, ``fn`` running on ``workers`` threads
+    at most ``ahead`` (default ``2 * workers``) items ahead; ``items`` is consumed on the calling
+    thread (``workers`` 0: everything is). For readers decoding independent frames (JPEG, PNG
+    and LZFSE decoders release the GIL) and for ingest's labelling. On any exit, work not started is cancelled and the threads
+    are joined; an exception in ``fn`` is raised here."""
+    it = iter(items)
+    if workers < 1:  # on the calling thread
+        for x in it:
+            yield x, fn(x)
+        return
+    pool = ThreadPoolExecutor(workers, thread_name_prefix=name)
+    pending: deque = deque()
+    try:
+        for x in itertools.islice(it, ahead or 2 * workers):
+            pending.append((x, pool.submit(fn, x)))
+        while pending:
+            x, fut = pending.popleft()
+            got = fut.result()
+            nxt = next(it, _NONE)
+            if nxt is not _NONE:
+                pending.append((nxt, pool.submit(fn, nxt)))
+            yield x, got
+    finally:
+        for _, fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True)
+
+
+_NONE = object()
+#: threads a reader decodes independent frames on (at most one per core; see ordered_map)
+DECODE_THREADS = 2
+
+
+def decode_threads() -> int:
+    """How many threads a reader decodes frames on: ``DECODE_THREADS``, at most one per core
+    (0, on the consumer's thread, when there is one core or ``DECODE_THREADS`` is 0)."""
+    n = min(DECODE_THREADS, os.cpu_count() or 1)
+    return n if n > 1 else 0
 
 
 def frame_depth_m(frame: Frame) -> np.ndarray:

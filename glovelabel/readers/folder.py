@@ -28,7 +28,9 @@ from glovelabel.readers.base import (
     Recording,
     check_registration,
     color_to_grid,
+    decode_threads,
     depth_to_color_grid,
+    ordered_map,
     resolve_intrinsics,
     select,
     sidecar_depth_scale,
@@ -196,20 +198,27 @@ class FolderRecording(Recording):
             raise RecordingError(p, f"depth image is {raw.dtype} with shape {raw.shape}, need 16-bit single channel")
         return raw
 
-    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+    def _read(self, i: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(colour, depth) of pair ``i`` on the common grid, or None if unreadable or of another
+        size (a frame of another size would break the grid). Safe to call from several threads."""
         w, h = self._grid
-        for i, (_, cp, dp) in enumerate(self._pairs):
-            if end is not None and i >= end:
-                return
-            if not select(i, start, end, every):
-                continue
-            try:
-                color = self._read_color(cp)
-                depth = depth_from_uint16(self._read_depth_raw(dp), self._unit_m)
-            except RecordingError:  # one unreadable image: skip and count, like a bad packet
+        _, cp, dp = self._pairs[i]
+        try:
+            color = self._read_color(cp)
+            depth = depth_from_uint16(self._read_depth_raw(dp), self._unit_m)
+        except RecordingError:  # one unreadable image: skip and count, like a bad packet
+            return None
+        if color.shape[:2] != self._color_hw or depth.shape != self._depth_hw:
+            return None
+        return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h)
+
+    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+        n = len(self._pairs) if end is None else min(end, len(self._pairs))
+        todo = [i for i in range(n) if select(i, start, end, every)]
+        # the images of a pair are independent of the others': PNG/JPEG decoding (which
+        # releases the GIL) runs on a few threads, frames come out in order
+        for i, got in ordered_map(self._read, todo, decode_threads(), "folder-decode"):
+            if got is None:
                 self.n_skipped += 1
                 continue
-            if color.shape[:2] != self._color_hw or depth.shape != self._depth_hw:
-                self.n_skipped += 1  # a frame of another size would break the common grid
-                continue
-            yield Frame(i, self._times[i], color_to_grid(color, w, h), depth_to_color_grid(depth, w, h))
+            yield Frame(i, self._times[i], got[0], got[1])

@@ -14,15 +14,11 @@ labels keep their full resolution and no depth value is invented across an edge;
 
 from __future__ import annotations
 
-import itertools
 import json
-import os
 import re
 import threading
 import zipfile
 import zlib
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -31,11 +27,9 @@ import numpy as np
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import ConfigError, RecordingError
 from glovelabel.readers.base import (Frame, Recording, SourceJpegFrame, check_registration, color_to_grid,
-                                     depth_to_color_grid, select)
+                                     decode_threads, depth_to_color_grid, ordered_map, select)
 
 _FRAME_RE = re.compile(r"^rgbd/(\d+)\.(jpg|depth|conf)$")
-#: threads decoding frames (JPEG + LZFSE) ahead of the consumer, at most one per core
-R3D_DECODE_THREADS = 2
 
 
 class R3DRecording(Recording):
@@ -156,34 +150,16 @@ class R3DRecording(Recording):
         return np.frombuffer(raw, np.uint8).reshape(self._dh, self._dw)
 
     def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
-        todo = iter([i for i in self._indices if (end is None or i < end) and select(i, start, end, every)])
-        # Frames are independent zip entries: JPEG and LZFSE decoding (both release the GIL) run
-        # on a few threads, a few frames ahead, and come out in order; on one thread the reader
-        # decoded about 350 frames/s at 640x480 and bounded ingest (tools/bench/bench_ingest_speed.py
-        # --format r3d).
-        workers = max(1, min(R3D_DECODE_THREADS, os.cpu_count() or 1))
-        pool = ThreadPoolExecutor(workers, thread_name_prefix="r3d-decode")
-        pending: deque = deque()
-        try:
-            for i in itertools.islice(todo, 2 * workers):
-                pending.append((i, pool.submit(self._read, i)))
-            while pending:
-                i, fut = pending.popleft()
-                got = fut.result()
-                nxt = next(todo, None)
-                if nxt is not None:
-                    pending.append((nxt, pool.submit(self._read, nxt)))
-                if got is None:  # a damaged entry: skip it, count it
-                    self.n_skipped += 1
-                    continue
-                if got[3]:
-                    self.source_info["frames_without_confidence"] = \
-                        self.source_info.get("frames_without_confidence", 0) + 1
-                yield SourceJpegFrame(i, self._timestamp(i), got[0], got[1], got[2])
-        finally:
-            for _, fut in pending:
-                fut.cancel()
-            pool.shutdown(wait=True)
+        todo = [i for i in self._indices if (end is None or i < end) and select(i, start, end, every)]
+        # frames are independent zip entries: on one thread the reader decoded ~350 frames/s at
+        # 640x480 and bounded ingest (tools/bench/bench_ingest_speed.py --format r3d)
+        for i, got in ordered_map(self._read, todo, decode_threads(), "r3d-decode"):
+            if got is None:  # a damaged entry: skip it, count it
+                self.n_skipped += 1
+                continue
+            if got[3]:
+                self.source_info["frames_without_confidence"] = self.source_info.get("frames_without_confidence", 0) + 1
+            yield SourceJpegFrame(i, self._timestamp(i), got[0], got[1], got[2])
 
     def close(self) -> None:
         """Close the zip archive."""

@@ -122,14 +122,14 @@ def test_nothing_decodable_is_an_error(tmp_path):
 def test_parallel_decoding_gives_the_frames_of_one_thread_in_order(tmp_path, monkeypatch):
     import threading
 
-    import glovelabel.readers.r3d as r3d
+    import glovelabel.readers.base as base
 
     path = tmp_path / "p.r3d"
     write_r3d(path, n=12, bad_depth=(5,))
     with open_recording(path) as rec:
         par = list(rec.frames(start=1, end=11, every=2))
         assert rec.n_skipped == 1  # frame 5
-    monkeypatch.setattr(r3d, "R3D_DECODE_THREADS", 1)
+    monkeypatch.setattr(base, "DECODE_THREADS", 0)
     with open_recording(path) as rec:
         one = list(rec.frames(start=1, end=11, every=2))
     assert [f.index for f in par] == [1, 3, 7, 9] == [f.index for f in one]
