@@ -3,7 +3,8 @@
 Renders `--base` frames with the synthetic generator (glovelabel.synth, `--scene`, default easy), then
 writes recordings of each `--frames` length (default 300 and 1800: 10 s and 60 s at 30 fps)
 in the same container layout by cycling through them (rendering thousands of frames would
-take many minutes); `--format r3d` converts them to Record3D files (JPEG + LZFSE). Once per run it times, on one thread:
+take many minutes); `--format r3d` converts them to Record3D files (JPEG + LZFSE), `--format
+folder` to frame folders (PNG colour + 16-bit PNG depth). Once per run it times, on one thread:
   label     Labeller.label on decoded frames alone (CPU and wall ms/frame)
   write     ShardWriter.append alone (JPEG colour + deflate depth/labels)
 then, per length, `--repeat` interleaved rounds of (so each row sees the same machine load):
@@ -25,7 +26,7 @@ Machine load (1-minute load average) is printed before and after: wall figures o
 machine move with it, CPU ms/frame much less.
 
     .venv/bin/python tools/bench/bench_ingest_speed.py [--frames 300,1800] [--base 12] [--scene easy|hard]
-                                                       [--format mov|r3d] [--repeat 3] [--workdir DIR]
+                                                       [--format mov|r3d|folder] [--repeat 3] [--workdir DIR]
 """
 
 from __future__ import annotations
@@ -77,6 +78,30 @@ def make_r3d(workdir: Path, mov: Path) -> Path:
                                                "dh": intr.height, "fps": 30, "K": K,
                                                "frameTimestamps": [i / 30 for i in range(n)]}))
     tmp.rename(out)
+    return out
+
+
+def make_folder(workdir: Path, mov: Path) -> Path:
+    """The frames of ``mov`` as a frame folder (``rgb/NNNNNN.png`` 8-bit colour, ``depth/NNNNNN.png``
+    16-bit millimetres, ``intrinsics.json``, like an exported RealSense or Open3D capture; cached)."""
+    import json
+
+    from glovelabel.synth.recording import encode_depth_mm
+
+    out = mov.with_suffix(".frames")
+    if (out / "intrinsics.json").exists():
+        return out
+    shutil.rmtree(out, ignore_errors=True)
+    (out / "rgb").mkdir(parents=True)
+    (out / "depth").mkdir()
+    with open_recording(mov) as rec:
+        intr = rec.intrinsics
+        for f in rec.frames():
+            cv2.imwrite(str(out / "rgb" / f"{f.index:06d}.png"), f.color[:, :, ::-1])
+            cv2.imwrite(str(out / "depth" / f"{f.index:06d}.png"), encode_depth_mm(f.depth))
+    (out / "intrinsics.json").write_text(json.dumps({"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy,
+                                                     "width": intr.width, "height": intr.height,
+                                                     "depth_scale": 1000}))
     return out
 
 
@@ -215,9 +240,10 @@ def main() -> None:
     ap.add_argument("--frames", default="300,1800",
                     help="recording lengths to measure, comma-separated (10 s and 60 s at 30 fps)")
     ap.add_argument("--base", type=int, default=12, help="rendered frames the recording cycles through")
-    ap.add_argument("--format", default="mov", choices=("mov", "r3d"),
+    ap.add_argument("--format", default="mov", choices=("mov", "r3d", "folder"),
                     help="mov: the project's container (H.264 colour, PNG depth); r3d: the same frames as a "
-                         "Record3D file (JPEG colour, LZFSE float depth), like an iPhone TrueDepth recording")
+                         "Record3D file (JPEG colour, LZFSE float depth), like an iPhone TrueDepth recording; "
+                         "folder: PNG colour + 16-bit PNG depth files")
     ap.add_argument("--scene", default="easy", choices=("easy", "hard"),
                     help="synthetic scene preset (hard: clutter in the glove colours, more to label)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds of the decode/ingest rows")
@@ -231,6 +257,8 @@ def main() -> None:
         paths = [make_recording(workdir, n, args.base, args.scene) for n in lengths]
         if args.format == "r3d":
             paths = [make_r3d(workdir, p) for p in paths]
+        elif args.format == "folder":
+            paths = [make_folder(workdir, p) for p in paths]
         from glovelabel.label import Labeller
         from glovelabel.shards import ShardMeta, ShardWriter
 
