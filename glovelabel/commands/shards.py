@@ -125,9 +125,11 @@ def _print_table(summaries: list[dict], totals: dict) -> None:
 
     t = Table(title="glovelabel shards", caption="u/a/r/e: unreviewed/accepted/rejected/edited frames; "
               "bg/L/R: % of pixels background/left/right over all frames")
-    t.add_column("shard", no_wrap=True)
-    t.add_column("recording", overflow="fold")
-    t.add_column("subject", overflow="fold")
+    # in a narrow terminal long names fold instead of squeezing the recording and subject
+    # columns to one letter
+    t.add_column("shard", overflow="fold", min_width=12)
+    t.add_column("recording", overflow="fold", min_width=8)
+    t.add_column("subject", overflow="fold", min_width=7)
     t.add_column("frames", justify="right", no_wrap=True)
     t.add_column("WxH", justify="right", no_wrap=True)
     t.add_column("u/a/r/e", justify="right", no_wrap=True)
@@ -145,6 +147,8 @@ def _print_table(summaries: list[dict], totals: dict) -> None:
         row("total", f"{len(totals['recordings'])} rec.", f"{len(totals['subjects'])} subj.", totals["frames"], "",
             totals["status"], totals["class_fractions"], style="bold")
     con = Console()
+    if not con.is_terminal:  # piped or redirected: rich would assume 80 columns and fold every row
+        con = Console(width=160)
     con.print(t)
     for s in summaries:
         k = s["intrinsics"]

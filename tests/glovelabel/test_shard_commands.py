@@ -96,6 +96,16 @@ def test_info_table_and_bad_shard(tmp_path, capsys):
     assert r.stderr.strip().startswith("error:") and "junk.h5" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+def test_info_table_piped_keeps_long_names_on_one_line(tmp_path):
+    # piped output is not folded to rich's 80-column default (the recording column once
+    # came out one letter wide)
+    _make(tmp_path / "a-long-recording-name-00000.h5", rec="a-long-recording-name", subj="subject-01")
+    r = _cli("info", tmp_path / "a-long-recording-name-00000.h5")
+    assert r.returncode == 0
+    row = next(line for line in r.stdout.splitlines() if "a-long-recording-name-00000.h5" in line)
+    assert "a-long-recording-name " in row and "subject-01" in row
+
+
 def test_export_png_layout(tmp_path, capsys):
     frames = _make(tmp_path / "a.h5", unit=0.0005)  # half-millimetre units: export must convert to mm
     out = tmp_path / "out"
