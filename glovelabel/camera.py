@@ -98,6 +98,10 @@ def depth_to_uint16(depth_m: np.ndarray, unit_m: float = 0.001) -> np.ndarray:
 
 
 _NAN_BITS = int(np.array([np.nan], np.float32).view(np.int32)[0])
+#: OpenCV's Python binding reads an array of these shapes next to a number as the Scalar
+#: itself (cv2.compare(a, 2, ...) then returns a 4x1 result, silently wrong for 4x1 input):
+#: callers of cv2 with a scalar operand take another path for them
+CV_SCALAR_SHAPES = ((1, 1), (4, 1))
 
 
 def depth_from_uint16(raw: np.ndarray, unit_m: float = 0.001) -> np.ndarray:
@@ -109,8 +113,7 @@ def depth_from_uint16(raw: np.ndarray, unit_m: float = 0.001) -> np.ndarray:
     import cv2
 
     raw = np.asarray(raw)
-    # (OpenCV's binding would read a 1x1 or 4x1 array beside a number as the Scalar itself)
-    if raw.dtype != np.uint16 or raw.ndim != 2 or raw.shape in ((1, 1), (4, 1)):
+    if raw.dtype != np.uint16 or raw.ndim != 2 or raw.shape in CV_SCALAR_SHAPES:
         d = raw.astype(np.float32) * np.float32(unit_m)
         d[raw == 0] = np.nan
         return d

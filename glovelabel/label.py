@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, fields
 import cv2
 import numpy as np
 
-from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M, depth_from_uint16
+from glovelabel.camera import CV_SCALAR_SHAPES, DEPTH_MAX_M, DEPTH_MIN_M, depth_from_uint16
 from glovelabel.colour import ColourModel, HSVRange
 from glovelabel.errors import ConfigError
 
@@ -74,9 +74,7 @@ _OVERLAP_LUT = np.array([0, 1, 2, 0] + [0] * 252, np.uint8)  # 1+2 = 3 (both glo
 _SNAP_BINS, _SNAP_MAX_M = 16384, 16.384
 
 
-#: OpenCV's Python binding reads an array of these shapes next to a number as the Scalar
-#: itself: cv2.compare(a, 2, ...) then returns a 4x1 result, silently wrong for 4x1 input
-_SCALAR_SHAPES = ((1, 1), (4, 1))
+_SCALAR_SHAPES = CV_SCALAR_SHAPES
 _NP_CMP = {cv2.CMP_EQ: np.equal, cv2.CMP_GE: np.greater_equal}
 
 

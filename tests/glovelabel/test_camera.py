@@ -61,3 +61,12 @@ def test_depth_from_uint16_equals_the_numpy_reference_bit_for_bit(unit):
         want[r == 0] = np.nan
         got = depth_from_uint16(r, unit)
         assert got.dtype == np.float32 and np.array_equal(got, want, equal_nan=True)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (4, 1), (1, 4)])
+def test_depth_from_uint16_on_tiny_windows(shape):
+    # the labeller converts windows around the gloves, which can be a single pixel or column
+    raw = np.arange(np.prod(shape), dtype=np.uint16).reshape(shape) * np.uint16(500)
+    d = depth_from_uint16(raw, 0.001)
+    assert d.shape == shape and d.dtype == np.float32
+    assert np.isnan(d.ravel()[0]) and np.allclose(d.ravel()[1:], raw.ravel()[1:] * 0.001)
