@@ -251,14 +251,24 @@ class KinectRegistration:
         else:
             base_u = np.rint(u).astype(np.int32) - k // 2
             base_v = np.rint(v).astype(np.int32) - k // 2
-        buf = np.full(w * h, np.inf, dtype=np.float32)
-        for dv in range(k):
-            for du in range(k):
-                uu, vv = base_u + du, base_v + dv
-                inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-                np.minimum.at(buf, vv[inside] * w + uu[inside], zc[inside])
+        # Output pixel (x, y) takes the nearest point whose footprint covers it, i.e. whose base
+        # pixel lies in [x-k+1, x] x [y-k+1, y]: one z-buffer of base pixels (kept from -(k-1) on,
+        # at an offset of k-1), then a k x k minimum filter (cv2.erode) over it. The same minima
+        # as splatting every point k*k times, for one scatter instead of k*k.
+        m = k - 1
+        W, H = w + m, h + m
+        bu, bv = base_u + m, base_v + m
+        inside = (bu >= 0) & (bu < W) & (bv >= 0) & (bv < H)
+        base = np.full(W * H, np.inf, dtype=np.float32)
+        np.minimum.at(base, bv[inside] * W + bu[inside], zc[inside])
+        base = base.reshape(H, W)
+        if k > 1:
+            import cv2
+
+            base = cv2.erode(base, np.ones((k, k), np.uint8), anchor=(0, 0))
+        buf = np.ascontiguousarray(base[:h, :w])
         buf[np.isinf(buf)] = np.nan
-        return buf.reshape(h, w)
+        return buf
 
     def color(self, rgb: np.ndarray) -> np.ndarray:
         """The recorded colour image on the output grid (undistorted if ``undistort``)."""

@@ -229,3 +229,42 @@ def test_missing_calibration_attachment(tmp_path, kinect_path, real_data, frame)
     bad = _rewrite_without_attachment(kinect_path, tmp_path / "mode.mkv", depth_mode="NFOV_4X4BINNED")
     with pytest.raises(RecordingError, match="unsupported depth mode"):
         open_recording(bad, intrinsics_file=cal)
+
+
+def _splat_reference(reg, raw_mm):
+    """The z-buffer written out: every point splatted onto its k x k footprint, nearest wins."""
+    flat = raw_mm.reshape(-1)
+    idx = np.flatnonzero((flat > 0) & reg.ray_ok)
+    u, v, zc = reg.to_color(idx, flat[idx].astype(np.float32) * np.float32(0.001))
+    k, w, h = reg.footprint, reg.out_w, reg.out_h
+    ok = (zc > 0) & (u > -k) & (u < w + k) & (v > -k) & (v < h + k)
+    u, v, zc = u[ok], v[ok], zc[ok]
+    if k % 2 == 0:
+        bu, bv = np.floor(u).astype(np.int32) - (k // 2 - 1), np.floor(v).astype(np.int32) - (k // 2 - 1)
+    else:
+        bu, bv = np.rint(u).astype(np.int32) - k // 2, np.rint(v).astype(np.int32) - k // 2
+    buf = np.full(w * h, np.inf, np.float32)
+    for dv in range(k):
+        for du in range(k):
+            uu, vv = bu + du, bv + dv
+            inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+            np.minimum.at(buf, vv[inside] * w + uu[inside], zc[inside])
+    buf[np.isinf(buf)] = np.nan
+    return buf.reshape(h, w)
+
+
+@pytest.mark.parametrize("footprint", [1, 2, 3, 4])
+def test_zbuffer_by_min_filter_equals_splatting_every_point(rec, kinect_path, footprint):
+    import av
+
+    with av.open(str(kinect_path)) as c:
+        raw = next(c.decode(video=1)).to_ndarray()
+    reg = rec._reg
+    saved = reg.footprint
+    try:
+        reg.footprint = footprint
+        got, want = reg.register(raw), _splat_reference(reg, raw)
+    finally:
+        reg.footprint = saved
+    assert np.isfinite(want).sum() > 100_000
+    np.testing.assert_array_equal(got, want)
