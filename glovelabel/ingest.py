@@ -35,9 +35,8 @@ import numpy as np
 from glovelabel import __version__
 from glovelabel.colour import ColourModel, ProposalParams, Rect, propose_model, seed_from_rectangles
 from glovelabel.errors import ConfigError, InputError, RecordingError, ShardError
-from glovelabel.camera import depth_from_uint16
 from glovelabel.label import Labeller, LabelParams
-from glovelabel.readers.base import ordered_map
+from glovelabel.readers.base import frame_depth_m, ordered_map
 from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of this module's API)
 
 PARAMS_SCHEMA = "glovelabel.ingest_params"
@@ -417,7 +416,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             depth = fr.depth
             lab = labeller.label(fr.color, depth) if depth is not None else labeller.label(fr.color, raw, unit)
             if raw is None or unit != opts.depth_unit_m:  # the stream's integers are in another unit
-                raw = depth_to_raw(depth if depth is not None else depth_from_uint16(raw, unit), opts.depth_unit_m)
+                raw = depth_to_raw(frame_depth_m(fr), opts.depth_unit_m)
             if enc[0] is None:
                 h, w = fr.shape
                 enc[0] = FrameEncoder(h, w, color_format=opts.color_format, compression=opts.compression,

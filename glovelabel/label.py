@@ -74,13 +74,12 @@ _OVERLAP_LUT = np.array([0, 1, 2, 0] + [0] * 252, np.uint8)  # 1+2 = 3 (both glo
 _SNAP_BINS, _SNAP_MAX_M = 16384, 16.384
 
 
-_SCALAR_SHAPES = CV_SCALAR_SHAPES
 _NP_CMP = {cv2.CMP_EQ: np.equal, cv2.CMP_GE: np.greater_equal}
 
 
 def _compare(a: np.ndarray, value: float, op: int) -> np.ndarray:
     """``cv2.compare(a, value, op)`` (0/255 uint8) that is also right for 1x1 and 4x1 arrays."""
-    if a.shape in _SCALAR_SHAPES:
+    if a.shape in CV_SCALAR_SHAPES:
         return _NP_CMP[op](a, value).astype(np.uint8) * np.uint8(255)
     return cv2.compare(a, value, op)
 
@@ -245,7 +244,7 @@ class Labeller:
                 blob = _grabcut_refine(rgb, blob)
             (x, y, w, h), bm = blob
             region = out[y:y + h, x:x + w]
-            if region.shape in _SCALAR_SHAPES:
+            if region.shape in CV_SCALAR_SHAPES:
                 region[bm > 0] += np.uint8(side)
             else:
                 cv2.add(region, side, dst=region, mask=bm)  # in place; both gloves -> 3

@@ -51,7 +51,7 @@ from glovelabel.readers import decode_only, open_recording  # noqa: E402
 _MODEL = None
 
 
-def make_r3d(workdir: Path, mov: Path) -> Path:
+def make_r3d(mov: Path) -> Path:
     """The frames of ``mov`` as a Record3D .r3d (TrueDepth-like: 640x480 JPEG colour at quality
     90, 640x480 float32 depth in metres, LZFSE; cached)."""
     import json
@@ -81,7 +81,7 @@ def make_r3d(workdir: Path, mov: Path) -> Path:
     return out
 
 
-def make_folder(workdir: Path, mov: Path) -> Path:
+def make_folder(mov: Path) -> Path:
     """The frames of ``mov`` as a frame folder (``rgb/NNNNNN.png`` 8-bit colour, ``depth/NNNNNN.png``
     16-bit millimetres, ``intrinsics.json``, like an exported RealSense or Open3D capture; cached)."""
     import json
@@ -256,9 +256,9 @@ def main() -> None:
     try:
         paths = [make_recording(workdir, n, args.base, args.scene) for n in lengths]
         if args.format == "r3d":
-            paths = [make_r3d(workdir, p) for p in paths]
+            paths = [make_r3d(p) for p in paths]
         elif args.format == "folder":
-            paths = [make_folder(workdir, p) for p in paths]
+            paths = [make_folder(p) for p in paths]
         from glovelabel.label import Labeller
         from glovelabel.shards import ShardMeta, ShardWriter
 
