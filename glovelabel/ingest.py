@@ -36,7 +36,7 @@ from glovelabel import __version__
 from glovelabel.colour import ColourModel, ProposalParams, Rect, propose_model, seed_from_rectangles
 from glovelabel.errors import ConfigError, InputError, RecordingError, ShardError
 from glovelabel.label import Labeller, LabelParams
-from glovelabel.readers.base import frame_depth_m, ordered_map
+from glovelabel.readers.base import frame_depth_m, ordered_map, resolved
 from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of this module's API)
 
 PARAMS_SCHEMA = "glovelabel.ingest_params"
@@ -405,6 +405,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             # Everything heavy per frame happens here, on `workers` threads, off the writing
             # thread, in calls that release the GIL: labelling, depth to uint16, deflate, JPEG.
             # Frames are labelled independently unless temporal/adapt carry state (then one worker).
+            fr = resolved(fr)  # a container frame's conversion (colour to RGB, depth) runs here too
             _check_frame(path, fr, params)
             # temporal/adaptive state restarts at each segment so a resumed segment is labelled
             # exactly as in an uninterrupted run
@@ -414,7 +415,9 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             raw = getattr(fr, "depth_raw", None)
             unit = getattr(fr, "depth_unit_m", 0.0)
             depth = fr.depth
-            lab = labeller.label(fr.color, depth) if depth is not None else labeller.label(fr.color, raw, unit)
+            i420 = getattr(fr, "color_i420", None)  # lets the labeller skip the HSV test where no glove can be
+            lab = labeller.label(fr.color, depth, i420=i420) if depth is not None else \
+                labeller.label(fr.color, raw, unit, i420=i420)
             if raw is None or unit != opts.depth_unit_m:  # the stream's integers are in another unit
                 raw = depth_to_raw(frame_depth_m(fr), opts.depth_unit_m)
             if enc[0] is None:
@@ -422,7 +425,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 enc[0] = FrameEncoder(h, w, color_format=opts.color_format, compression=opts.compression,
                                       depth_unit_m=opts.depth_unit_m)
             return fr.index, fr.shape, enc[0].encode(raw, lab, fr.color, fr.index, fr.timestamp, where=path,
-                                                   color_i420=getattr(fr, "color_i420", None),
+                                                   color_i420=i420,
                                                    color_jpeg=getattr(fr, "color_jpeg", None))
 
         if end is not None and first >= end:
@@ -432,6 +435,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 rec.prefetch = 0  # the labelling pool's queue is the read-ahead: one hand-off fewer
             if hasattr(rec, "depth_metres"):
                 rec.depth_metres = False  # labels come from the stream's integers (same labels)
+            # the decoding thread (which also writes) only decodes: conversions run on the pool
+            rec.defer_convert = True
             frames = rec.frames(start=first, end=end, every=opts.every)
         written: list[Path] = [keep[s] for s in range(s0)]
         n_written = 0

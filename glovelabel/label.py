@@ -7,6 +7,7 @@ RGB; depth is float32 HxW metres (NaN invalid) on the same pixel grid.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import asdict, dataclass, fields
 
 import cv2
@@ -97,6 +98,61 @@ def median_blur_mask(mask: np.ndarray, ksize: int) -> np.ndarray:
     return _compare(count, (k2 // 2 + 1) * 255, cv2.CMP_GE)
 
 
+#: The chroma gate's build lays out every (Y, U, V) triple once: each of the 65536 (U, V)
+#: pairs fills 64 chroma samples of a row (2x2 pixels each, so 256 Y values), 32 pairs per
+#: row; tiles of 64 chroma rows (2048 pairs, 128x4096 pixels) stay in cache.
+_GATE_TILE_ROWS, _GATE_PAIRS_PER_ROW, _GATE_REPEAT = 64, 32, 64
+_GATE_W = 2 * _GATE_PAIRS_PER_ROW * _GATE_REPEAT  # 4096 pixels
+
+
+def _gate_y_tile() -> np.ndarray:
+    """The Y plane shared by all tiles: pixel (2r+dy, 2c+dx) holds 4*(c % 64) + 2*dy + dx."""
+    c = np.arange(_GATE_W) // 2
+    row0 = (4 * (c % _GATE_REPEAT) + np.arange(_GATE_W) % 2).astype(np.uint8)
+    y = np.empty((2 * _GATE_TILE_ROWS, _GATE_W), np.uint8)
+    y[0::2], y[1::2] = row0, row0 + 2
+    return y
+
+
+def chroma_gate(ranges: tuple[HSVRange, ...]) -> np.ndarray:
+    """A 65536-entry table over the chroma pair ``U * 256 + V`` of a BT.601 video-range I420
+    frame: bit i is set when some luma Y gives a pixel that ``ranges[i]`` accepts, through
+    exactly OpenCV's I420 -> RGB -> HSV conversions (every one of the 2^24 triples is tried,
+    in ~40 ms). A pixel whose 2x2 block's chroma has bit i clear is outside mask i, so the HSV
+    test only needs the box of the pixels whose bit is set (at most 8 ranges)."""
+    if len(ranges) > 8:
+        raise ValueError("at most 8 ranges fit in a uint8 gate")
+    y = _gate_y_tile()
+    rows_per_tile = _GATE_TILE_ROWS * _GATE_PAIRS_PER_ROW
+    out = np.zeros(65536, np.uint8)
+    for t in range(65536 // rows_per_tile):
+        k = np.arange(t * rows_per_tile, (t + 1) * rows_per_tile, dtype=np.int32).reshape(_GATE_TILE_ROWS, -1)
+        u = np.repeat((k >> 8).astype(np.uint8), _GATE_REPEAT, axis=1)
+        v = np.repeat((k & 255).astype(np.uint8), _GATE_REPEAT, axis=1)
+        i420 = np.concatenate([y.reshape(-1), u.reshape(-1), v.reshape(-1)]).reshape(-1, _GATE_W)
+        hsv = cv2.cvtColor(cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), cv2.COLOR_RGB2HSV)
+        for i, r in enumerate(ranges):
+            m = r.mask_u8(hsv)
+            m = cv2.bitwise_or(m[0::2], m[1::2])  # the two pixel rows of each chroma row
+            # any of a pair's 128 pixels, 8 at a time (cv2.reduce along rows is 20x slower)
+            hit = m.view(np.uint64).reshape(-1, 2 * _GATE_REPEAT // 8).any(axis=1)
+            out[t * rows_per_tile:(t + 1) * rows_per_tile][hit] |= np.uint8(1 << i)
+    return out
+
+
+def chroma_pairs(i420: np.ndarray) -> np.ndarray:
+    """``U * 256 + V`` (uint16, H/2 x W/2) of an I420 frame given as one (3H/2) x W uint8 array."""
+    rows, w = i420.shape
+    h = rows * 2 // 3
+    c = i420[h:].reshape(-1)
+    q = (h // 2) * (w // 2)
+    u, v = c[:q].reshape(h // 2, w // 2), c[q:].reshape(h // 2, w // 2)
+    idx = u.astype(np.uint16)
+    idx <<= 8
+    idx |= v
+    return idx
+
+
 def _pick_component(mask_u8: np.ndarray, prev: np.ndarray | None, min_area: int) -> Blob | None:
     """The largest 8-connected component (or the one overlapping ``prev`` most) as a :data:`Blob`."""
     h, w = mask_u8.shape
@@ -179,6 +235,8 @@ class Labeller:
     def __init__(self, model: ColourModel, params: LabelParams = LabelParams()):
         self.model = model
         self.params = params
+        self._gate: np.ndarray | None = None
+        self._gate_lock = threading.Lock()
         self.reset()
 
     def reset(self) -> None:
@@ -193,10 +251,24 @@ class Labeller:
         """The (left, right) HSV ranges used for the next frame (differ from the model if adapting)."""
         return self._ranges[LEFT], self._ranges[RIGHT]
 
-    def label(self, rgb: np.ndarray, depth: np.ndarray, depth_unit_m: float | None = None) -> np.ndarray:
+    def chroma_gate(self) -> np.ndarray:
+        """:func:`chroma_gate` of the model's (left, right) ranges, built once (thread-safe)."""
+        with self._gate_lock:
+            if self._gate is None:
+                self._gate = chroma_gate((self.model.left, self.model.right))
+            return self._gate
+
+    def label(self, rgb: np.ndarray, depth: np.ndarray, depth_unit_m: float | None = None, *,
+              i420: np.ndarray | None = None) -> np.ndarray:
         """HxW uint8 labels of one frame: RGB uint8 HxWx3, depth float32 HxW metres (NaN invalid),
         or the depth's uint16 integers (0 invalid) with ``depth_unit_m`` metres per step: then
-        only the windows around the gloves are converted to metres (the labels are the same)."""
+        only the windows around the gloves are converted to metres (the labels are the same).
+
+        ``i420``: the decoder's planes that ``rgb`` is the OpenCV conversion of ((3H/2) x W,
+        BT.601 video range). Then the HSV test runs only inside the box of pixels whose chroma
+        can pass it (:meth:`chroma_gate`; ~11 % of the frame per glove on the synthetic
+        recordings), with the same labels. Ignored with ``adapt`` (its ranges change per frame).
+        """
         p = self.params
         if rgb.shape[:2] != depth.shape:
             raise ConfigError(f"colour {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} "
@@ -204,18 +276,36 @@ class Labeller:
         raw = depth_unit_m is not None
         if raw and depth.dtype != np.uint16:
             raise ConfigError(f"depth_unit_m is for uint16 depth, got {depth.dtype}")
-        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
         out = np.zeros(depth.shape, np.uint8)
         H, W = depth.shape
         r = p.median_ksize // 2
         # blur and label only the box around each colour mask (+ the blur radius): outside it
         # everything is 0, so the result equals the full-frame one at a fraction of the cost
+        gated = (i420 is not None and not p.adapt and H % 2 == 0 and W % 2 == 0
+                 and i420.shape == (H * 3 // 2, W) and i420.dtype == np.uint8)
+        hsv = None if gated else cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        cand = self.chroma_gate().take(chroma_pairs(i420)) if gated else None
         masks = {}
-        for side in (LEFT, RIGHT):
-            m = self._ranges[side].mask_u8(hsv)
+        for bit, side in enumerate((LEFT, RIGHT)):
+            if cand is None:
+                m, (mx, my) = self._ranges[side].mask_u8(hsv), (0, 0)
+            else:
+                cx, cy, cw, ch = cv2.boundingRect(cand & np.uint8(1 << bit))
+                if not cw:
+                    continue
+                mx, my = 2 * cx, 2 * cy
+                m = self._ranges[side].mask_u8(cv2.cvtColor(rgb[my:my + 2 * ch, mx:mx + 2 * cw], cv2.COLOR_RGB2HSV))
             bx, by, bw, bh = cv2.boundingRect(m)
-            if bw:
-                masks[side] = m, (max(0, bx - r), max(0, by - r), min(W, bx + bw + r), min(H, by + bh + r))
+            if not bw:
+                continue
+            bx, by = bx + mx, by + my
+            x0, y0, x1, y1 = max(0, bx - r), max(0, by - r), min(W, bx + bw + r), min(H, by + bh + r)
+            if cand is None:
+                win = m[y0:y1, x0:x1]
+            else:  # the mask is 0 outside the gated box: pad the window with zeros
+                win = np.zeros((y1 - y0, x1 - x0), np.uint8)
+                win[by - y0:by - y0 + bh, bx - x0:bx - x0 + bw] = m[by - my:by - my + bh, bx - mx:bx - mx + bw]
+            masks[side] = win, (x0, y0, x1, y1)
         if not masks:
             return self._finish(hsv, out, {})
         origin = (0, 0)
@@ -231,7 +321,7 @@ class Labeller:
         ox, oy = origin
         blobs: dict[int, Blob] = {}
         for side, (m, (x0, y0, x1, y1)) in masks.items():
-            m = median_blur_mask(m[y0:y1, x0:x1], p.median_ksize)
+            m = median_blur_mask(m, p.median_ksize)
             prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
             blob = _pick_component(m, prev, p.min_area_px)
             if blob is None:
@@ -265,7 +355,7 @@ class Labeller:
             out[y0:y1, x0:x1] = cv2.bitwise_and(sub, ok)
         return self._finish(hsv, out, blobs)
 
-    def _finish(self, hsv: np.ndarray, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
+    def _finish(self, hsv: np.ndarray | None, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
         p = self.params
         if p.temporal:
             for side in (LEFT, RIGHT):

@@ -65,6 +65,23 @@ class SourceJpegFrame(Frame):
 
 
 @dataclass(frozen=True)
+class PendingFrame:
+    """A decoded frame whose conversion (colour to RGB, depth to the common grid) has not run
+    yet: ``resolve()`` runs it and returns the :class:`Frame`. Readers hand these out only when
+    :attr:`Recording.defer_convert` is set, so that a consumer with worker threads (ingest)
+    converts there and the decoding thread only decodes. ``resolve`` may run on any thread."""
+
+    index: int
+    timestamp: float
+    resolve: Callable[[], Frame]
+
+
+def resolved(frame: "Frame | PendingFrame") -> Frame:
+    """``frame`` itself, or the :class:`Frame` a :class:`PendingFrame` converts to."""
+    return frame.resolve() if isinstance(frame, PendingFrame) else frame
+
+
+@dataclass(frozen=True)
 class DecodeStats:
     """Result of :func:`decode_only`: frames decoded, wall seconds, frames per second."""
 
@@ -101,6 +118,9 @@ class Recording(ABC):
         self._resize_to: tuple[int, int] | None = None
         #: Frames decoded ahead in a background thread (0 = decode in the caller's thread).
         self.prefetch = DEFAULT_PREFETCH
+        #: True: readers that can (containers) yield :class:`PendingFrame` instead of Frame, so
+        #: the caller converts frames on its own threads (:func:`resolved`)
+        self.defer_convert = False
 
     # -- the public iterator -------------------------------------------------------------
     def frames(self, start: int = 0, end: int | None = None, every: int = 1) -> Iterator[Frame]:
@@ -135,14 +155,20 @@ class Recording(ABC):
 
     @staticmethod
     def _resized(it: Iterator[Frame], w: int, h: int) -> Iterator[Frame]:
+        def resize(f: Frame) -> Frame:
+            return Frame(f.index, f.timestamp, color_to_grid(f.color, w, h), depth_to_color_grid(frame_depth_m(f), w, h))
+
         for f in it:
-            yield Frame(f.index, f.timestamp, color_to_grid(f.color, w, h), depth_to_color_grid(frame_depth_m(f), w, h))
+            if isinstance(f, PendingFrame):
+                yield PendingFrame(f.index, f.timestamp, lambda f=f: resize(f.resolve()))
+            else:
+                yield resize(f)
 
     def _checked(self, it: Iterator[Frame]) -> Iterator[Frame]:
         skipped0 = self.n_skipped
         head: list[Frame] = []
         for frame in it:
-            head.append(frame)
+            head.append(resolved(frame))  # the check needs the depth: these few convert here
             if len(head) >= DEPTH_CHECK_FRAMES:
                 break
         if not head and self.n_skipped > skipped0:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 from collections import deque
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -23,6 +24,7 @@ from glovelabel.camera import Intrinsics, depth_from_uint16
 from glovelabel.errors import RecordingError
 from glovelabel.readers.base import (
     Frame,
+    PendingFrame,
     Recording,
     check_registration,
     color_to_grid,
@@ -58,9 +60,24 @@ def frame_rgb_i420(frame) -> tuple[np.ndarray, np.ndarray | None]:
     import cv2
 
     if frame.format.name == "yuv420p" and frame.width % 2 == 0 and frame.height % 2 == 0:
-        i420 = frame.to_ndarray()
+        i420 = frame_i420(frame)
         return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), i420
     return frame.to_ndarray(format="rgb24"), None
+
+
+def frame_i420(frame) -> np.ndarray:
+    """The planes of a yuv420p PyAV frame (even sides) as one ``(3H/2) x W`` uint8 array, Y then
+    U then V: what ``frame.to_ndarray()`` gives, in one copy per plane instead of two."""
+    h, w = frame.height, frame.width
+    out = np.empty((h * 3 // 2, w), np.uint8)
+    flat = out.reshape(-1)
+    q = (h // 2) * (w // 2)
+    dst = (flat[:h * w].reshape(h, w), flat[h * w:h * w + q].reshape(h // 2, w // 2),
+           flat[h * w + q:].reshape(h // 2, w // 2))
+    for plane, d in zip(frame.planes, dst, strict=True):
+        src = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)
+        np.copyto(d, src[:d.shape[0], :d.shape[1]])
+    return out
 
 
 def frame_gray16(frame) -> np.ndarray:
@@ -185,6 +202,12 @@ class ContainerRecording(Recording):
         color, depth = self._convert(color_frame, depth_frame)
         return color, depth, None, 0.0, None
 
+    def _make_frame(self, index: int, timestamp: float, color_frame, depth_frame) -> "ContainerFrame":
+        # on the decoding thread, or a consumer's worker (defer_convert): reads only state
+        # set up when the recording was opened
+        color, depth, raw, unit, i420 = self._convert_raw(color_frame, depth_frame)
+        return ContainerFrame(index, timestamp, color, depth, raw, unit, i420)
+
     def _pair_tolerance(self) -> float:
         return 0.5 / self.fps if self.fps else DEFAULT_PAIR_TOLERANCE_S
 
@@ -271,8 +294,11 @@ class ContainerRecording(Recording):
                         cq.popleft()
                         dq.popleft()
                         if select(idx, start, end, every):
-                            color, depth, raw, unit, i420 = self._convert_raw(cf, df)
-                            yield ContainerFrame(idx, float(tc - (t0 or 0.0)), color, depth, raw, unit, i420)
+                            ts = float(tc - (t0 or 0.0))
+                            if self.defer_convert:
+                                yield PendingFrame(idx, ts, partial(self._make_frame, idx, ts, cf, df))
+                            else:
+                                yield self._make_frame(idx, ts, cf, df)
                     elif tc < td:  # a colour frame without depth: drop it, depth may match the next
                         cq.popleft()
                         self.source_info["unpaired_color"] = self.source_info.get("unpaired_color", 0) + 1

@@ -338,6 +338,8 @@ def test_ingest_labels_from_the_stream_integers_as_from_metres(rec, tmp_path):
         want = lab.label(a.color, a.depth)
         np.testing.assert_array_equal(lab.label(b.color, b.depth_raw, b.depth_unit_m), want)
         np.testing.assert_array_equal(stored, want)
+    # (ingest labels with the chroma gate, from frames converted on its pool: same labels)
+    assert np.asarray(labels).any()
 
 
 def test_shards_in_another_depth_unit_than_the_stream(rec, tmp_path):

@@ -233,3 +233,112 @@ def test_labels_from_uint16_depth_equal_labels_from_metres(refine):
     assert np.array_equal(got, want)
     with pytest.raises(ConfigError):
         Labeller(MODEL, p).label(rgb, metres, 0.001)
+
+
+GATE_RANGES = (MODEL.left, MODEL.right, HSVRange(100, 130, 40, 200, 30, 220))  # the red one wraps
+
+
+def _yuv_table() -> np.ndarray:
+    """RGB of every (Y, U, V), shape 256x256x256x3, built independently of label.chroma_gate: one
+    512x512 I420 frame per Y value, chroma (U, V) = (row, column) of the 256x256 chroma plane."""
+    u, v = np.meshgrid(np.arange(256, dtype=np.uint8), np.arange(256, dtype=np.uint8), indexing="ij")
+    table = np.empty((256, 256, 256, 3), np.uint8)
+    for y in range(256):
+        i420 = np.concatenate([np.full(512 * 512, y, np.uint8), u.reshape(-1), v.reshape(-1)]).reshape(768, 512)
+        table[y] = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)[::2, ::2]
+    return table
+
+
+@pytest.fixture(scope="module")
+def yuv_table():
+    return _yuv_table()
+
+
+def test_chroma_gate_is_exact_over_all_yuv_triples(yuv_table):
+    from glovelabel.label import chroma_gate
+
+    gate = chroma_gate(GATE_RANGES)
+    hsv = cv2.cvtColor(yuv_table.reshape(256, -1, 3), cv2.COLOR_RGB2HSV).reshape(256, 65536, 3)
+    for i, r in enumerate(GATE_RANGES):
+        # bit i of pair U*256+V <=> some Y passes range i
+        want = r.mask_u8(hsv).any(axis=0)
+        got = (gate & (1 << i)) > 0
+        assert want.any() and not want.all()
+        assert np.array_equal(got, want), r
+
+
+@pytest.mark.parametrize("h,w", [(6, 646), (480, 640), (2, 2)])
+def test_i420_conversion_is_a_function_of_each_pixels_yuv(yuv_table, h, w):
+    # the gate assumes OpenCV's I420 -> RGB gives a pixel the RGB of its own Y and its 2x2
+    # block's (U, V), whatever the frame size and position (SIMD body or scalar tail)
+    from glovelabel.label import chroma_pairs
+
+    rng = np.random.default_rng(h * w)
+    i420 = rng.integers(0, 256, (h * 3 // 2, w), dtype=np.uint8)
+    rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
+    k = np.repeat(np.repeat(chroma_pairs(i420), 2, axis=0), 2, axis=1)
+    want = yuv_table.reshape(256, 65536, 3)[i420[:h].astype(np.intp), k.astype(np.intp)]
+    assert np.array_equal(rgb, want)
+
+
+def _i420_scene(seed: int):
+    rgb, depth, _ = blobs.scene()
+    rng = np.random.default_rng(seed)
+    h, w = depth.shape
+    for _ in range(8):  # clutter in both glove colours, some of it tiny
+        colour = blobs.GREEN if rng.random() < 0.5 else blobs.RED
+        cv2.circle(rgb, (int(rng.integers(0, w)), int(rng.integers(0, h))), int(rng.integers(0, 20)),
+                   blobs.hsv_to_rgb(colour), -1)
+    rgb = np.clip(rgb + rng.normal(0, 6, rgb.shape), 0, 255).astype(np.uint8)
+    depth[rng.random(depth.shape) < 0.05] = np.nan
+    return rgb, depth
+
+
+def _as_decoded(rgb):
+    """(RGB, I420) as a decoder gives them: the RGB is the conversion of the planes."""
+    i420 = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)
+    return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), i420
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("params", [LabelParams(), THESIS, LabelParams(median_ksize=1), LabelParams(temporal=True),
+                                    LabelParams(refine="grabcut"), LabelParams(adapt=True)])
+def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, params):
+    from glovelabel.shards import depth_to_raw
+
+    rgb, depth = _i420_scene(seed)
+    full, gated = Labeller(MODEL, params), Labeller(MODEL, params)
+    raw = depth_to_raw(depth, 0.001)
+    for step in range(3):  # a short sequence, for the temporal and adaptive state
+        frame, i420 = _as_decoded(np.roll(rgb, 7 * step, axis=1))
+        want = full.label(frame, raw, 0.001)
+        got = gated.label(frame, raw, 0.001, i420=i420)
+        assert want.any()
+        assert np.array_equal(got, want)
+
+
+def test_gated_labelling_of_tiny_blobs_and_empty_frames():
+    # a glove of 1x1 .. 4x1 pixels (set in the planes: the green chroma on the blocks, the
+    # green luma only on the glove's pixels), and frames with no candidate chroma at all
+    g = cv2.cvtColor(np.full((2, 2, 3), blobs.hsv_to_rgb(blobs.GREEN), np.uint8), cv2.COLOR_RGB2YUV_I420)
+    gy, gu, gv = g[0, 0], g[2, 0], g[2, 1]
+    for h, w in [(1, 1), (4, 1), (1, 4), (2, 3)]:
+        i420 = np.full((45, 40), 128, np.uint8)
+        i420[:30] = 16
+        y0, x0 = 11, 21
+        i420[y0:y0 + h, x0:x0 + w] = gy
+        u = i420[30:].reshape(-1)[:300].reshape(15, 20)
+        v = i420[30:].reshape(-1)[300:].reshape(15, 20)
+        u[y0 // 2:(y0 + h + 1) // 2, x0 // 2:(x0 + w + 1) // 2] = gu
+        v[y0 // 2:(y0 + h + 1) // 2, x0 // 2:(x0 + w + 1) // 2] = gv
+        rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
+        depth = np.full((30, 40), 0.6, np.float32)
+        lb = Labeller(MODEL, LabelParams(median_ksize=1))
+        want = lb.label(rgb, depth)
+        assert np.count_nonzero(want) == h * w
+        assert np.array_equal(lb.label(rgb, depth, i420=i420), want)
+    grey = np.full((32, 48, 3), 128, np.uint8)
+    i420 = cv2.cvtColor(grey, cv2.COLOR_RGB2YUV_I420)
+    lab = Labeller(MODEL).label(cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), np.full((32, 48), 0.6, np.float32),
+                                i420=i420)
+    assert lab.shape == (32, 48) and not lab.any()

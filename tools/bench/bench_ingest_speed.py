@@ -5,7 +5,8 @@ writes recordings of each `--frames` length (default 300 and 1800: 10 s and 60 s
 in the same container layout by cycling through them (rendering thousands of frames would
 take many minutes); `--format r3d` converts them to Record3D files (JPEG + LZFSE), `--format
 folder` to frame folders (PNG colour + 16-bit PNG depth). Once per run it times, on one thread:
-  label     Labeller.label on decoded frames alone (CPU and wall ms/frame)
+  label     Labeller.label on decoded frames alone (CPU and wall ms/frame); for decoders that
+            give I420 planes also gated by them, as ingest runs it, and the gate's build time
   write     ShardWriter.append alone (JPEG colour + deflate depth/labels)
 then, per length, `--repeat` interleaved rounds of (so each row sees the same machine load):
   decode    open + glovelabel.readers decode_only(): demux, decode, registration, the frames
@@ -271,12 +272,24 @@ def main() -> None:
         t0, c0 = time.perf_counter(), time.process_time()
         labels = [lab.label(f.color, f.depth) for f in frames]
         label_ms = (time.perf_counter() - t0) / len(frames) * 1e3, (time.process_time() - c0) / len(frames) * 1e3
+        i420 = [getattr(f, "color_i420", None) for f in frames]
+        if all(x is not None for x in i420):
+            t0 = time.perf_counter()
+            lab.chroma_gate()
+            gate_ms = (time.perf_counter() - t0) * 1e3
+            t0, c0 = time.perf_counter(), time.process_time()
+            gated = [lab.label(f.color, f.depth, i420=x) for f, x in zip(frames, i420, strict=True)]
+            gated_ms = (time.perf_counter() - t0) / len(frames) * 1e3, (time.process_time() - c0) / len(frames) * 1e3
+            same = all((a == b).all() for a, b in zip(labels, gated, strict=True))
         t0, c0 = time.perf_counter(), time.process_time()
         with ShardWriter(tmp / "w.h5", ShardMeta("b", "s", "f", "-", intr), overwrite=True) as w:
             for f, lb in zip(frames, labels, strict=True):
                 w.append(f.depth, lb, f.color, f.index, f.timestamp)
         write_ms = (time.perf_counter() - t0) / len(frames) * 1e3, (time.process_time() - c0) / len(frames) * 1e3
         print(f"label alone   {label_ms[0]:6.2f} ms/frame wall, {label_ms[1]:.2f} ms CPU (one thread)")
+        if all(x is not None for x in i420):
+            print(f"label gated   {gated_ms[0]:6.2f} ms/frame wall, {gated_ms[1]:.2f} ms CPU (chroma gate from the "
+                  f"I420 planes, built once in {gate_ms:.0f} ms; labels {'identical' if same else 'DIFFER'})")
         print(f"write alone   {write_ms[0]:6.2f} ms/frame wall, {write_ms[1]:.2f} ms CPU (ShardWriter.append)")
         for i, (n, path) in enumerate(zip(lengths, paths, strict=True)):
             bench_length(path, n, args.repeat, tmp, model, with_process=i == 0)

@@ -248,3 +248,41 @@ def test_pairing_with_b_frames_late_and_missing_depth(tmp_path):
         assert np.nanmin(f.depth) == pytest.approx((500 + f.index) / 1000, abs=1e-6)  # the square's depth
         assert f.timestamp == pytest.approx(f.index / 30, abs=1e-3)
     assert rec.source_info["unpaired_color"] == 2
+
+
+def test_frame_i420_equals_pyav_to_ndarray(container_factory):
+    import av
+
+    from glovelabel.readers.container import frame_i420
+
+    path = container_factory("i.mov", n=3)
+    with av.open(str(path)) as c:
+        frames = [f for f in c.decode(video=0) if f.format.name == "yuv420p"]
+    assert frames
+    for f in frames:
+        assert np.array_equal(frame_i420(f), f.to_ndarray())
+
+
+@pytest.mark.parametrize("name", ["a.mov", "b.mkv"])
+def test_deferred_conversion_gives_the_same_frames(container_factory, name):
+    from glovelabel.readers.base import PendingFrame, resolved
+
+    path = container_factory(name, n=24)
+    with open_recording(path) as rec:
+        want = list(rec.frames(start=1, every=2))
+    with open_recording(path) as rec:
+        rec.defer_convert = True
+        rec.prefetch = 0
+        got = list(rec.frames(start=1, every=2))
+    # the first frames are converted by the all-invalid-depth check; the rest are left to the caller
+    assert any(isinstance(f, PendingFrame) for f in got)
+    assert [f.index for f in got] == [f.index for f in want]
+    # resolved in another order, from another thread, as ingest's pool does
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as pool:
+        done = list(pool.map(resolved, got[::-1]))[::-1]
+    for a, b in zip(done, want, strict=True):
+        assert (a.index, a.timestamp) == (b.index, b.timestamp)
+        assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth, equal_nan=True)
+        assert np.array_equal(a.color_i420, b.color_i420)
