@@ -73,6 +73,7 @@ _OVERLAP_LUT = np.array([0, 1, 2, 0] + [0] * 252, np.uint8)  # 1+2 = 3 (both glo
 #: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over 0-16.384 m
 #: (a cv2 call that releases the GIL, unlike np.median; 1 mm against a 10 cm tolerance)
 _SNAP_BINS, _SNAP_MAX_M = 16384, 16.384
+_SNAP_BLOCKS = 128
 
 
 _NP_CMP = {cv2.CMP_EQ: np.equal, cv2.CMP_GE: np.greater_equal}
@@ -189,11 +190,16 @@ def _depth_snap(blob: Blob, depth: np.ndarray, tol_m: float, origin: tuple[int, 
     # calcHist would count NaN in its last bin: valid pixels only
     valid = cv2.compare(d, d, cv2.CMP_EQ)
     cv2.bitwise_and(valid, m, dst=valid)
-    cum = np.cumsum(cv2.calcHist([d], [0], valid, [_SNAP_BINS], [0.0, _SNAP_MAX_M]).ravel())
-    total = cum[-1]
+    hist = cv2.calcHist([d], [0], valid, [_SNAP_BINS], [0.0, _SNAP_MAX_M]).reshape(_SNAP_BLOCKS, -1)
+    total = float(hist.sum())  # float32 counts are exact integers (< 2**24 pixels)
     if total <= 0:
         return blob
-    k = int(np.searchsorted(cum, total / 2.0))
+    # the first bin whose running count reaches half: find its block of 128 bins, then the bin
+    # (same bin as one cumsum over all 16384, at 40 % of the cost)
+    block_cum = np.cumsum(hist.sum(axis=1))
+    b = int(np.searchsorted(block_cum, total / 2.0))
+    before = block_cum[b - 1] if b else np.float32(0)
+    k = b * hist.shape[1] + int(np.searchsorted(before + np.cumsum(hist[b]), total / 2.0))
     med = (k + 0.5) * _SNAP_MAX_M / _SNAP_BINS
     keep = cv2.inRange(d, med - tol_m, med + tol_m)  # NaN fails the test
     return (x, y, w, h), cv2.bitwise_and(m, keep, dst=keep)

@@ -342,3 +342,27 @@ def test_gated_labelling_of_tiny_blobs_and_empty_frames():
     lab = Labeller(MODEL).label(cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), np.full((32, 48), 0.6, np.float32),
                                 i420=i420)
     assert lab.shape == (32, 48) and not lab.any()
+
+
+def test_depth_snap_median_bin_equals_one_cumsum_over_all_bins():
+    # _depth_snap finds the median's 1 mm bin block by block; one cumsum over the 16384 bins
+    # (written out here) must pick the same bin, so the same pixels are kept
+    from glovelabel.label import _depth_snap
+
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        h, w = (int(v) for v in rng.integers(1, 70, 2))
+        d = (rng.random() * 3 + rng.random((h, w)) * rng.random() * 4).astype(np.float32)
+        d[rng.random((h, w)) < 0.1] = np.nan
+        if trial % 7 == 0:
+            d[rng.random((h, w)) < 0.3] = 20.0  # beyond the histogram
+        m = (rng.random((h, w)) < 0.7).astype(np.uint8) * np.uint8(255)
+        valid = cv2.bitwise_and(cv2.compare(d, d, cv2.CMP_EQ), m)
+        cum = np.cumsum(cv2.calcHist([d], [0], valid, [16384], [0.0, 16.384]).ravel())
+        got = _depth_snap(((0, 0, w, h), m), d, 0.1)[1]
+        if cum[-1] <= 0:
+            assert got is m
+            continue
+        med = (int(np.searchsorted(cum, cum[-1] / 2.0)) + 0.5) * 16.384 / 16384
+        want = cv2.bitwise_and(m, cv2.inRange(d, med - 0.1, med + 0.1))
+        assert np.array_equal(got, want), trial
