@@ -8,6 +8,7 @@ RGB; depth is float32 HxW metres (NaN invalid) on the same pixel grid.
 from __future__ import annotations
 
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields
 
 import cv2
@@ -115,29 +116,42 @@ def _gate_y_tile() -> np.ndarray:
     return y
 
 
-def chroma_gate(ranges: tuple[HSVRange, ...]) -> np.ndarray:
+def chroma_gate(ranges: tuple[HSVRange, ...], threads: int = 2) -> np.ndarray:
     """A 65536-entry table over the chroma pair ``U * 256 + V`` of a BT.601 video-range I420
     frame: bit i is set when some luma Y gives a pixel that ``ranges[i]`` accepts, through
     exactly OpenCV's I420 -> RGB -> HSV conversions (every one of the 2^24 triples is tried,
-    in ~40 ms). A pixel whose 2x2 block's chroma has bit i clear is outside mask i, so the HSV
-    test only needs the box of the pixels whose bit is set (at most 8 ranges)."""
+    ~45 ms of CPU, split over ``threads``). A pixel whose 2x2 block's chroma has bit i clear is
+    outside mask i, so the HSV test only needs the box of the pixels whose bit is set (at most
+    8 ranges)."""
     if len(ranges) > 8:
         raise ValueError("at most 8 ranges fit in a uint8 gate")
     y = _gate_y_tile()
     rows_per_tile = _GATE_TILE_ROWS * _GATE_PAIRS_PER_ROW
     out = np.zeros(65536, np.uint8)
-    for t in range(65536 // rows_per_tile):
-        k = np.arange(t * rows_per_tile, (t + 1) * rows_per_tile, dtype=np.int32).reshape(_GATE_TILE_ROWS, -1)
-        u = np.repeat((k >> 8).astype(np.uint8), _GATE_REPEAT, axis=1)
-        v = np.repeat((k & 255).astype(np.uint8), _GATE_REPEAT, axis=1)
-        i420 = np.concatenate([y.reshape(-1), u.reshape(-1), v.reshape(-1)]).reshape(-1, _GATE_W)
-        hsv = cv2.cvtColor(cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), cv2.COLOR_RGB2HSV)
-        for i, r in enumerate(ranges):
-            m = r.mask_u8(hsv)
-            m = cv2.bitwise_or(m[0::2], m[1::2])  # the two pixel rows of each chroma row
-            # any of a pair's 128 pixels, 8 at a time (cv2.reduce along rows is 20x slower)
-            hit = m.view(np.uint64).reshape(-1, 2 * _GATE_REPEAT // 8).any(axis=1)
-            out[t * rows_per_tile:(t + 1) * rows_per_tile][hit] |= np.uint8(1 << i)
+
+    def tiles(ts: range) -> None:  # each call fills its own slice of `out`
+        for t in ts:
+            k = np.arange(t * rows_per_tile, (t + 1) * rows_per_tile, dtype=np.int32).reshape(_GATE_TILE_ROWS, -1)
+            u = np.repeat((k >> 8).astype(np.uint8), _GATE_REPEAT, axis=1)
+            v = np.repeat((k & 255).astype(np.uint8), _GATE_REPEAT, axis=1)
+            i420 = np.concatenate([y.reshape(-1), u.reshape(-1), v.reshape(-1)]).reshape(-1, _GATE_W)
+            hsv = cv2.cvtColor(cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), cv2.COLOR_RGB2HSV)
+            for i, r in enumerate(ranges):
+                m = r.mask_u8(hsv)
+                m = cv2.bitwise_or(m[0::2], m[1::2])  # the two pixel rows of each chroma row
+                # any of a pair's 128 pixels, 8 at a time (cv2.reduce along rows is 20x slower)
+                hit = m.view(np.uint64).reshape(-1, 2 * _GATE_REPEAT // 8).any(axis=1)
+                out[t * rows_per_tile:(t + 1) * rows_per_tile][hit] |= np.uint8(1 << i)
+
+    n = 65536 // rows_per_tile
+    parts = [range(n * j // threads, n * (j + 1) // threads) for j in range(max(1, threads))]
+    if len(parts) == 1:
+        tiles(parts[0])
+    else:
+        # the conversions release the GIL: the labelling thread that needs the table first
+        # builds it on both cores instead of leaving one idle while the other waits
+        with ThreadPoolExecutor(len(parts), thread_name_prefix="chroma-gate") as pool:
+            list(pool.map(tiles, parts))
     return out
 
 

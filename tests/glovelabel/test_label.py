@@ -258,6 +258,7 @@ def test_chroma_gate_is_exact_over_all_yuv_triples(yuv_table):
     from glovelabel.label import chroma_gate
 
     gate = chroma_gate(GATE_RANGES)
+    assert np.array_equal(chroma_gate(GATE_RANGES, threads=1), gate)  # the split over threads is the same
     hsv = cv2.cvtColor(yuv_table.reshape(256, -1, 3), cv2.COLOR_RGB2HSV).reshape(256, 65536, 3)
     for i, r in enumerate(GATE_RANGES):
         # bit i of pair U*256+V <=> some Y passes range i
