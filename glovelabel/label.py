@@ -143,8 +143,8 @@ def chroma_gate(ranges: tuple[HSVRange, ...], threads: int = 2) -> np.ndarray:
                 hit = m.view(np.uint64).reshape(-1, 2 * _GATE_REPEAT // 8).any(axis=1)
                 out[t * rows_per_tile:(t + 1) * rows_per_tile][hit] |= np.uint8(1 << i)
 
-    n = 65536 // rows_per_tile
-    parts = [range(n * j // threads, n * (j + 1) // threads) for j in range(max(1, threads))]
+    n, threads = 65536 // rows_per_tile, max(1, threads)
+    parts = [range(n * j // threads, n * (j + 1) // threads) for j in range(threads)]
     if len(parts) == 1:
         tiles(parts[0])
     else:
