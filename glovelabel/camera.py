@@ -121,3 +121,11 @@ def depth_from_uint16(raw: np.ndarray, unit_m: float = 0.001) -> np.ndarray:
     bits = d.view(np.int32)
     cv2.bitwise_or(bits, _NAN_BITS, dst=bits, mask=cv2.compare(raw, 0, cv2.CMP_EQ))
     return d
+
+
+def i420_chroma_planes(chroma: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """(U, V), each (H/2) x (W/2), from the chroma rows of an I420 frame (the ``(3H/2) x W``
+    array's rows below the H luma rows, or the same bytes flattened): views, no copy."""
+    c = chroma.reshape(-1)
+    q = (h // 2) * (w // 2)
+    return c[:q].reshape(h // 2, w // 2), c[q:].reshape(h // 2, w // 2)

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, fields
 import cv2
 import numpy as np
 
-from glovelabel.camera import CV_SCALAR_SHAPES, DEPTH_MAX_M, DEPTH_MIN_M, depth_from_uint16
+from glovelabel.camera import CV_SCALAR_SHAPES, DEPTH_MAX_M, DEPTH_MIN_M, depth_from_uint16, i420_chroma_planes
 from glovelabel.colour import ColourModel, HSVRange
 from glovelabel.errors import ConfigError
 
@@ -159,9 +159,7 @@ def chroma_pairs(i420: np.ndarray) -> np.ndarray:
     """``U * 256 + V`` (uint16, H/2 x W/2) of an I420 frame given as one (3H/2) x W uint8 array."""
     rows, w = i420.shape
     h = rows * 2 // 3
-    c = i420[h:].reshape(-1)
-    q = (h // 2) * (w // 2)
-    u, v = c[:q].reshape(h // 2, w // 2), c[q:].reshape(h // 2, w // 2)
+    u, v = i420_chroma_planes(i420[h:], h, w)
     idx = u.astype(np.uint16)
     idx <<= 8
     idx |= v

@@ -246,10 +246,10 @@ def encode_jpeg_i420(i420: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> n
     h = rows * 2 // 3
     if sj is None or i420.dtype != np.uint8 or h * 3 != rows * 2 or h % 2 or w % 2:
         return None
+    from glovelabel.camera import i420_chroma_planes
+
     y, c = _full_range(i420, h)
-    c = c.reshape(-1)
-    q = (h // 2) * (w // 2)
-    u, v = c[:q].reshape(h // 2, w // 2), c[q:].reshape(h // 2, w // 2)
+    u, v = i420_chroma_planes(c, h, w)
     return np.frombuffer(sj.encode_jpeg_yuv_planes(y, u, v, quality=int(quality)), np.uint8)
 
 
