@@ -22,8 +22,6 @@ import re
 import sys
 import threading
 import time
-from functools import reduce
-from math import gcd
 from concurrent.futures import Future
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -195,24 +193,29 @@ def _check_frame(path: Path, fr, params: LabelParams) -> None:
 
 
 def read_frames(rec, indices: Sequence[int]) -> list:
-    """The frames with the given source indices (decoding forward from the smallest)."""
-    want = sorted(set(int(i) for i in indices))
-    # every=gcd of the gaps: the reader then converts (RGB, metres) only the frames asked for,
-    # not all those decoded in between (the proposal's 8 frames span 150)
-    step = reduce(gcd, (b - a for a, b in zip(want[:-1], want[1:], strict=True)), 0) or 1
-    got = {}
-    for fr in rec.frames(start=want[0], end=want[-1] + 1, every=step):
-        if fr.index in want:
-            got[fr.index] = fr
-        if len(got) == len(want):
-            break
-    return [got[i] for i in want if i in got]
+    """The frames with the given source indices (:meth:`Recording.frames_at`)."""
+    return rec.frames_at(indices)
 
 
 #: The automatic proposal samples its frames over this many source frames (5 s at 30 fps),
 #: so moving gloves can be told from static coloured clutter and a glove that enters the
 #: view late is still seen.
 PROPOSAL_SPAN = 150
+
+
+def proposal_indices(rec, start: int, n: int) -> tuple[int, ...]:
+    """The ``n`` source frames the automatic proposal reads: every ``PROPOSAL_SPAN // n``-th
+    from ``start``; or, for inter-coded colour with at least ``n`` keyframes in the first
+    ``2 * PROPOSAL_SPAN`` frames, ``n`` of those keyframes spread evenly (each decodes on its
+    own: ~8 frame decodes instead of ~130 on a 1 s GOP)."""
+    step = max(1, PROPOSAL_SPAN // n)
+    regular = tuple(range(start, start + step * n, step))
+    keys = rec.keyframe_indices(start, start + 2 * PROPOSAL_SPAN)
+    if keys is None or len(keys) < n:
+        return regular
+    if n == 1:
+        return (keys[0],)
+    return tuple(keys[round(i * (len(keys) - 1) / (n - 1))] for i in range(n))
 
 
 def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Callable[[str], None],
@@ -222,9 +225,8 @@ def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Calla
     if seed.model_file:
         model = ColourModel.load(seed.model_file)
         return model.swapped() if seed.swap else model
-    step = max(1, PROPOSAL_SPAN // seed.proposal.frames)
     frames_idx = seed.seed_frames if seed.left_rect is not None else \
-        tuple(range(start, start + step * seed.proposal.frames, step))
+        proposal_indices(rec, start, seed.proposal.frames)
     frames = read_frames(rec, frames_idx)
     if not frames:
         raise RecordingError(path, f"no frames decoded at seed frame indices {list(frames_idx)}")

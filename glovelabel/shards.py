@@ -283,6 +283,29 @@ def _deflate_fn():
 _deflate = _deflate_fn()
 
 
+def _sync_file_range():
+    """libc ``sync_file_range`` (Linux) as ``f(fd)`` that starts writing back the file's dirty
+    pages without waiting for them, or None where there is none."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).sync_file_range
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    write = 2  # SYNC_FILE_RANGE_WRITE: start writeback of dirty pages, do not wait
+    return lambda fd: fn(fd, 0, 0, write)
+
+
+_start_writeback = _sync_file_range()
+#: frames between two early-writeback calls (~2 MB at 640x480); see ShardWriter.append_encoded
+_WRITEBACK_FRAMES = 16
+
+
 def depth_to_raw(depth_m: np.ndarray, unit_m: float) -> np.ndarray:
     """float32 metres (NaN invalid) to uint16 steps of ``unit_m`` metres (0 = invalid or out of range).
 
@@ -443,6 +466,7 @@ class ShardWriter:
         self._color_at = 0
         self._n_source_jpeg = 0  # frames whose JPEG is the recording's own (attr of `color`)
         self._pool = None
+        self._wb_fd: int | None = None  # a second descriptor of the partial file, for early writeback
         self.encoder = FrameEncoder(meta.height, meta.width, color_format=color_format, compression=compression,
                                     jpeg_quality=self.jpeg_quality, depth_unit_m=meta.depth_unit_m)
         h, w = meta.height, meta.width
@@ -480,6 +504,8 @@ class ShardWriter:
             self._timestamp = f.create_dataset("timestamp", (0,), np.float64, maxshape=(None,),
                                                chunks=(4096,))
             self._timestamp.attrs["unit"] = "s"
+            if _start_writeback is not None:
+                self._wb_fd = os.open(self.tmp_path, os.O_RDONLY)
         except BaseException:
             self._discard()
             raise
@@ -549,6 +575,11 @@ class ShardWriter:
         self._meta_rows.append((frame.status, frame.source_index, frame.timestamp))
         self._n_source_jpeg += frame.color_from_source
         self.n_frames = i + 1
+        if self._wb_fd is not None and self.n_frames % _WRITEBACK_FRAMES == 0:
+            # The disk writes the shard while frames are still coming (as RocksDB's
+            # bytes_per_sync does): close()'s fsync then waits for the last few MB instead of
+            # ~100 MB at once, a stall of ~0.1 s per 1000-frame shard that nothing overlapped.
+            _start_writeback(self._wb_fd)
 
     def _flush_color(self) -> None:
         rows = self._color_rows
@@ -596,6 +627,7 @@ class ShardWriter:
                 if tuple(self.meta.source_frame_range) == (0, 0):  # not given: the frames' own range
                     self._f.attrs["source_frame_range"] = np.array([int(si.min()), int(si.max()) + 1])
             self._shutdown_pool()
+            self._close_wb()
             self._f.attrs["n_frames"] = n
             self._f.attrs["complete"] = 1
             self._f.flush()
@@ -615,10 +647,17 @@ class ShardWriter:
             self._pool.shutdown(wait=True)
             self._pool = None
 
+    def _close_wb(self) -> None:
+        if self._wb_fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._wb_fd)
+            self._wb_fd = None
+
     def _discard(self) -> None:
         """Close and delete the partial file (never touches the final path)."""
         self._closed = True
         self._shutdown_pool()
+        self._close_wb()
         with contextlib.suppress(Exception):
             self._f.close()
         self.tmp_path.unlink(missing_ok=True)

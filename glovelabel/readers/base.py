@@ -15,6 +15,8 @@ from abc import ABC, abstractmethod
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import reduce
+from math import gcd
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
@@ -140,6 +142,47 @@ class Recording(ABC):
         if self.prefetch > 0:
             it = prefetched(it, self.prefetch)
         return self._checked(it)
+
+    def frames_at(self, indices: Iterable[int]) -> list[Frame]:
+        """The frames with these source indices, in index order (an index with no frame is left
+        out): a few frames spread over a stretch, as the colour proposal and seeding read them.
+        Container readers decode only the packets those frames need (see
+        :meth:`keyframe_indices`); the all-invalid-depth check of :meth:`frames` applies."""
+        want = sorted({int(i) for i in indices})
+        if not want:
+            return []
+        if self._closed:
+            raise RecordingError(self.path, "recording is closed")
+        if want[0] < 0:
+            raise ConfigError(f"frames_at({want}): frame indices must be >= 0")
+        it = self._frames_at(want)
+        if self._resize_to is not None:
+            it = self._resized(it, *self._resize_to)
+        got: dict[int, Frame] = {}
+        checked = self._checked(it)
+        try:
+            for fr in checked:
+                if fr.index in want:
+                    got[fr.index] = resolved(fr)
+                if len(got) == len(want):
+                    break
+        finally:
+            checked.close()
+        return [got[i] for i in want if i in got]
+
+    def keyframe_indices(self, start: int, end: int) -> list[int] | None:
+        """Source indices in ``[start, end)`` of the frames that decode on their own (colour
+        keyframes of an inter-coded stream), found without decoding; None where every frame
+        is about as cheap to reach as any other (image folders, intra-only codecs) or the
+        reader cannot tell. :meth:`frames_at` on these decodes one frame each instead of
+        everything before them."""
+        return None
+
+    def _frames_at(self, want: list[int]) -> Iterator[Frame]:
+        """Frames that include the sorted source indices ``want`` (others may come too)."""
+        step = reduce(gcd, (b - a for a, b in zip(want[:-1], want[1:], strict=True)), 0) or 1
+        # every = gcd of the gaps: the reader converts only frames on that lattice
+        return self._frames(want[0], want[-1] + 1, step)
 
     def set_scale(self, scale: float) -> None:
         """Make the common grid ``scale`` times the native one (colour area-averaged, depth

@@ -94,17 +94,28 @@ def frame_gray16(frame) -> np.ndarray:
     return view.reshape(h, plane.line_size // 2)[:, :w].astype(np.uint16)
 
 
-def decoded_frames(rec: Recording, packets, skip=None) -> Iterator[tuple[Any, Any]]:
+def decoded_frames(rec: Recording, packets, skip=None, flush: bool = False) -> Iterator[tuple[Any, Any]]:
     """(packet, frame) for every frame the demuxed ``packets`` decode to. An undecodable packet
     is skipped and counted in ``rec.n_skipped``; a demuxer error (a truncated or corrupt tail)
     ends the stream, counted too, with ``rec.source_info["truncated"]``. Packets for which
-    ``skip(packet)`` is true are not decoded at all."""
+    ``skip(packet)`` is true are not decoded at all. ``flush``: when ``packets`` ends, drain the
+    decoders of the streams seen (for a demux stopped before the end of the file, whose
+    decoders still hold frames: frame threads, B-frame reordering)."""
     import av
 
+    last: dict[int, Any] = {}
     while True:
         try:
             packet = next(packets)
         except StopIteration:
+            if flush:
+                for p in last.values():
+                    try:
+                        frames = p.stream.decode(None)
+                    except av.FFmpegError:
+                        continue
+                    for f in frames:
+                        yield p, f
             return
         except av.FFmpegError:  # truncated / corrupt tail: keep what decoded
             rec.n_skipped += 1
@@ -112,6 +123,8 @@ def decoded_frames(rec: Recording, packets, skip=None) -> Iterator[tuple[Any, An
             return
         if skip is not None and skip(packet):
             continue
+        if flush:
+            last[packet.stream.index] = packet
         try:
             decoded = packet.decode()
         except av.FFmpegError:
@@ -155,6 +168,29 @@ def pix_fmt(stream) -> str | None:
         return stream.codec_context.pix_fmt
     except Exception:  # a stream without a decoder: not video we can use
         return None
+
+
+@dataclass(frozen=True)
+class _PacketPlan:
+    """Which packets :meth:`ContainerRecording.frames_at` decodes: the wanted source indices,
+    the colour indices their decoding needs, and the wanted frames' colour times (s)."""
+
+    want: frozenset
+    colour: frozenset
+    colour_times: tuple
+
+    def until_past(self, packets, colour_index: int, depth_index: int, tol: float):
+        """``packets`` until both streams are past the last wanted colour time (+ the pairing
+        tolerance): nothing later can be a wanted frame or its partner."""
+        t_end = max(self.colour_times) + tol
+        past: set[int] = set()
+        for packet in packets:
+            yield packet
+            if packet.pts is not None and packet.stream.index in (colour_index, depth_index) \
+                    and float(packet.pts * packet.time_base) > t_end:
+                past.add(packet.stream.index)
+                if len(past) == 2:
+                    return
 
 
 @dataclass(frozen=True)
@@ -211,6 +247,85 @@ class ContainerRecording(Recording):
     def _pair_tolerance(self) -> float:
         return 0.5 / self.fps if self.fps else DEFAULT_PAIR_TOLERANCE_S
 
+    def _colour_scan(self, end: int) -> dict[int, tuple[float, bool]] | None:
+        """{source index: (colour time s, keyframe)} for the colour packets before index ``end``,
+        from one demux pass without decoding (cached), or None when packet-level selection is
+        not safe: no frame rate or start time, or packets whose times, rounded to frames, are
+        not exactly 0, 1, 2, ... in decode order (gaps, variable rate, B-frame reordering)."""
+        cached = getattr(self, "_scan_cache", None)
+        if cached is not None and (cached[0] >= end or cached[2]):
+            return cached[1]
+        if self.fps is None:
+            return None
+        container = open_av(self.path)
+        try:
+            cs = container.streams[self._color_index]
+            if cs.start_time is None:
+                return None
+            t0 = float(cs.start_time * cs.time_base)
+            scan: dict[int, tuple[float, bool]] | None = {}
+            at_eof = True
+            try:
+                for packet in container.demux(cs):
+                    if not packet.size:
+                        continue  # the flush packet at the end
+                    if packet.pts is None:
+                        scan = None
+                        break
+                    t = float(packet.pts * packet.time_base)
+                    k = round((t - t0) * self.fps)
+                    if k != len(scan):
+                        scan = None
+                        break
+                    scan[k] = (t, bool(packet.is_keyframe))
+                    if k + 1 >= end:
+                        at_eof = False
+                        break
+            except Exception:  # a corrupt tail: decode everything, as frames() would
+                scan = None
+        finally:
+            container.close()
+        self._scan_cache = (end, scan, at_eof)
+        return scan
+
+    def keyframe_indices(self, start: int, end: int) -> list[int] | None:
+        """See :meth:`Recording.keyframe_indices`: the colour keyframes by one demux pass; None
+        for intra-only colour codecs (MJPEG: every frame is a keyframe) and for the streams
+        :meth:`_colour_scan` declines."""
+        if self._intra_only_colour():
+            return None
+        scan = self._colour_scan(end)
+        if scan is None:
+            return None
+        return [k for k, (_t, key) in scan.items() if start <= k < end and key]
+
+    def _intra_only_colour(self) -> bool:
+        container = open_av(self.path)
+        try:
+            return bool(container.streams[self._color_index].codec_context.codec.intra_only)
+        except Exception:
+            return False
+        finally:
+            container.close()
+
+    def _frames_at(self, want: list[int]) -> Iterator[Frame]:
+        # Only packets a wanted frame needs are decoded: a wanted colour frame's run from the
+        # keyframe before it (just itself for a keyframe or an intra-only codec), and the depth
+        # packets that pair with a wanted colour frame's time (seeks are not worth it here:
+        # the proposal and seed frames lie in the first seconds).
+        scan = self._colour_scan(want[-1] + 1)
+        if scan is None or want[-1] not in scan:
+            return super()._frames_at(want)
+        intra = self._intra_only_colour()
+        need_colour: set[int] = set()
+        for j in want:
+            k = j
+            while k > 0 and not (intra or scan[k][1]):
+                k -= 1
+            need_colour.update(range(k, j + 1))
+        plan = _PacketPlan(frozenset(want), frozenset(need_colour), tuple(scan[j][0] for j in want))
+        return self._decode(want[0], want[-1] + 1, 1, seek=False, plan=plan)
+
     def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
         if start >= SEEK_MIN_FRAMES and self.fps is not None:
             it = self._decode(start, end, every, seek=True)
@@ -230,7 +345,8 @@ class ContainerRecording(Recording):
     def _first_selected(start: int, end: int | None, every: int) -> int | None:
         return start if end is None or start < end else None
 
-    def _decode(self, start: int, end: int | None, every: int, seek: bool) -> Iterator[Frame]:
+    def _decode(self, start: int, end: int | None, every: int, seek: bool,
+                plan: "_PacketPlan | None" = None) -> Iterator[Frame]:
 
         container = open_av(self.path)
         try:
@@ -246,7 +362,9 @@ class ContainerRecording(Recording):
             # one frame either side keeps timestamp jitter safe (so below every 6, with 3 of every
             # N frames decoded on one thread, it would not pay).
             skip_depth = every >= 6 and self.fps is not None and ds.codec_context.name in INTRA_DEPTH_CODECS
-            if skip_depth:
+            if plan is not None:
+                skip_depth = ds.codec_context.name in INTRA_DEPTH_CODECS
+            if skip_depth and plan is None:
                 # a frame-threaded decoder hands a frame out only after more packets went in: with
                 # the next ones skipped, a selected depth frame would wait for the end of the file
                 ds.thread_type = "SLICE"
@@ -262,14 +380,26 @@ class ContainerRecording(Recording):
                 target = t0 + (start - 1) / self.fps
                 container.seek(int(target / cs.time_base), stream=cs, backward=True, any_frame=False)
 
-            def skip(packet) -> bool:  # a depth packet no selected colour frame can pair with
-                if not (skip_depth and t0 is not None and packet.stream.index == self._depth_index
-                        and packet.pts is not None and packet.is_keyframe):
+            def chosen(j: int) -> bool:
+                return select(j, start, end, every) and (plan is None or j in plan.want)
+
+            def skip(packet) -> bool:  # a packet no selected frame needs
+                if packet.pts is None or t0 is None:
                     return False
+                if plan is not None and packet.stream.index == self._color_index:
+                    return round((float(packet.pts * packet.time_base) - t0) * self.fps) not in plan.colour
+                if not (skip_depth and packet.stream.index == self._depth_index and packet.is_keyframe):
+                    return False
+                if plan is not None:  # exactly the depth that pairs with a wanted colour time
+                    td = float(packet.pts * packet.time_base)
+                    return not any(abs(tc - td) <= tol for tc in plan.colour_times)
                 k = round((float(packet.pts * packet.time_base) - t0) * self.fps)
                 return not any(select(j, start, end, every) for j in (k - 1, k, k + 1))
 
-            for packet, f in decoded_frames(self, container.demux(cs, ds), skip):
+            packets = container.demux(cs, ds)
+            if plan is not None:
+                packets = plan.until_past(packets, self._color_index, self._depth_index, tol)
+            for packet, f in decoded_frames(self, packets, skip, flush=plan is not None):
                 if f.time is None:
                     self.n_skipped += 1
                     continue
@@ -280,7 +410,7 @@ class ContainerRecording(Recording):
                     # renumbering everything after it; never go backwards or repeat.
                     if self.fps:
                         c_ord = max(c_ord, round((f.time - t0) * self.fps))
-                    if not skip_depth or select(c_ord, start, end, every):
+                    if not skip_depth or chosen(c_ord):
                         # (with skip_depth only selected colour frames wait for a partner:
                         # the others may have no decoded depth, on purpose)
                         cq.append((c_ord, f.time, f))
@@ -293,7 +423,7 @@ class ContainerRecording(Recording):
                     if abs(tc - td) <= tol:
                         cq.popleft()
                         dq.popleft()
-                        if select(idx, start, end, every):
+                        if chosen(idx):
                             ts = float(tc - (t0 or 0.0))
                             if self.defer_convert:
                                 yield PendingFrame(idx, ts, partial(self._make_frame, idx, ts, cf, df))

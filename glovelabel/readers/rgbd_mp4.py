@@ -22,7 +22,7 @@ import numpy as np
 
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import RecordingError
-from glovelabel.readers.base import Frame, check_registration, select
+from glovelabel.readers.base import Frame, Recording, check_registration, select
 from glovelabel.readers.container import ContainerRecording, decoded_frames, open_av, pix_fmt
 
 #: Bytes at the end of the file searched for the intrinsics JSON.
@@ -91,6 +91,12 @@ class RGBDMp4Recording(ContainerRecording):
             "depth_encoding": "hue, depth_m = 3 * hue", "intrinsics_source": "recording (udta intrinsicMatrix)",
             "registration": "none (depth and colour halves share one grid)",
         })
+
+    # one stream holds both halves: the two-stream packet selection of containers does not apply
+    _frames_at = Recording._frames_at
+
+    def keyframe_indices(self, start: int, end: int) -> list[int] | None:
+        return None
 
     def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
 

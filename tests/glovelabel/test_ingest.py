@@ -435,3 +435,28 @@ def test_pipelined_keeps_source_order_and_stops_on_errors():
     assert next(gen) == 0
     gen.close()  # a consumer that stops early (an exception while writing) shuts the pool down
     assert not any(t.name.startswith("ingest-label") and t.is_alive() for t in threading.enumerate())
+
+
+class _Keys:
+    def __init__(self, keys):
+        self.keys, self.asked = keys, []
+
+    def keyframe_indices(self, start, end):
+        self.asked.append((start, end))
+        return None if self.keys is None else [k for k in self.keys if start <= k < end]
+
+
+def test_proposal_prefers_keyframes_spread_over_the_first_10_s():
+    from glovelabel.ingest import PROPOSAL_SPAN, proposal_indices
+
+    step = PROPOSAL_SPAN // 8
+    # no keyframe list (folders, intra-only colour): every step-th frame over the first 5 s
+    assert proposal_indices(_Keys(None), 0, 8) == tuple(range(0, 8 * step, step))
+    # a 1 s GOP at 30 fps: 10 keyframes in 10 s, 8 of them spread from the first to the last
+    r = _Keys(range(0, 400, 30))
+    assert proposal_indices(r, 0, 8) == (0, 30, 90, 120, 150, 180, 240, 270)
+    assert r.asked == [(0, 2 * PROPOSAL_SPAN)]
+    assert proposal_indices(_Keys(range(0, 400, 30)), 60, 3) == (60, 180, 330)
+    assert proposal_indices(_Keys(range(0, 400, 30)), 0, 1) == (0,)
+    # too few keyframes (a 2 s GOP): the regular sampling
+    assert proposal_indices(_Keys(range(0, 400, 60)), 0, 8) == tuple(range(0, 8 * step, step))

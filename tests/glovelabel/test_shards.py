@@ -482,3 +482,45 @@ def test_source_jpeg_is_stored_unchanged_and_counted(tmp_path):
         assert f["color"][0].tobytes() == src.tobytes()  # the source's bytes, not re-encoded at 95
         assert f["color"].attrs["n_source_jpeg"] == 1  # bytes that are no JPEG were encoded instead
     assert validate_shard(p) == []
+
+
+@pytest.mark.parametrize("discard", [False, True])
+def test_early_writeback_of_the_partial_file(tmp_path, monkeypatch, discard):
+    import os
+
+    import glovelabel.shards as shards
+
+    calls = []
+    monkeypatch.setattr(shards, "_start_writeback", lambda fd: calls.append((fd, os.fstat(fd).st_ino)))
+    p = tmp_path / "s.h5"
+    frames = _frames(2)
+    w = ShardWriter(p, _meta())
+    for k in range(2 * shards._WRITEBACK_FRAMES + 3):
+        d, lab, c = frames[k % 2]
+        w.append(d, lab, c, 10 + k % 20, 0.0)
+    # every _WRITEBACK_FRAMES frames, on a descriptor of the partial file itself
+    assert len(calls) == 2 and {ino for _, ino in calls} == {os.stat(partial_path(p)).st_ino}
+    fd = calls[0][0]
+    w._discard() if discard else w.close()
+    with pytest.raises(OSError):
+        os.fstat(fd)  # closed with the shard
+    assert p.exists() != discard and not partial_path(p).exists()
+    if not discard:
+        assert validate_shard(p) == [] and len(open_shard(p)) == 2 * shards._WRITEBACK_FRAMES + 3
+
+
+def test_start_writeback_is_harmless_on_this_platform(tmp_path):
+    import os
+
+    from glovelabel.shards import _start_writeback
+
+    if _start_writeback is None:
+        pytest.skip("no sync_file_range here")
+    f = tmp_path / "x.bin"
+    f.write_bytes(b"x" * 100000)
+    fd = os.open(f, os.O_RDONLY)
+    try:
+        assert _start_writeback(fd) == 0
+    finally:
+        os.close(fd)
+    assert f.read_bytes() == b"x" * 100000

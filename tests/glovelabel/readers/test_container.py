@@ -286,3 +286,91 @@ def test_deferred_conversion_gives_the_same_frames(container_factory, name):
         assert (a.index, a.timestamp) == (b.index, b.timestamp)
         assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth, equal_nan=True)
         assert np.array_equal(a.color_i420, b.color_i420)
+
+
+def _count_decodes(monkeypatch) -> list[int]:
+    """Patch PyAV so each decoded video packet's stream index is recorded."""
+    import av.packet
+
+    decoded: list[int] = []
+    real = av.packet.Packet.decode
+
+    def counting(self):
+        if self.stream.type == "video" and self.size:
+            decoded.append(self.stream.index)
+        return real(self)
+
+    monkeypatch.setattr(av.packet.Packet, "decode", counting)
+    return decoded
+
+
+@pytest.mark.parametrize("name", ["png.mov", "ffv1.mkv"])
+def test_frames_at_decodes_only_what_the_wanted_frames_need(container_factory, name, monkeypatch):
+    path = container_factory(name, n=40, gop=10)
+    with open_recording(path) as rec:
+        full = {f.index: f for f in rec.frames()}
+        assert rec.keyframe_indices(0, 40) == [0, 10, 20, 30]
+        assert rec.keyframe_indices(5, 25) == [10, 20]
+        assert rec.keyframe_indices(0, 300) == [0, 10, 20, 30]  # past the end: what there is
+    for want, n_colour in (([0, 10, 20, 30], 4), ([5, 25], 12), ([12], 3), ([0, 10, 39], 12)):
+        decoded = _count_decodes(monkeypatch)
+        with open_recording(path) as rec:
+            got = rec.frames_at(want)
+            colour_index, depth_index = rec._color_index, rec._depth_index
+            info = dict(rec.source_info)
+        monkeypatch.undo()
+        assert [f.index for f in got] == want
+        for f in got:
+            np.testing.assert_array_equal(f.color, full[f.index].color)
+            np.testing.assert_array_equal(f.depth, full[f.index].depth)
+        # a keyframe alone, or the run from the keyframe before a frame to it
+        assert decoded.count(colour_index) == n_colour, want
+        if name.startswith("png"):  # intra-only depth: exactly the partners of the wanted frames
+            assert decoded.count(depth_index) == len(want)
+            assert "unpaired_depth" not in info and "unpaired_color" not in info
+
+
+def test_frames_at_falls_back_where_packets_cannot_be_chosen(container_factory, tmp_path, monkeypatch):
+    # B-frames (decode order != presentation order): no keyframe list, every colour packet up
+    # to the last wanted frame is decoded, and the frames are still the right ones
+    from fractions import Fraction
+
+    import av
+
+    path = tmp_path / "bf.mkv"
+    with av.open(str(path), "w") as c:
+        cs = c.add_stream("libx264", rate=30)
+        cs.width, cs.height, cs.pix_fmt = W, H, "yuv420p"
+        cs.options = {"preset": "medium", "bf": "3", "g": "8"}
+        ds = c.add_stream("ffv1", rate=30)
+        ds.width, ds.height, ds.pix_fmt = W, H, "gray16le"
+        for i in range(24):
+            color, depth = scene(i)
+            for s, fr in ((cs, av.VideoFrame.from_ndarray(color, format="rgb24")),
+                          (ds, av.VideoFrame.from_ndarray(depth, format="gray16le"))):
+                fr.pts, fr.time_base = i, Fraction(1, 30)
+                for p in s.encode(fr):
+                    c.mux(p)
+        for s in (cs, ds):
+            for p in s.encode(None):
+                c.mux(p)
+    with open_recording(path, intrinsics=INTR) as rec:
+        full = {f.index: f for f in rec.frames()}
+        assert rec.keyframe_indices(0, 24) is None
+        got = rec.frames_at([3, 9, 16])
+    assert [f.index for f in got] == [3, 9, 16]
+    for f in got:
+        np.testing.assert_array_equal(f.color, full[f.index].color)
+        np.testing.assert_array_equal(f.depth, full[f.index].depth)
+
+
+def test_frames_at_edge_cases(container_factory):
+    path = container_factory("png.mov", n=12, gop=4)
+    with open_recording(path) as rec:
+        assert rec.frames_at([]) == []
+        assert [f.index for f in rec.frames_at([8, 4, 8, 50])] == [4, 8]  # sorted, unique; 50 is not there
+        with pytest.raises(Exception, match="must be >= 0"):
+            rec.frames_at([-1, 2])
+        rec.close()
+        with pytest.raises(RecordingError, match="closed"):
+            rec.frames_at([1])

@@ -268,3 +268,14 @@ def test_zbuffer_by_min_filter_equals_splatting_every_point(rec, kinect_path, fo
         reg.footprint = saved
     assert np.isfinite(want).sum() > 100_000
     np.testing.assert_array_equal(got, want)
+
+
+def test_frames_at_on_intra_only_colour(kinect_path, frame):
+    # MJPEG colour: every frame is a keyframe, so there is no keyframe list to prefer, and
+    # frames_at decodes the wanted frame's own packets only
+    with open_recording(kinect_path) as r:
+        assert r.keyframe_indices(0, 100) is None
+        got = r.frames_at([frame.index])
+    assert [f.index for f in got] == [frame.index]
+    np.testing.assert_array_equal(got[0].color, frame.color)
+    np.testing.assert_array_equal(got[0].depth, frame.depth)
