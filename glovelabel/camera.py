@@ -129,3 +129,28 @@ def i420_chroma_planes(chroma: np.ndarray, h: int, w: int) -> tuple[np.ndarray, 
     c = chroma.reshape(-1)
     q = (h // 2) * (w // 2)
     return c[:q].reshape(h // 2, w // 2), c[q:].reshape(h // 2, w // 2)
+
+
+def i420_to_rgb(i420: np.ndarray) -> np.ndarray:
+    """HxWx3 uint8 RGB of an I420 frame given as one ``(3H/2) x W`` uint8 array (BT.601 video
+    range; OpenCV's conversion, which releases the GIL)."""
+    import cv2
+
+    return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
+
+
+def i420_box_rgb(i420: np.ndarray, x: int, y: int, w: int, h: int) -> np.ndarray:
+    """The ``w`` x ``h`` box at (``x``, ``y``) of :func:`i420_to_rgb` (all four even, pixels),
+    converted from that box's planes alone: the same pixels, since each pixel's RGB depends
+    only on its own Y and its 2x2 block's (U, V)."""
+    rows, W = i420.shape
+    H = rows * 2 // 3
+    if (x | y | w | h) & 1 or x < 0 or y < 0 or w <= 0 or h <= 0 or x + w > W or y + h > H:
+        raise ValueError(f"box {x},{y},{w},{h} must be even-aligned inside {W}x{H}")
+    u, v = i420_chroma_planes(i420[H:], H, W)
+    q = (h // 2) * (w // 2)
+    box = np.empty(h * w + 2 * q, np.uint8)
+    box[:h * w].reshape(h, w)[:] = i420[y:y + h, x:x + w]
+    box[h * w:h * w + q].reshape(h // 2, w // 2)[:] = u[y // 2:(y + h) // 2, x // 2:(x + w) // 2]
+    box[h * w + q:].reshape(h // 2, w // 2)[:] = v[y // 2:(y + h) // 2, x // 2:(x + w) // 2]
+    return i420_to_rgb(box.reshape(h * 3 // 2, w))

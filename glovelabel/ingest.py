@@ -187,6 +187,13 @@ def open_recording_for(path: str | os.PathLike, opts: IngestOptions):
 
 
 def _check_frame(path: Path, fr, params: LabelParams) -> None:
+    if fr.color is None:  # I420 planes only (ContainerRecording.color_rgb off)
+        i420 = fr.color_i420
+        h, w = i420.shape[0] * 2 // 3, i420.shape[1]
+        if (h, w) != fr.shape:
+            raise RecordingError(path, f"frame {fr.index}: colour {(h, w)} and depth {fr.shape} "
+                                       "are not on the same pixel grid")
+        return
     if fr.color.ndim != 3 or fr.color.shape[2] != 3 or fr.color.shape[:2] != fr.shape:
         raise RecordingError(path, f"frame {fr.index}: colour {fr.color.shape} and depth {fr.shape} "
                                    "are not on the same pixel grid")
@@ -437,6 +444,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 rec.prefetch = 0  # the labelling pool's queue is the read-ahead: one hand-off fewer
             if hasattr(rec, "depth_metres"):
                 rec.depth_metres = False  # labels come from the stream's integers (same labels)
+            if hasattr(rec, "color_rgb") and opts.color_format != "raw":
+                rec.color_rgb = False  # labels and review JPEG come from the I420 planes (same result)
             # the decoding thread (which also writes) only decodes: conversions run on the pool
             rec.defer_convert = True
             frames = rec.frames(start=first, end=end, every=opts.every)

@@ -14,7 +14,15 @@ from dataclasses import asdict, dataclass, fields
 import cv2
 import numpy as np
 
-from glovelabel.camera import CV_SCALAR_SHAPES, DEPTH_MAX_M, DEPTH_MIN_M, depth_from_uint16, i420_chroma_planes
+from glovelabel.camera import (
+    CV_SCALAR_SHAPES,
+    DEPTH_MAX_M,
+    DEPTH_MIN_M,
+    depth_from_uint16,
+    i420_box_rgb,
+    i420_chroma_planes,
+    i420_to_rgb,
+)
 from glovelabel.colour import ColourModel, HSVRange
 from glovelabel.errors import ConfigError
 
@@ -276,7 +284,7 @@ class Labeller:
                 self._gate = chroma_gate((self.model.left, self.model.right))
             return self._gate
 
-    def label(self, rgb: np.ndarray, depth: np.ndarray, depth_unit_m: float | None = None, *,
+    def label(self, rgb: np.ndarray | None, depth: np.ndarray, depth_unit_m: float | None = None, *,
               i420: np.ndarray | None = None) -> np.ndarray:
         """HxW uint8 labels of one frame: RGB uint8 HxWx3, depth float32 HxW metres (NaN invalid),
         or the depth's uint16 integers (0 invalid) with ``depth_unit_m`` metres per step: then
@@ -286,9 +294,18 @@ class Labeller:
         BT.601 video range). Then the HSV test runs only inside the box of pixels whose chroma
         can pass it (:meth:`chroma_gate`; ~11 % of the frame per glove on the synthetic
         recordings), with the same labels. Ignored with ``adapt`` (its ranges change per frame).
+        ``rgb`` may be None when ``i420`` is given: only the tested boxes are converted then.
         """
         p = self.params
-        if rgb.shape[:2] != depth.shape:
+        if rgb is None:  # the decoder's planes only (ContainerRecording.color_rgb off)
+            if i420 is None or i420.ndim != 2 or i420.dtype != np.uint8:
+                raise ConfigError("label() needs the RGB colour or the I420 planes")
+            if i420.shape[0] * 2 % 3 or i420.shape != (depth.shape[0] * 3 // 2, depth.shape[1]):
+                raise ConfigError(f"I420 planes {i420.shape[1]}x{i420.shape[0]} do not fit depth "
+                                  f"{depth.shape[1]}x{depth.shape[0]}")
+            if p.adapt or p.refine == "grabcut" or depth.shape[0] % 2 or depth.shape[1] % 2:
+                rgb = i420_to_rgb(i420)  # these need the whole frame's colour
+        elif rgb.shape[:2] != depth.shape:
             raise ConfigError(f"colour {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} "
                               "are not on the same pixel grid")
         raw = depth_unit_m is not None
@@ -312,7 +329,9 @@ class Labeller:
                 if not cw:
                     continue
                 mx, my = 2 * cx, 2 * cy
-                m = self._ranges[side].mask_u8(cv2.cvtColor(rgb[my:my + 2 * ch, mx:mx + 2 * cw], cv2.COLOR_RGB2HSV))
+                box = rgb[my:my + 2 * ch, mx:mx + 2 * cw] if rgb is not None else \
+                    i420_box_rgb(i420, mx, my, 2 * cw, 2 * ch)
+                m = self._ranges[side].mask_u8(cv2.cvtColor(box, cv2.COLOR_RGB2HSV))
             bx, by, bw, bh = cv2.boundingRect(m)
             if not bw:
                 continue

@@ -255,7 +255,13 @@ def encode_jpeg_i420(i420: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> n
 
 def _encode_review_jpeg(color_rgb: np.ndarray, i420: np.ndarray | None, quality: int) -> np.ndarray:
     out = encode_jpeg_i420(i420, quality) if i420 is not None else None
-    return out if out is not None else encode_jpeg(color_rgb, quality)
+    if out is None:
+        if color_rgb is None:  # planes only, and no simplejpeg to encode them
+            from glovelabel.camera import i420_to_rgb
+
+            color_rgb = i420_to_rgb(i420)
+        out = encode_jpeg(color_rgb, quality)
+    return out
 
 
 def decode_jpeg(data: np.ndarray) -> np.ndarray:
@@ -382,7 +388,10 @@ class FrameEncoder:
             raise ShardError(where, f"frame {source_index}: labels dtype {labels.dtype}, expected uint8")
         if labels.max(initial=0) > 2:
             raise ShardError(where, f"frame {source_index}: label values must be 0, 1 or 2")
-        if self.color_format != "none":
+        if self.color_format == "jpeg" and color is None and color_i420 is not None \
+                and color_i420.shape == (h * 3 // 2, w) and color_i420.dtype == np.uint8:
+            pass  # encoded from the planes alone
+        elif self.color_format != "none":
             color = np.asarray(color) if color is not None else None
             if color is None or color.shape != (h, w, 3) or color.dtype != np.uint8:
                 got = None if color is None else f"{color.shape} {color.dtype}"

@@ -199,7 +199,8 @@ class Recording(ABC):
     @staticmethod
     def _resized(it: Iterator[Frame], w: int, h: int) -> Iterator[Frame]:
         def resize(f: Frame) -> Frame:
-            return Frame(f.index, f.timestamp, color_to_grid(f.color, w, h), depth_to_color_grid(frame_depth_m(f), w, h))
+            return Frame(f.index, f.timestamp, color_to_grid(frame_color(f), w, h),
+                         depth_to_color_grid(frame_depth_m(f), w, h))
 
         for f in it:
             if isinstance(f, PendingFrame):
@@ -343,6 +344,16 @@ def frame_depth_m(frame: Frame) -> np.ndarray:
     if frame.depth is not None:
         return frame.depth
     return depth_from_uint16(frame.depth_raw, frame.depth_unit_m)  # type: ignore[attr-defined]
+
+
+def frame_color(frame: Frame) -> np.ndarray:
+    """The frame's colour, uint8 HxWx3 RGB, also for a frame that carries only the decoder's
+    I420 planes (``color`` None, ``color_i420``: see ``ContainerRecording.color_rgb``)."""
+    if frame.color is not None:
+        return frame.color
+    from glovelabel.camera import i420_to_rgb
+
+    return i420_to_rgb(frame.color_i420)  # type: ignore[attr-defined]
 
 
 def _any_valid_depth(frame: Frame) -> bool:

@@ -59,10 +59,14 @@ def frame_rgb_i420(frame) -> tuple[np.ndarray, np.ndarray | None]:
     planes (:func:`glovelabel.shards.encode_jpeg_i420`)."""
     import cv2
 
-    if frame.format.name == "yuv420p" and frame.width % 2 == 0 and frame.height % 2 == 0:
+    if _is_i420(frame):
         i420 = frame_i420(frame)
         return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), i420
     return frame.to_ndarray(format="rgb24"), None
+
+
+def _is_i420(frame) -> bool:
+    return frame.format.name == "yuv420p" and frame.width % 2 == 0 and frame.height % 2 == 0
 
 
 def frame_i420(frame) -> np.ndarray:
@@ -203,7 +207,8 @@ class ContainerFrame(Frame):
     depth_raw: np.ndarray | None = None
     depth_unit_m: float = 0.0
     #: the colour as the decoder gave it, when ``color`` is exactly its conversion: I420 planes,
-    #: ``(3H/2) x W`` uint8, BT.601 video range (see :func:`frame_rgb_i420`); else None
+    #: ``(3H/2) x W`` uint8, BT.601 video range (see :func:`frame_rgb_i420`); else None.
+    #: ``color`` itself is None when the reader's ``color_rgb`` is off (then this is set)
     color_i420: np.ndarray | None = None
 
     @property
@@ -225,6 +230,11 @@ class ContainerRecording(Recording):
     #: ``depth_raw`` + ``depth_unit_m``; ingest labels from the integers and so skips a
     #: full-frame conversion to metres (~0.2 ms per 640x480 frame)
     depth_metres: bool = True
+    #: False: a frame whose colour is the decoder's I420 on the common grid carries
+    #: ``color=None`` and only ``color_i420`` (:func:`glovelabel.readers.base.frame_color`
+    #: converts); ingest's labeller converts just the boxes it tests and encodes the review
+    #: JPEG from the planes, so a full-frame RGB conversion is skipped (~0.1 ms per 640x480 frame)
+    color_rgb: bool = True
 
     def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
         """(uint8 HxWx3 RGB, float32 HxW metres NaN-invalid) on the common grid."""
@@ -532,14 +542,18 @@ class GenericContainerRecording(ContainerRecording):
         return self._convert_raw(color_frame, depth_frame)[:2]
 
     def _convert_raw(self, color_frame, depth_frame):
-        color, i420 = frame_rgb_i420(color_frame)
-        raw = frame_gray16(depth_frame)
         w, h = self._grid
+        same_c = (color_frame.height, color_frame.width) == (h, w)
+        if not self.color_rgb and same_c and _is_i420(color_frame):
+            color, i420 = None, frame_i420(color_frame)
+        else:
+            color, i420 = frame_rgb_i420(color_frame)
+            color = color_to_grid(color, w, h)
+        raw = frame_gray16(depth_frame)
         same = raw.shape == (h, w)
-        same_c = color.shape[:2] == (h, w)
         depth = None if same and not self.depth_metres else \
             depth_to_color_grid(depth_from_uint16(raw, self._unit_m), w, h)
-        return color_to_grid(color, w, h), depth, (raw if same else None), \
+        return color, depth, (raw if same else None), \
             (self._unit_m if same else 0.0), (i420 if same_c else None)
 
 

@@ -70,3 +70,21 @@ def test_depth_from_uint16_on_tiny_windows(shape):
     d = depth_from_uint16(raw, 0.001)
     assert d.shape == shape and d.dtype == np.float32
     assert np.isnan(d.ravel()[0]) and np.allclose(d.ravel()[1:], raw.ravel()[1:] * 0.001)
+
+
+def test_i420_box_rgb_equals_the_box_of_the_full_conversion():
+    import cv2
+
+    from glovelabel.camera import i420_box_rgb, i420_to_rgb
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (60, 84, 3), dtype=np.uint8)
+    i420 = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)
+    full = i420_to_rgb(i420)
+    assert full.shape == (60, 84, 3)
+    # heights with h % 4 == 2 put the chroma planes' boundary mid-row; widths down to 2
+    for x, y, w, h in [(0, 0, 84, 60), (2, 4, 10, 6), (20, 30, 2, 2), (82, 58, 2, 2), (6, 0, 78, 14), (0, 2, 84, 58)]:
+        assert np.array_equal(i420_box_rgb(i420, x, y, w, h), full[y:y + h, x:x + w]), (x, y, w, h)
+    for bad in [(1, 0, 4, 4), (0, 0, 3, 4), (80, 0, 6, 4), (0, 0, 0, 2)]:
+        with pytest.raises(ValueError, match="even-aligned"):
+            i420_box_rgb(i420, *bad)

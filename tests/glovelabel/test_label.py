@@ -308,7 +308,7 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
     from glovelabel.shards import depth_to_raw
 
     rgb, depth = _i420_scene(seed)
-    full, gated = Labeller(MODEL, params), Labeller(MODEL, params)
+    full, gated, planes_only = Labeller(MODEL, params), Labeller(MODEL, params), Labeller(MODEL, params)
     raw = depth_to_raw(depth, 0.001)
     for step in range(3):  # a short sequence, for the temporal and adaptive state
         frame, i420 = _as_decoded(np.roll(rgb, 7 * step, axis=1))
@@ -316,6 +316,18 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
         got = gated.label(frame, raw, 0.001, i420=i420)
         assert want.any()
         assert np.array_equal(got, want)
+        # from the planes alone (no RGB frame): the boxes are converted from their own planes
+        assert np.array_equal(planes_only.label(None, raw, 0.001, i420=i420), want)
+
+
+def test_labelling_from_planes_alone_checks_them():
+    rgb, depth = _i420_scene(0)
+    _, i420 = _as_decoded(rgb)
+    lb = Labeller(MODEL)
+    with pytest.raises(ConfigError, match="needs the RGB colour or the I420 planes"):
+        lb.label(None, depth)
+    with pytest.raises(ConfigError, match="do not fit"):
+        lb.label(None, depth[:-2], i420=i420)
 
 
 def test_gated_labelling_of_tiny_blobs_and_empty_frames():

@@ -400,6 +400,10 @@ def test_review_jpeg_from_i420_planes_or_rgb_fallback(tmp_path, monkeypatch, hav
     assert cv2.PSNR(shards.decode_jpeg(e.color), rgb) > 35
     bad = enc.encode(d, lab, rgb, 0, 0.0, color_i420=i420[:-2])  # wrong layout: encoded from RGB
     assert np.array_equal(bad.color, shards.encode_jpeg(rgb))
+    # the planes alone (a reader with color_rgb off): the same JPEG
+    assert np.array_equal(enc.encode(d, lab, None, 0, 0.0, color_i420=i420).color, e.color)
+    with pytest.raises(ShardError, match="colour must be"):
+        enc.encode(d, lab, None, 0, 0.0, color_i420=i420[:-2])
 
 
 def test_frames_encoded_on_worker_threads_then_appended(tmp_path):

@@ -374,3 +374,24 @@ def test_frames_at_edge_cases(container_factory):
         rec.close()
         with pytest.raises(RecordingError, match="closed"):
             rec.frames_at([1])
+
+
+def test_frames_with_planes_only(container_factory):
+    from glovelabel.readers.base import frame_color, resolved
+
+    path = container_factory("png.mov", n=4)
+    with open_recording(path) as rec:
+        want = list(rec.frames())
+    with open_recording(path) as rec:
+        rec.color_rgb = False
+        rec.defer_convert = True
+        got = [resolved(f) for f in rec.frames()]
+    for a, b in zip(got, want, strict=True):
+        assert a.color is None and a.color_i420.shape == (H * 3 // 2, W)
+        np.testing.assert_array_equal(frame_color(a), b.color)
+        np.testing.assert_array_equal(a.depth, b.depth)
+    with open_recording(path) as rec:  # --scale composes: the resized frame has its colour
+        rec.color_rgb = False
+        rec.set_scale(0.5)
+        small = list(rec.frames())
+    assert small[0].color.shape == (H // 2, W // 2, 3)
