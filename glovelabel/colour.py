@@ -348,12 +348,19 @@ def _chroma_ok(hsv: np.ndarray, chroma_min: int) -> np.ndarray:
     return hsv[..., 1].astype(np.uint16) * hsv[..., 2] >= chroma_min * 255
 
 
-def _hue_histogram(hsvs: Sequence[np.ndarray], oks: Sequence[np.ndarray], p: ProposalParams) -> np.ndarray:
+def _hue_histogram(hsvs: Sequence[np.ndarray], sels: Sequence[np.ndarray]) -> np.ndarray:
+    """Smoothed 180-bin histogram of the hues of the selected (bool HxW) pixels."""
     hist = np.zeros(180, np.float64)
-    for hsv, ok in zip(hsvs, oks, strict=True):
-        sel = ok & _chroma_ok(hsv, p.chroma_min)
+    for hsv, sel in zip(hsvs, sels, strict=True):
         hist += np.bincount(hsv[..., 0][sel], minlength=180)[:180]
     return _smooth_circular(hist)
+
+
+def _hue_mask_u8(hue: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """``HSVRange(lo, hi, 0, 255, 0, 255).mask_u8`` from the hue channel alone (HxW uint8)."""
+    if lo <= hi:
+        return cv2.inRange(hue, lo, hi)
+    return cv2.bitwise_or(cv2.inRange(hue, lo, 179), cv2.inRange(hue, 0, hi))
 
 
 def _smooth_circular(hist: np.ndarray, sigma: float = 2.0) -> np.ndarray:
@@ -437,10 +444,11 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
     deps = list(depths)[: params.frames] if depths is not None else [None] * len(imgs)
     hsvs = [cv2.cvtColor(im, cv2.COLOR_RGB2HSV) for im in imgs]
     oks = [valid_depth(d, im.shape[:2], depth_min_m, depth_max_m) for im, d in zip(imgs, deps, strict=True)]
-    hist = _hue_histogram(hsvs, oks, params)
-    # chromatic pixels with valid depth, 0/255, once per frame (not once per hue peak)
-    goods = [(ok & _chroma_ok(hsv, params.chroma_min)).view(np.uint8) * np.uint8(255)
-             for hsv, ok in zip(hsvs, oks, strict=True)]
+    # chromatic pixels with valid depth, once per frame (not once per hue peak)
+    sels = [ok & _chroma_ok(hsv, params.chroma_min) for hsv, ok in zip(hsvs, oks, strict=True)]
+    hist = _hue_histogram(hsvs, sels)
+    goods = [sel.view(np.uint8) * np.uint8(255) for sel in sels]
+    hues = [cv2.extractChannel(hsv, 0) for hsv in hsvs]
     area_img = imgs[0].shape[0] * imgs[0].shape[1]
     min_area = params.min_area_frac * area_img
 
@@ -453,20 +461,27 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
             break
         if any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands):
             continue
-        rng = HSVRange((pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180, 0, 255, 0, 255)
+        lo, hi = (pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180
         areas, chromas, rects, cxs, ious, prev, masks = [], [], [], [], [], None, []
-        for hsv, good, dep in zip(hsvs, goods, deps, strict=True):
-            m = cv2.bitwise_and(rng.mask_u8(hsv), good)
+        for hsv, hue, good, dep in zip(hsvs, hues, goods, deps, strict=True):
+            m = cv2.bitwise_and(_hue_mask_u8(hue, lo, hi), good)
             a, r, c, blob = _glove_component(m, dep, focal_px, params.hand_area_m2, min_area)
             rects.append(r if a >= min_area else None)
             cxs.append(c if a >= min_area else None)
             masks.append(blob if a >= min_area else None)
             if a >= min_area:
                 areas.append(a)
-                chromas.append(float((hsv[..., 1][blob].astype(np.float64) * hsv[..., 2][blob]).mean() / 255.0))
+                # the blob is False outside its rectangle: the same pixels, in the same order
+                x, y, w, h = r
+                box, inner = hsv[y:y + h, x:x + w], blob[y:y + h, x:x + w]
+                chromas.append(float((box[..., 1][inner].astype(np.float64) * box[..., 2][inner]).mean() / 255.0))
                 if prev is not None:
-                    ious.append(np.count_nonzero(prev & blob) / max(1, np.count_nonzero(prev | blob)))
-                prev = blob
+                    (px, py, pw, ph), pb = prev
+                    x0, y0 = min(x, px), min(y, py)
+                    x1, y1 = max(x + w, px + pw), max(y + h, py + ph)
+                    u, v = pb[y0:y1, x0:x1], blob[y0:y1, x0:x1]
+                    ious.append(np.count_nonzero(u & v) / max(1, np.count_nonzero(u | v)))
+                prev = r, blob
         if areas and np.mean(chromas) >= params.glove_chroma_min:
             motion = 1.0 - float(np.mean(ious)) if ious else 0.5
             cands.append(_Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), tuple(cxs),
@@ -512,15 +527,22 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
             if r is None or n_gc >= params.grabcut_frames:
                 continue
             n_gc += 1
-            near = HSVRange((round(c.hue) - 25) % 180, (round(c.hue) + 25) % 180, 0, 255, 0, 255).mask(hsv)
+            x, y, w, h = r
             if grabcut:
-                x, y, w, h = r
                 pad = max(4, int(0.15 * max(w, h)))
                 fg = grabcut_rect(img, (x - pad, y - pad, w + 2 * pad, h + 2 * pad))
+                win = (slice(None), slice(None))
             else:
-                fg = _blob_pixels(blob, params.blob_rim_px)
-            sel = fg & ok & near & _chroma_ok(hsv, int(params.chroma_min * params.pixel_chroma_frac))
-            px.append(hsv[sel])
+                # the grown blob lies in its rectangle + the rim, and so does everything the
+                # rim's dilation (or erosion) reads: the same pixels, in the same order
+                rim = abs(params.blob_rim_px)
+                H, W = blob.shape
+                win = (slice(max(0, y - rim), min(H, y + h + rim)), slice(max(0, x - rim), min(W, x + w + rim)))
+                fg = _blob_pixels(np.ascontiguousarray(blob[win]), params.blob_rim_px)
+            box = hsv[win]
+            near = HSVRange((round(c.hue) - 25) % 180, (round(c.hue) + 25) % 180, 0, 255, 0, 255).mask(box)
+            sel = fg & ok[win] & near & _chroma_ok(box, int(params.chroma_min * params.pixel_chroma_frac))
+            px.append(box[sel])
         ranges.append(HSVRange.from_pixels(np.concatenate(px), lo_pct=params.lo_pct, hi_pct=100 - params.lo_pct,
                                            sv_margin=params.sv_margin))
     prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),

@@ -174,6 +174,13 @@ def pix_fmt(stream) -> str | None:
         return None
 
 
+def _codec_intra_only(stream) -> bool:
+    try:
+        return bool(stream.codec_context.codec.intra_only)
+    except Exception:  # no decoder: frames() reports it
+        return False
+
+
 @dataclass(frozen=True)
 class _PacketPlan:
     """Which packets :meth:`ContainerRecording.frames_at` decodes: the wanted source indices,
@@ -270,6 +277,7 @@ class ContainerRecording(Recording):
         container = open_av(self.path)
         try:
             cs = container.streams[self._color_index]
+            self._intra = _codec_intra_only(cs)
             if cs.start_time is None:
                 return None
             t0 = float(cs.start_time * cs.time_base)
@@ -302,21 +310,20 @@ class ContainerRecording(Recording):
         """See :meth:`Recording.keyframe_indices`: the colour keyframes by one demux pass; None
         for intra-only colour codecs (MJPEG: every frame is a keyframe) and for the streams
         :meth:`_colour_scan` declines."""
-        if self._intra_only_colour():
-            return None
         scan = self._colour_scan(end)
-        if scan is None:
+        if scan is None or self._intra_only_colour():
             return None
         return [k for k, (_t, key) in scan.items() if start <= k < end and key]
 
     def _intra_only_colour(self) -> bool:
-        container = open_av(self.path)
-        try:
-            return bool(container.streams[self._color_index].codec_context.codec.intra_only)
-        except Exception:
-            return False
-        finally:
-            container.close()
+        """Whether the colour codec codes every frame on its own (MJPEG); cached."""
+        if getattr(self, "_intra", None) is None:
+            container = open_av(self.path)
+            try:
+                self._intra = _codec_intra_only(container.streams[self._color_index])
+            finally:
+                container.close()
+        return self._intra
 
     def _frames_at(self, want: list[int]) -> Iterator[Frame]:
         # Only packets a wanted frame needs are decoded: a wanted colour frame's run from the
