@@ -22,7 +22,7 @@ import re
 import sys
 import threading
 import time
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -468,13 +468,18 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             # the stages already keep the cores busy; OpenCV's own worker threads on top cost
             # ~0.3 ms CPU per frame in synchronisation for no wall-time gain (measured)
             cv2.setNumThreads(1)
+        # a finished shard's fsync and rename run on their own thread while the next shard is
+        # written (~0.07 s per 1000-frame shard that stalled the pipeline); all are awaited below
+        commit_pool = ThreadPoolExecutor(1, thread_name_prefix="ingest-commit")
+        commits: list = []
         try:
             with bar:
                 for index, (h, w), encoded in stream:
                     s = seg_of(index)
                     if s != cur_seg:
                         if writer is not None:
-                            stack.close()
+                            stack.pop_all()  # the writer's exit is the commit below
+                            commits.append(writer.close_async(commit_pool))
                             written.append(writer.path)
                         lo = opts.start + s * seg_src
                         hi = lo + seg_src if end is None else min(lo + seg_src, end)
@@ -498,14 +503,18 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 stack.close()
                 written.append(writer.path)
                 writer = None
+            for c in commits:
+                c.result()
         except BaseException:
             stack.__exit__(*sys.exc_info())  # discards the partial shard
+            commit_pool.shutdown(wait=True)  # shards finished before the error stay complete
             if created_dir and not any(out_dir.iterdir()):
                 out_dir.rmdir()  # a failed first run leaves no empty folder behind
             raise
         finally:
             if hasattr(stream, "close"):
                 stream.close()  # cancels queued frames and joins the label threads
+            commit_pool.shutdown(wait=True)
             cv2.setNumThreads(cv2_threads)
         if n_written == 0 and s0 == 0:
             raise RecordingError(path, f"no frames decoded in the selected range (start {opts.start}, "

@@ -618,6 +618,36 @@ class ShardWriter:
         """Trim, mark complete, fsync and rename to the final path; returns that path."""
         if self._closed:
             return self.path
+        self._finish()
+        self._commit()
+        return self.path
+
+    def close_async(self, executor) -> Future:
+        """:meth:`close`, with the fsync and the rename run on ``executor`` (a
+        ``concurrent.futures`` executor): the HDF5 file is complete and closed when this returns;
+        the returned Future's result is the final path, which exists from then on. Lets a writer
+        start the next shard while the disk finishes this one; a failed commit removes the partial
+        file and raises from ``result()``."""
+        if self._closed:
+            done: Future = Future()
+            done.set_result(self.path)
+            return done
+        self._finish()
+        return executor.submit(self._commit)
+
+    def _commit(self) -> Path:
+        try:
+            with open(self.tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(self.tmp_path, self.path)
+            _fsync_dir(self.path.parent)
+        except BaseException:
+            self.tmp_path.unlink(missing_ok=True)
+            raise
+        return self.path
+
+    def _finish(self) -> None:
+        """Trim, mark complete and close the HDF5 file (still under the partial name)."""
         try:
             n = self.n_frames
             if self._color is not None and self.color_format == "jpeg":
@@ -641,15 +671,10 @@ class ShardWriter:
             self._f.attrs["complete"] = 1
             self._f.flush()
             self._f.close()
-            with open(self.tmp_path, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(self.tmp_path, self.path)
-            _fsync_dir(self.path.parent)
         except BaseException:
             self._discard()
             raise
         self._closed = True
-        return self.path
 
     def _shutdown_pool(self) -> None:
         if self._pool is not None:

@@ -528,3 +528,34 @@ def test_start_writeback_is_harmless_on_this_platform(tmp_path):
     finally:
         os.close(fd)
     assert f.read_bytes() == b"x" * 100000
+
+
+def test_close_async_commits_on_the_executor(tmp_path, monkeypatch):
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    frames = _frames(3)
+    p = tmp_path / "s.h5"
+    w = ShardWriter(p, _meta())
+    for k, (d, lab, c) in enumerate(frames):
+        w.append(d, lab, c, 10 + k, k / 30)
+    with ThreadPoolExecutor(1) as ex:
+        fut = w.close_async(ex)
+        assert fut.result() == p
+        assert w.close_async(ex).result() == p  # closed: nothing more to do
+    assert p.exists() and not partial_path(p).exists() and validate_shard(p) == []
+    assert len(open_shard(p)) == 3
+    # a failing commit (the rename here) leaves neither file and raises from result()
+    q = tmp_path / "t.h5"
+    w = ShardWriter(q, _meta())
+    w.append(*frames[0], 10, 0.0)
+
+    def boom(a, b):
+        raise OSError("disk gone")
+
+    monkeypatch.setattr(os, "replace", boom)
+    with ThreadPoolExecutor(1) as ex:
+        fut = w.close_async(ex)
+        with pytest.raises(OSError, match="disk gone"):
+            fut.result()
+    assert not q.exists() and not partial_path(q).exists()
