@@ -186,6 +186,14 @@ def open_recording_for(path: str | os.PathLike, opts: IngestOptions):
                           intrinsics_file=opts.intrinsics_file, min_confidence=opts.min_confidence)
 
 
+def _gives_i420(rec) -> bool:
+    """Whether ``rec``'s frames come with I420 planes on the common grid (the chroma gate's input)."""
+    cs = rec.source_info.get("color_stream") or {}
+    i = getattr(rec, "intrinsics", None)
+    return (hasattr(rec, "color_rgb") and cs.get("pix_fmt") == "yuv420p" and i is not None
+            and list(cs.get("size", ())) == [i.width, i.height] and i.width % 2 == 0 and i.height % 2 == 0)
+
+
 def _check_frame(path: Path, fr, params: LabelParams) -> None:
     if fr.color is None:  # I420 planes only (ContainerRecording.color_rgb off)
         i420 = fr.color_i420
@@ -347,6 +355,11 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                                   name="ingest-sha256", daemon=True)
         hasher.start()
         model = build_model(path, rec, seed, params, log, start=opts.start)
+        labeller = Labeller(model, params)
+        if _gives_i420(rec) and not params.adapt:
+            # the chroma gate (~45 ms of CPU, built once per colour model) is built while the
+            # hash finishes and the first frames decode, not by the first labelling call
+            threading.Thread(target=labeller.chroma_gate, name="ingest-gate", daemon=True).start()
         hasher.join()
         sha = sha_box[0].result()
         sparams = shard_params(opts, model)
@@ -403,7 +416,6 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         n_expected = None if end is None else max(0, len(range(first, end, opts.every)))
         skipped0 = int(getattr(rec, "n_skipped", 0) or 0)
         intr: Intrinsics = rec.intrinsics
-        labeller = Labeller(model, params)
         seg_of = lambda idx: (idx - opts.start) // seg_src  # noqa: E731
 
         label_seg = [None]
