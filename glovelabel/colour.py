@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -442,13 +443,27 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
     if not imgs:
         raise InputError(source, "no frames to propose glove colours from")
     deps = list(depths)[: params.frames] if depths is not None else [None] * len(imgs)
-    hsvs = [cv2.cvtColor(im, cv2.COLOR_RGB2HSV) for im in imgs]
-    oks = [valid_depth(d, im.shape[:2], depth_min_m, depth_max_m) for im, d in zip(imgs, deps, strict=True)]
+    # the per-frame work (cv2 and numpy, which release the GIL) runs on both cores
+    with ThreadPoolExecutor(min(2, len(imgs)), thread_name_prefix="propose") as pool:
+        return _propose(imgs, deps, pool, params, left_hue, swap, source, depth_min_m, depth_max_m, grabcut,
+                        focal_px)
+
+
+def _frame_prep(im: np.ndarray, d: np.ndarray | None, chroma_min: int, depth_min_m: float, depth_max_m: float):
+    """(HSV, valid-depth mask, chromatic valid pixels as bool and as 0/255, hue channel) of one frame."""
+    hsv = cv2.cvtColor(im, cv2.COLOR_RGB2HSV)
+    ok = valid_depth(d, im.shape[:2], depth_min_m, depth_max_m)
+    sel = ok & _chroma_ok(hsv, chroma_min)
+    return hsv, ok, sel, sel.view(np.uint8) * np.uint8(255), cv2.extractChannel(hsv, 0)
+
+
+def _propose(imgs, deps, pool, params: ProposalParams, left_hue, swap, source, depth_min_m, depth_max_m,
+             grabcut, focal_px) -> ColourModel:
+    prep = list(pool.map(lambda a: _frame_prep(a[0], a[1], params.chroma_min, depth_min_m, depth_max_m),
+                         zip(imgs, deps, strict=True)))
+    hsvs, oks, sels, goods, hues = (list(x) for x in zip(*prep, strict=True))
     # chromatic pixels with valid depth, once per frame (not once per hue peak)
-    sels = [ok & _chroma_ok(hsv, params.chroma_min) for hsv, ok in zip(hsvs, oks, strict=True)]
     hist = _hue_histogram(hsvs, sels)
-    goods = [sel.view(np.uint8) * np.uint8(255) for sel in sels]
-    hues = [cv2.extractChannel(hsv, 0) for hsv in hsvs]
     area_img = imgs[0].shape[0] * imgs[0].shape[1]
     min_area = params.min_area_frac * area_img
 
@@ -463,9 +478,14 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
             continue
         lo, hi = (pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180
         areas, chromas, rects, cxs, ious, prev, masks = [], [], [], [], [], None, []
-        for hsv, hue, good, dep in zip(hsvs, hues, goods, deps, strict=True):
-            m = cv2.bitwise_and(_hue_mask_u8(hue, lo, hi), good)
-            a, r, c, blob = _glove_component(m, dep, focal_px, params.hand_area_m2, min_area)
+
+        def component(a, lo=lo, hi=hi):
+            hue, good, dep = a
+            return _glove_component(cv2.bitwise_and(_hue_mask_u8(hue, lo, hi), good), dep, focal_px,
+                                    params.hand_area_m2, min_area)
+
+        comps = list(pool.map(component, zip(hues, goods, deps, strict=True)))
+        for hsv, (a, r, c, blob) in zip(hsvs, comps, strict=True):
             rects.append(r if a >= min_area else None)
             cxs.append(c if a >= min_area else None)
             masks.append(blob if a >= min_area else None)
