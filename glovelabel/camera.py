@@ -131,26 +131,68 @@ def i420_chroma_planes(chroma: np.ndarray, h: int, w: int) -> tuple[np.ndarray, 
     return c[:q].reshape(h // 2, w // 2), c[q:].reshape(h // 2, w // 2)
 
 
-def i420_to_rgb(i420: np.ndarray) -> np.ndarray:
-    """HxWx3 uint8 RGB of an I420 frame given as one ``(3H/2) x W`` uint8 array (BT.601 video
-    range; OpenCV's conversion, which releases the GIL)."""
+@dataclass(frozen=True, eq=False)
+class I420Planes:
+    """An I420 frame as its three planes, e.g. views of a decoder's buffers (no copy): ``y`` H x W,
+    ``u`` and ``v`` (H/2) x (W/2), uint8. ``shape`` and ``dtype`` are those of the one-array
+    layout, ``(3H/2) x W``, so both forms pass the same checks; :func:`i420_planes` reads either."""
+
+    y: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        h, w = self.y.shape
+        return h * 3 // 2, w
+
+    @property
+    def dtype(self):
+        return self.y.dtype
+
+    def contiguous(self) -> np.ndarray:
+        """The one ``(3H/2) x W`` array (a copy)."""
+        h, w = self.y.shape
+        out = np.empty((h * 3 // 2, w), np.uint8)
+        flat = out.reshape(-1)
+        q = (h // 2) * (w // 2)
+        flat[:h * w].reshape(h, w)[:] = self.y
+        flat[h * w:h * w + q].reshape(h // 2, w // 2)[:] = self.u
+        flat[h * w + q:].reshape(h // 2, w // 2)[:] = self.v
+        return out
+
+
+def i420_planes(i420: "np.ndarray | I420Planes") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Y, U, V) of an I420 frame given as one ``(3H/2) x W`` array or as :class:`I420Planes`."""
+    if isinstance(i420, I420Planes):
+        return i420.y, i420.u, i420.v
+    rows, w = i420.shape
+    h = rows * 2 // 3
+    u, v = i420_chroma_planes(i420[h:], h, w)
+    return i420[:h], u, v
+
+
+def i420_to_rgb(i420: "np.ndarray | I420Planes") -> np.ndarray:
+    """HxWx3 uint8 RGB of an I420 frame, one ``(3H/2) x W`` uint8 array or :class:`I420Planes`
+    (BT.601 video range; OpenCV's conversion, which releases the GIL)."""
     import cv2
 
+    if isinstance(i420, I420Planes):
+        i420 = i420.contiguous()
     return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
 
 
-def i420_box_rgb(i420: np.ndarray, x: int, y: int, w: int, h: int) -> np.ndarray:
+def i420_box_rgb(i420: "np.ndarray | I420Planes", x: int, y: int, w: int, h: int) -> np.ndarray:
     """The ``w`` x ``h`` box at (``x``, ``y``) of :func:`i420_to_rgb` (all four even, pixels),
     converted from that box's planes alone: the same pixels, since each pixel's RGB depends
     only on its own Y and its 2x2 block's (U, V)."""
-    rows, W = i420.shape
-    H = rows * 2 // 3
+    Y, u, v = i420_planes(i420)
+    H, W = Y.shape
     if (x | y | w | h) & 1 or x < 0 or y < 0 or w <= 0 or h <= 0 or x + w > W or y + h > H:
         raise ValueError(f"box {x},{y},{w},{h} must be even-aligned inside {W}x{H}")
-    u, v = i420_chroma_planes(i420[H:], H, W)
     q = (h // 2) * (w // 2)
     box = np.empty(h * w + 2 * q, np.uint8)
-    box[:h * w].reshape(h, w)[:] = i420[y:y + h, x:x + w]
+    box[:h * w].reshape(h, w)[:] = Y[y:y + h, x:x + w]
     box[h * w:h * w + q].reshape(h // 2, w // 2)[:] = u[y // 2:(y + h) // 2, x // 2:(x + w) // 2]
     box[h * w + q:].reshape(h // 2, w // 2)[:] = v[y // 2:(y + h) // 2, x // 2:(x + w) // 2]
     return i420_to_rgb(box.reshape(h * 3 // 2, w))

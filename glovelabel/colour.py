@@ -311,7 +311,7 @@ class ProposalParams:
     hand_area_m2: tuple[float, float] = (0.0005, 0.06)  #: plausible metric area of a glove blob, m^2
     blob_rim_px: int = 2  #: range pixels: the blob grown (> 0) or shrunk (< 0) by this many pixels
     pixel_chroma_frac: float = 0.5  #: range pixels need chroma >= this x chroma_min
-    frames: int = 8  #: frames used (the first N given; ingest samples them over the first 5 s)
+    frames: int = 8  #: frames used (the first N given; ingest samples them over the first 5-10 s)
     lo_pct: float = 1.0  #: range fit: lower percentile of the blob pixels
     sv_margin: int = 10  #: range fit: S/V margin, HSV units
     grabcut_frames: int = 3  #: of those, frames whose blob pixels give the ranges (GrabCut-refined if on)

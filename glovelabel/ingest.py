@@ -236,7 +236,8 @@ def proposal_indices(rec, start: int, n: int) -> tuple[int, ...]:
 def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Callable[[str], None],
                 start: int = 0) -> ColourModel:
     """Colour model from --model, from GrabCut rectangles on the seed frames, or proposed
-    automatically from ``seed.proposal.frames`` frames spread over the first 5 s after ``start``."""
+    automatically from ``seed.proposal.frames`` frames over the first seconds after ``start``
+    (:func:`proposal_indices`)."""
     if seed.model_file:
         model = ColourModel.load(seed.model_file)
         return model.swapped() if seed.swap else model

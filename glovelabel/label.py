@@ -20,7 +20,7 @@ from glovelabel.camera import (
     DEPTH_MIN_M,
     depth_from_uint16,
     i420_box_rgb,
-    i420_chroma_planes,
+    i420_planes,
     i420_to_rgb,
 )
 from glovelabel.colour import ColourModel, HSVRange
@@ -163,11 +163,10 @@ def chroma_gate(ranges: tuple[HSVRange, ...], threads: int = 2) -> np.ndarray:
     return out
 
 
-def chroma_pairs(i420: np.ndarray) -> np.ndarray:
-    """``U * 256 + V`` (uint16, H/2 x W/2) of an I420 frame given as one (3H/2) x W uint8 array."""
-    rows, w = i420.shape
-    h = rows * 2 // 3
-    u, v = i420_chroma_planes(i420[h:], h, w)
+def chroma_pairs(i420) -> np.ndarray:
+    """``U * 256 + V`` (uint16, H/2 x W/2) of an I420 frame (one (3H/2) x W uint8 array, or
+    :class:`glovelabel.camera.I420Planes`)."""
+    _, u, v = i420_planes(i420)
     idx = u.astype(np.uint16)
     idx <<= 8
     idx |= v
@@ -298,7 +297,7 @@ class Labeller:
         """
         p = self.params
         if rgb is None:  # the decoder's planes only (ContainerRecording.color_rgb off)
-            if i420 is None or i420.ndim != 2 or i420.dtype != np.uint8:
+            if i420 is None or len(i420.shape) != 2 or i420.dtype != np.uint8:
                 raise ConfigError("label() needs the RGB colour or the I420 planes")
             if i420.shape[0] * 2 % 3 or i420.shape != (depth.shape[0] * 3 // 2, depth.shape[1]):
                 raise ConfigError(f"I420 planes {i420.shape[1]}x{i420.shape[0]} do not fit depth "

@@ -212,15 +212,17 @@ def encode_jpeg(color_rgb: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> n
     return buf.reshape(-1)
 
 
-def _full_range(i420: np.ndarray, h: int) -> tuple[np.ndarray, np.ndarray]:
+def _full_range(y: np.ndarray, *chroma: np.ndarray) -> tuple[np.ndarray, ...]:
     """BT.601 video range (Y 16..235, Cb/Cr 16..240) to the full range JFIF assumes: clamp, then
-    one scale-and-round pass per plane group (half the time of cv2.LUT here, same values)."""
+    one scale-and-round pass per plane (half the time of cv2.LUT here, same values). Returns the
+    luma plane, then each chroma plane given."""
     import cv2
 
     ay, ac = 255.0 / 219.0, 255.0 / 224.0
-    y = cv2.convertScaleAbs(cv2.max(i420[:h], 16), alpha=ay, beta=-16.0 * ay)
-    c = cv2.convertScaleAbs(cv2.min(cv2.max(i420[h:], 16), 240), alpha=ac, beta=128.0 - 128.0 * ac)
-    return y, c
+    out = [cv2.convertScaleAbs(cv2.max(y, 16), alpha=ay, beta=-16.0 * ay)]
+    for c in chroma:
+        out.append(cv2.convertScaleAbs(cv2.min(cv2.max(c, 16), 240), alpha=ac, beta=128.0 - 128.0 * ac))
+    return tuple(out)
 
 
 def _simplejpeg():
@@ -232,9 +234,10 @@ def _simplejpeg():
         return None
 
 
-def encode_jpeg_i420(i420: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> np.ndarray | None:
+def encode_jpeg_i420(i420, quality: int = DEFAULT_JPEG_QUALITY) -> np.ndarray | None:
     """JPEG bytes (1-D uint8) straight from a decoder's I420 planes: ``(3H/2) x W`` uint8, Y then
-    U then V, BT.601 video range (what H.264/HEVC decoders give). None if simplejpeg is missing
+    U then V, or :class:`glovelabel.camera.I420Planes`; BT.601 video range (what H.264/HEVC
+    decoders give). None if simplejpeg is missing
     or the layout does not fit (the caller then encodes RGB with :func:`encode_jpeg`).
 
     Decodes to the same colours as the RGB that :func:`glovelabel.readers.container.frame_rgb`
@@ -246,10 +249,9 @@ def encode_jpeg_i420(i420: np.ndarray, quality: int = DEFAULT_JPEG_QUALITY) -> n
     h = rows * 2 // 3
     if sj is None or i420.dtype != np.uint8 or h * 3 != rows * 2 or h % 2 or w % 2:
         return None
-    from glovelabel.camera import i420_chroma_planes
+    from glovelabel.camera import i420_planes
 
-    y, c = _full_range(i420, h)
-    u, v = i420_chroma_planes(c, h, w)
+    y, u, v = _full_range(*i420_planes(i420))
     return np.frombuffer(sj.encode_jpeg_yuv_planes(y, u, v, quality=int(quality)), np.uint8)
 
 

@@ -20,7 +20,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from glovelabel.camera import Intrinsics, depth_from_uint16
+from glovelabel.camera import I420Planes, Intrinsics, depth_from_uint16
 from glovelabel.errors import RecordingError
 from glovelabel.readers.base import (
     Frame,
@@ -82,6 +82,19 @@ def frame_i420(frame) -> np.ndarray:
         src = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)
         np.copyto(d, src[:d.shape[0], :d.shape[1]])
     return out
+
+
+def frame_i420_planes(frame) -> "I420Planes | np.ndarray":
+    """The planes of a yuv420p PyAV frame (even sides) as :class:`~glovelabel.camera.I420Planes`
+    views of the decoder's buffers (no copy; they keep the frame alive), or :func:`frame_i420`'s
+    copy when a plane's rows are padded."""
+    h, w = frame.height, frame.width
+    views = []
+    for plane, (ph, pw) in zip(frame.planes, ((h, w), (h // 2, w // 2), (h // 2, w // 2)), strict=True):
+        if plane.line_size != pw:
+            return frame_i420(frame)
+        views.append(np.frombuffer(plane, np.uint8, count=ph * pw).reshape(ph, pw))
+    return I420Planes(*views)
 
 
 def frame_gray16(frame) -> np.ndarray:
@@ -215,8 +228,9 @@ class ContainerFrame(Frame):
     depth_unit_m: float = 0.0
     #: the colour as the decoder gave it, when ``color`` is exactly its conversion: I420 planes,
     #: ``(3H/2) x W`` uint8, BT.601 video range (see :func:`frame_rgb_i420`); else None.
-    #: ``color`` itself is None when the reader's ``color_rgb`` is off (then this is set)
-    color_i420: np.ndarray | None = None
+    #: ``color`` itself is None when the reader's ``color_rgb`` is off (then this is set, as
+    #: :class:`~glovelabel.camera.I420Planes` views of the decoder's buffers where it can)
+    color_i420: "np.ndarray | I420Planes | None" = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -552,7 +566,7 @@ class GenericContainerRecording(ContainerRecording):
         w, h = self._grid
         same_c = (color_frame.height, color_frame.width) == (h, w)
         if not self.color_rgb and same_c and _is_i420(color_frame):
-            color, i420 = None, frame_i420(color_frame)
+            color, i420 = None, frame_i420_planes(color_frame)
         else:
             color, i420 = frame_rgb_i420(color_frame)
             color = color_to_grid(color, w, h)

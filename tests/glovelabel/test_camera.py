@@ -88,3 +88,20 @@ def test_i420_box_rgb_equals_the_box_of_the_full_conversion():
     for bad in [(1, 0, 4, 4), (0, 0, 3, 4), (80, 0, 6, 4), (0, 0, 0, 2)]:
         with pytest.raises(ValueError, match="even-aligned"):
             i420_box_rgb(i420, *bad)
+
+
+def test_i420_planes_and_the_one_array_layout_agree():
+    import cv2
+
+    from glovelabel.camera import I420Planes, i420_box_rgb, i420_planes, i420_to_rgb
+
+    rng = np.random.default_rng(5)
+    i420 = cv2.cvtColor(rng.integers(0, 256, (20, 36, 3), dtype=np.uint8), cv2.COLOR_RGB2YUV_I420)
+    y, u, v = i420_planes(i420)
+    assert y.shape == (20, 36) and u.shape == v.shape == (10, 18)
+    planes = I420Planes(y.copy(), u.copy(), v.copy())
+    assert planes.shape == i420.shape and planes.dtype == np.uint8
+    assert np.array_equal(planes.contiguous(), i420)
+    assert all(np.array_equal(a, b) for a, b in zip(i420_planes(planes), (y, u, v), strict=True))
+    assert np.array_equal(i420_to_rgb(planes), i420_to_rgb(i420))
+    assert np.array_equal(i420_box_rgb(planes, 4, 2, 10, 14), i420_box_rgb(i420, 4, 2, 10, 14))

@@ -295,6 +295,13 @@ def _i420_scene(seed: int):
     return rgb, depth
 
 
+def _separate(i420):
+    """The planes of a (3H/2) x W I420 array as I420Planes of separate copies."""
+    from glovelabel.camera import I420Planes, i420_planes
+
+    return I420Planes(*(np.array(p) for p in i420_planes(i420)))
+
+
 def _as_decoded(rgb):
     """(RGB, I420) as a decoder gives them: the RGB is the conversion of the planes."""
     i420 = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)
@@ -308,7 +315,7 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
     from glovelabel.shards import depth_to_raw
 
     rgb, depth = _i420_scene(seed)
-    full, gated, planes_only = Labeller(MODEL, params), Labeller(MODEL, params), Labeller(MODEL, params)
+    full, gated, planes_only, planes_sep = (Labeller(MODEL, params) for _ in range(4))
     raw = depth_to_raw(depth, 0.001)
     for step in range(3):  # a short sequence, for the temporal and adaptive state
         frame, i420 = _as_decoded(np.roll(rgb, 7 * step, axis=1))
@@ -316,8 +323,10 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
         got = gated.label(frame, raw, 0.001, i420=i420)
         assert want.any()
         assert np.array_equal(got, want)
-        # from the planes alone (no RGB frame): the boxes are converted from their own planes
+        # from the planes alone (no RGB frame): the boxes are converted from their own planes,
+        # given as one array or as three separate planes (a decoder's buffers)
         assert np.array_equal(planes_only.label(None, raw, 0.001, i420=i420), want)
+        assert np.array_equal(planes_sep.label(None, raw, 0.001, i420=_separate(i420)), want)
 
 
 def test_labelling_from_planes_alone_checks_them():

@@ -464,7 +464,9 @@ def test_video_to_full_range_matches_the_bt601_formula():
 
     v = np.arange(256, dtype=np.uint8)
     i420 = np.tile(v, (6, 1))  # 4 rows of Y, 2 rows of chroma, every value in each
-    y, c = shards._full_range(i420, 4)
+    y, cu, cv = shards._full_range(i420[:4], i420[4:5], i420[5:])
+    assert np.array_equal(cu, cv)
+    c = cu
     want_y = np.clip(np.round((v - 16.0) * 255 / 219), 0, 255)
     want_c = np.clip(np.round((v - 128.0) * 255 / 224 + 128), 0, 255)
     assert np.array_equal(y[0], want_y) and np.array_equal(c[0], want_c)

@@ -263,6 +263,30 @@ def test_frame_i420_equals_pyav_to_ndarray(container_factory):
         assert np.array_equal(frame_i420(f), f.to_ndarray())
 
 
+@pytest.mark.parametrize("w", [640, 646])  # 640: unpadded rows (views); 646: padded (a copy)
+def test_frame_i420_planes_are_views_of_the_decoder_buffers(tmp_path, w):
+    import av
+
+    from glovelabel.camera import I420Planes
+    from glovelabel.readers._testdata import write_rgbd_container
+    from glovelabel.readers.container import frame_i420, frame_i420_planes
+
+    rng = np.random.default_rng(2)
+    colors = [rng.integers(0, 256, (48, w, 3), dtype=np.uint8) for _ in range(2)]
+    path = write_rgbd_container(tmp_path / "p.mkv", colors, [np.full((48, w), 900, np.uint16)] * 2)
+    with av.open(str(path)) as c:
+        frames = [f for f in c.decode(video=0)]
+    for f in frames:
+        got = frame_i420_planes(f)
+        want = frame_i420(f)
+        if w == 640:
+            assert all(p.line_size == p.width for p in f.planes)
+            assert isinstance(got, I420Planes)
+            assert np.shares_memory(got.y, np.frombuffer(f.planes[0], np.uint8))
+            got = got.contiguous()
+        assert np.array_equal(got, want)
+
+
 @pytest.mark.parametrize("name", ["a.mov", "b.mkv"])
 def test_deferred_conversion_gives_the_same_frames(container_factory, name):
     from glovelabel.readers.base import PendingFrame, resolved
