@@ -361,12 +361,22 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             # the chroma gate (~45 ms of CPU, built once per colour model) is built while the
             # hash finishes and the first frames decode, not by the first labelling call
             threading.Thread(target=labeller.chroma_gate, name="ingest-gate", daemon=True).start()
-        hasher.join()
-        sha = sha_box[0].result()
         sparams = shard_params(opts, model)
+        sha: str | None = None
+
+        def source_hash() -> str:
+            nonlocal sha
+            if sha is None:
+                hasher.join()
+                sha = sha_box[0].result()
+            return sha
 
         # -- what is already there -----------------------------------------------------------
         existing = _existing_shards(out_dir, rid) if out_dir.is_dir() else {}
+        record_p = _run_record_path(out_dir, rid)
+        if existing or record_p.is_file():
+            source_hash()  # needed now, to tell a resume from another source
+        # else the frames start while the hash finishes; each shard gets it when it is finished
         keep: dict[int, Path] = {}
         for s, p in sorted(existing.items()):
             try:
@@ -374,9 +384,9 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                     meta = sh.meta
             except ShardError:
                 continue  # unreadable: it is redone (and replaced) below
-            if meta.source_sha256 != sha or meta.params != sparams:
+            if meta.source_sha256 != source_hash() or meta.params != sparams:
                 if not opts.force:
-                    what = "another source file" if meta.source_sha256 != sha else "other parameters"
+                    what = "another source file" if meta.source_sha256 != source_hash() else "other parameters"
                     raise InputError(p, f"existing shard was made from {what}; pass --force to overwrite, "
                                         "or choose another -o DIR")
                 continue
@@ -388,7 +398,6 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         s0 = 0
         while s0 in keep:
             s0 += 1
-        record_p = _run_record_path(out_dir, rid)
         mpath = model_path_for(out_dir, rid)
         if record_p.is_file() and not opts.force:
             try:
@@ -396,7 +405,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
             except (OSError, ValueError):
                 rec_prev = {}
             n_prev = int(rec_prev.get("n_shards", -1))
-            if (rec_prev.get("complete") and rec_prev.get("source_sha256") == sha
+            if (rec_prev.get("complete") and rec_prev.get("source_sha256") == source_hash()
                     and rec_prev.get("params") == sparams and n_prev == s0):
                 shards = tuple(keep[s] for s in range(s0))
                 n = int(rec_prev.get("n_frames", 0))
@@ -491,6 +500,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                     s = seg_of(index)
                     if s != cur_seg:
                         if writer is not None:
+                            writer.update_meta(source_sha256=source_hash())
                             stack.pop_all()  # the writer's exit is the commit below
                             commits.append(writer.close_async(commit_pool))
                             written.append(writer.path)
@@ -498,7 +508,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                         hi = lo + seg_src if end is None else min(lo + seg_src, end)
                         it = intr if (intr.width, intr.height) == (w, h) else intr.resized(w, h)
                         meta = ShardMeta(recording_id=rid, subject_id=opts.subject_id, source_file=path.name,
-                                         source_sha256=sha, intrinsics=it, depth_unit_m=opts.depth_unit_m,
+                                         source_sha256=sha or "", intrinsics=it, depth_unit_m=opts.depth_unit_m,
                                          depth_range_m=(params.depth_min_m, params.depth_max_m),
                                          colour_model=model.to_dict(), params=sparams, height=h, width=w,
                                          segment_index=s, source_frame_range=(lo, hi))
@@ -513,6 +523,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                     if on_frame is not None:
                         on_frame(n_written, index)
             if writer is not None:
+                writer.update_meta(source_sha256=source_hash())
                 stack.close()
                 written.append(writer.path)
                 writer = None
@@ -543,7 +554,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
 
         model.save(mpath)
         write_json(record_p, {"schema": "glovelabel.ingest_record", "complete": True, "tool_version": __version__,
-                              "recording_id": rid, "source_file": str(path), "source_sha256": sha,
+                              "recording_id": rid, "source_file": str(path), "source_sha256": source_hash(),
                               "params": sparams, "n_shards": len(written), "n_frames": result.n_frames,
                               "n_skipped_last_run": n_skipped, "subject_id": opts.subject_id,
                               "shards": [p.name for p in written]})

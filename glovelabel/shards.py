@@ -17,7 +17,7 @@ import contextlib
 import json
 import os
 from concurrent.futures import Future
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from datetime import datetime, timezone
 from enum import IntEnum
 from pathlib import Path
@@ -623,6 +623,16 @@ class ShardWriter:
         self._finish()
         self._commit()
         return self.path
+
+    def update_meta(self, **changes) -> None:
+        """Replace fields of this shard's :class:`ShardMeta` (its root attributes) before it is
+        closed, e.g. ``source_sha256`` once a hash running beside the writer is done."""
+        if self._closed:
+            raise ShardError(self.path, "update_meta after close")
+        self.meta = replace(self.meta, **changes)
+        attrs = self.meta.to_attrs()
+        for k in changes:
+            self._f.attrs[k] = attrs[k]
 
     def close_async(self, executor) -> Future:
         """:meth:`close`, with the fsync and the rename run on ``executor`` (a

@@ -64,6 +64,14 @@ def test_ingest_end_to_end_auto_seeded(rec, tmp_path):
     assert abs(model.provenance["hues"]["left"] - 60) < 4  # green blob is on the image's right
     record = json.loads((out / "gloves.ingest.json").read_text())
     assert record["complete"] and record["n_frames"] == N
+    # the hash runs beside the frame loop; every shard and the run record still carry it
+    from glovelabel.ingest import source_sha256
+
+    sha = source_sha256(path)
+    assert record["source_sha256"] == sha
+    for p in shards:
+        with open_shard(p) as sh:
+            assert sh.meta.source_sha256 == sha
 
 
 def test_rectangle_seeding_and_rerun_is_a_no_op(rec, tmp_path):

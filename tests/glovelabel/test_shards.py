@@ -561,3 +561,16 @@ def test_close_async_commits_on_the_executor(tmp_path, monkeypatch):
         with pytest.raises(OSError, match="disk gone"):
             fut.result()
     assert not q.exists() and not partial_path(q).exists()
+
+
+def test_update_meta_before_close(tmp_path):
+    p = tmp_path / "s.h5"
+    w = ShardWriter(p, replace(_meta(), source_sha256=""))
+    w.append(*_frames(1)[0], 10, 0.0)
+    w.update_meta(source_sha256="cd" * 32)
+    w.close()
+    with pytest.raises(ShardError, match="after close"):
+        w.update_meta(source_sha256="ef" * 32)
+    with open_shard(p) as sh:
+        assert sh.meta.source_sha256 == "cd" * 32 and sh.meta.recording_id == "rec01"
+    assert validate_shard(p) == []
