@@ -359,8 +359,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         labeller = Labeller(model, params)
         if _gives_i420(rec) and not params.adapt:
             # the chroma gate (~45 ms of CPU, built once per colour model) is built while the
-            # hash finishes and the first frames decode, not by the first labelling call
-            threading.Thread(target=labeller.chroma_gate, name="ingest-gate", daemon=True).start()
+            # hash finishes and the first frames decode (which do not wait for it)
+            labeller.start_chroma_gate()
         sparams = shard_params(opts, model)
         sha: str | None = None
 

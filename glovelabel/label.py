@@ -262,6 +262,8 @@ class Labeller:
         self.params = params
         self._gate: np.ndarray | None = None
         self._gate_lock = threading.Lock()
+        self._start_lock = threading.Lock()
+        self._gate_started = False
         self.reset()
 
     def reset(self) -> None:
@@ -277,11 +279,20 @@ class Labeller:
         return self._ranges[LEFT], self._ranges[RIGHT]
 
     def chroma_gate(self) -> np.ndarray:
-        """:func:`chroma_gate` of the model's (left, right) ranges, built once (thread-safe)."""
+        """:func:`chroma_gate` of the model's (left, right) ranges, built once (thread-safe;
+        waits for a build already running)."""
         with self._gate_lock:
             if self._gate is None:
                 self._gate = chroma_gate((self.model.left, self.model.right))
             return self._gate
+
+    def start_chroma_gate(self) -> None:
+        """Start building :meth:`chroma_gate` on a background thread, once. :meth:`label` uses
+        the table from the frame after it is ready; before, it takes the full-frame path."""
+        with self._start_lock:
+            if self._gate is None and not self._gate_started:
+                self._gate_started = True
+                threading.Thread(target=self.chroma_gate, name="chroma-gate-build", daemon=True).start()
 
     def label(self, rgb: np.ndarray | None, depth: np.ndarray, depth_unit_m: float | None = None, *,
               i420: np.ndarray | None = None) -> np.ndarray:
@@ -302,8 +313,6 @@ class Labeller:
             if i420.shape[0] * 2 % 3 or i420.shape != (depth.shape[0] * 3 // 2, depth.shape[1]):
                 raise ConfigError(f"I420 planes {i420.shape[1]}x{i420.shape[0]} do not fit depth "
                                   f"{depth.shape[1]}x{depth.shape[0]}")
-            if p.adapt or p.refine == "grabcut" or depth.shape[0] % 2 or depth.shape[1] % 2:
-                rgb = i420_to_rgb(i420)  # these need the whole frame's colour
         elif rgb.shape[:2] != depth.shape:
             raise ConfigError(f"colour {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} "
                               "are not on the same pixel grid")
@@ -317,8 +326,16 @@ class Labeller:
         # everything is 0, so the result equals the full-frame one at a fraction of the cost
         gated = (i420 is not None and not p.adapt and H % 2 == 0 and W % 2 == 0
                  and i420.shape == (H * 3 // 2, W) and i420.dtype == np.uint8)
+        gate = self._gate if gated else None
+        if gated and gate is None:
+            # the first frames do not wait for the table: they take the full-frame path (the
+            # same labels) while it is built on another thread
+            self.start_chroma_gate()
+            gated = False
+        if rgb is None and (not gated or p.refine == "grabcut"):
+            rgb = i420_to_rgb(i420)  # these need the whole frame's colour
         hsv = None if gated else cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-        cand = self.chroma_gate().take(chroma_pairs(i420)) if gated else None
+        cand = gate.take(chroma_pairs(i420)) if gated else None
         masks = {}
         for bit, side in enumerate((LEFT, RIGHT)):
             if cand is None:

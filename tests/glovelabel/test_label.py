@@ -1,3 +1,4 @@
+import functools
 import importlib.util
 from pathlib import Path
 
@@ -7,7 +8,7 @@ import pytest
 
 from glovelabel.colour import ColourModel, HSVRange
 from glovelabel.errors import ConfigError
-from glovelabel.label import Labeller, LabelParams, confusion, f1_scores, label_frame
+from glovelabel.label import Labeller, LabelParams, chroma_gate, confusion, f1_scores, label_frame
 
 _spec = importlib.util.spec_from_file_location("c2_blobs", Path(__file__).parent / "ingest" / "blobs.py")
 blobs = importlib.util.module_from_spec(_spec)
@@ -295,6 +296,12 @@ def _i420_scene(seed: int):
     return rgb, depth
 
 
+@functools.lru_cache(maxsize=1)
+def _model_gate():
+    """MODEL's chroma gate, built once for the whole module (~45 ms)."""
+    return chroma_gate((MODEL.left, MODEL.right))
+
+
 def _separate(i420):
     """The planes of a (3H/2) x W I420 array as I420Planes of separate copies."""
     from glovelabel.camera import I420Planes, i420_planes
@@ -315,7 +322,9 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
     from glovelabel.shards import depth_to_raw
 
     rgb, depth = _i420_scene(seed)
-    full, gated, planes_only, planes_sep = (Labeller(MODEL, params) for _ in range(4))
+    full, gated, planes_only, planes_sep, unbuilt = (Labeller(MODEL, params) for _ in range(5))
+    for lb in (gated, planes_only, planes_sep):
+        lb._gate = _model_gate()  # built: label() uses it (see the test below for before it is)
     raw = depth_to_raw(depth, 0.001)
     for step in range(3):  # a short sequence, for the temporal and adaptive state
         frame, i420 = _as_decoded(np.roll(rgb, 7 * step, axis=1))
@@ -327,6 +336,20 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
         # given as one array or as three separate planes (a decoder's buffers)
         assert np.array_equal(planes_only.label(None, raw, 0.001, i420=i420), want)
         assert np.array_equal(planes_sep.label(None, raw, 0.001, i420=_separate(i420)), want)
+        assert np.array_equal(unbuilt.label(None, raw, 0.001, i420=i420), want)  # whatever the gate's state
+
+
+def test_labelling_does_not_wait_for_the_gate():
+    rgb, depth = _i420_scene(1)
+    frame, i420 = _as_decoded(rgb)
+    want = Labeller(MODEL).label(frame, depth)
+    lb = Labeller(MODEL)
+    assert lb._gate is None
+    got = lb.label(None, depth, i420=i420)  # full-frame path; the build starts in the background
+    assert np.array_equal(got, want) and lb._gate_started
+    gate = lb.chroma_gate()  # waits for that build (not a second one)
+    assert gate is lb._gate and gate.shape == (65536,)
+    assert np.array_equal(lb.label(None, depth, i420=i420), want)  # now gated
 
 
 def test_labelling_from_planes_alone_checks_them():
@@ -356,13 +379,15 @@ def test_gated_labelling_of_tiny_blobs_and_empty_frames():
         rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
         depth = np.full((30, 40), 0.6, np.float32)
         lb = Labeller(MODEL, LabelParams(median_ksize=1))
+        lb.chroma_gate()
         want = lb.label(rgb, depth)
         assert np.count_nonzero(want) == h * w
         assert np.array_equal(lb.label(rgb, depth, i420=i420), want)
     grey = np.full((32, 48, 3), 128, np.uint8)
     i420 = cv2.cvtColor(grey, cv2.COLOR_RGB2YUV_I420)
-    lab = Labeller(MODEL).label(cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), np.full((32, 48), 0.6, np.float32),
-                                i420=i420)
+    lb = Labeller(MODEL)
+    lb.chroma_gate()
+    lab = lb.label(cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), np.full((32, 48), 0.6, np.float32), i420=i420)
     assert lab.shape == (32, 48) and not lab.any()
 
 
