@@ -491,45 +491,42 @@ def test_source_jpeg_is_stored_unchanged_and_counted(tmp_path):
 
 
 @pytest.mark.parametrize("discard", [False, True])
-def test_early_writeback_of_the_partial_file(tmp_path, monkeypatch, discard):
+def test_background_sync_of_the_partial_file(tmp_path, monkeypatch, discard):
     import os
+    import threading
 
     import glovelabel.shards as shards
 
-    calls = []
-    monkeypatch.setattr(shards, "_start_writeback", lambda fd: calls.append((fd, os.fstat(fd).st_ino)))
+    if not shards._BACKGROUND_SYNC:
+        pytest.skip("no os.fdatasync here")
+    synced, seen = [], threading.Event()
+    real = os.fdatasync
+
+    def counting(fd):
+        synced.append(os.fstat(fd).st_ino)
+        real(fd)
+        seen.set()
+
+    monkeypatch.setattr(os, "fdatasync", counting)
+    monkeypatch.setattr(shards, "_WRITEBACK_BYTES", 1)  # a sync after every frame
     p = tmp_path / "s.h5"
     frames = _frames(2)
     w = ShardWriter(p, _meta())
-    for k in range(2 * shards._WRITEBACK_FRAMES + 3):
+    fd = w._flusher.fd
+    for k in range(5):
         d, lab, c = frames[k % 2]
-        w.append(d, lab, c, 10 + k % 20, 0.0)
-    # every _WRITEBACK_FRAMES frames, on a descriptor of the partial file itself
-    assert len(calls) == 2 and {ino for _, ino in calls} == {os.stat(partial_path(p)).st_ino}
-    fd = calls[0][0]
+        w.append(d, lab, c, 10 + k, 0.0)
+    assert seen.wait(5)
+    # on a descriptor of the partial file itself, from the flusher's thread (requests made
+    # during a sync are merged: between 1 and 5 syncs for the 5 frames)
+    assert 1 <= len(synced) <= 5 and set(synced) == {os.stat(partial_path(p)).st_ino}
     w._discard() if discard else w.close()
+    assert w._flusher is None
     with pytest.raises(OSError):
         os.fstat(fd)  # closed with the shard
     assert p.exists() != discard and not partial_path(p).exists()
     if not discard:
-        assert validate_shard(p) == [] and len(open_shard(p)) == 2 * shards._WRITEBACK_FRAMES + 3
-
-
-def test_start_writeback_is_harmless_on_this_platform(tmp_path):
-    import os
-
-    from glovelabel.shards import _start_writeback
-
-    if _start_writeback is None:
-        pytest.skip("no sync_file_range here")
-    f = tmp_path / "x.bin"
-    f.write_bytes(b"x" * 100000)
-    fd = os.open(f, os.O_RDONLY)
-    try:
-        assert _start_writeback(fd) == 0
-    finally:
-        os.close(fd)
-    assert f.read_bytes() == b"x" * 100000
+        assert validate_shard(p) == [] and len(open_shard(p)) == 5
 
 
 def test_close_async_commits_on_the_executor(tmp_path, monkeypatch):
