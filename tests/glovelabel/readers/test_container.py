@@ -46,16 +46,11 @@ def test_frame_selection_and_decode_only(container_factory):
     assert stats.n_frames == 10 and stats.fps > 0
 
 
-@pytest.mark.parametrize("name", ["png.mov", "ffv1.mkv"])
-def test_sparse_selection_skips_depth_decoding_but_gives_the_same_frames(container_factory, name, monkeypatch):
-    # PNG depth packets that no selected frame can pair with are not decoded (FFV1: all are),
-    # and decoding stops soon after the range's end instead of running to the end of the file
-    path = container_factory(name, n=40)
-    with open_recording(path) as rec:
-        every1 = {f.index: f for f in rec.frames()}
+def _count_decodes(monkeypatch) -> list[int]:
+    """Patch PyAV so each decoded video packet's stream index is recorded."""
     import av.packet
 
-    decoded = []
+    decoded: list[int] = []
     real = av.packet.Packet.decode
 
     def counting(self):
@@ -64,6 +59,17 @@ def test_sparse_selection_skips_depth_decoding_but_gives_the_same_frames(contain
         return real(self)
 
     monkeypatch.setattr(av.packet.Packet, "decode", counting)
+    return decoded
+
+
+@pytest.mark.parametrize("name", ["png.mov", "ffv1.mkv"])
+def test_sparse_selection_skips_depth_decoding_but_gives_the_same_frames(container_factory, name, monkeypatch):
+    # PNG depth packets that no selected frame can pair with are not decoded (FFV1: all are),
+    # and decoding stops soon after the range's end instead of running to the end of the file
+    path = container_factory(name, n=40)
+    with open_recording(path) as rec:
+        every1 = {f.index: f for f in rec.frames()}
+    decoded = _count_decodes(monkeypatch)
     with open_recording(path) as rec:
         rec.prefetch = 0
         sparse = list(rec.frames(start=1, end=20, every=6))
@@ -214,25 +220,24 @@ def test_seek_to_a_late_start_gives_the_same_frames(container_factory, name):
     assert [f.index for f in rec.frames(start=70, end=80, every=4)] == [70, 74, 78]
 
 
-def test_pairing_with_b_frames_late_and_missing_depth(tmp_path):
-    """H.264 with B-frames (decode order != presentation order); the depth stream starts one
-    frame late and lacks frame 10: every colour frame gets the depth of its own time."""
+def _write_b_frames(path, n: int, has_depth=lambda i: True, options=None):
+    """H.264 with B-frames (decode order != presentation order) + FFV1 depth, frame i at pts i
+    (intrinsics INTR); frame i gets no depth where ``has_depth(i)`` is false."""
     from fractions import Fraction
 
     import av
 
-    path = tmp_path / "bf.mkv"
     with av.open(str(path), "w") as c:
         c.metadata["intrinsics"] = INTR.to_json()
         cs = c.add_stream("libx264", rate=30)
         cs.width, cs.height, cs.pix_fmt = W, H, "yuv420p"
-        cs.options = {"preset": "medium", "bf": "3"}
+        cs.options = {"preset": "medium", "bf": "3", **(options or {})}
         ds = c.add_stream("ffv1", rate=30)
         ds.width, ds.height, ds.pix_fmt = W, H, "gray16le"
-        for i in range(20):
+        for i in range(n):
             color, depth = scene(i)
             frames = [(cs, av.VideoFrame.from_ndarray(color, format="rgb24"))]
-            if i >= 1 and i != 10:
+            if has_depth(i):
                 frames.append((ds, av.VideoFrame.from_ndarray(depth, format="gray16le")))
             for s, fr in frames:
                 fr.pts, fr.time_base = i, Fraction(1, 30)
@@ -241,6 +246,13 @@ def test_pairing_with_b_frames_late_and_missing_depth(tmp_path):
         for s in (cs, ds):
             for p in s.encode(None):
                 c.mux(p)
+    return path
+
+
+def test_pairing_with_b_frames_late_and_missing_depth(tmp_path):
+    """H.264 with B-frames (decode order != presentation order); the depth stream starts one
+    frame late and lacks frame 10: every colour frame gets the depth of its own time."""
+    path = _write_b_frames(tmp_path / "bf.mkv", 20, lambda i: i >= 1 and i != 10)
     rec = open_recording(path)
     got = list(rec.frames())
     assert [f.index for f in got] == [i for i in range(1, 20) if i != 10]
@@ -312,22 +324,6 @@ def test_deferred_conversion_gives_the_same_frames(container_factory, name):
         assert np.array_equal(a.color_i420, b.color_i420)
 
 
-def _count_decodes(monkeypatch) -> list[int]:
-    """Patch PyAV so each decoded video packet's stream index is recorded."""
-    import av.packet
-
-    decoded: list[int] = []
-    real = av.packet.Packet.decode
-
-    def counting(self):
-        if self.stream.type == "video" and self.size:
-            decoded.append(self.stream.index)
-        return real(self)
-
-    monkeypatch.setattr(av.packet.Packet, "decode", counting)
-    return decoded
-
-
 @pytest.mark.parametrize("name", ["png.mov", "ffv1.mkv"])
 def test_frames_at_decodes_only_what_the_wanted_frames_need(container_factory, name, monkeypatch):
     path = container_factory(name, n=40, gop=10)
@@ -357,27 +353,7 @@ def test_frames_at_decodes_only_what_the_wanted_frames_need(container_factory, n
 def test_frames_at_falls_back_where_packets_cannot_be_chosen(container_factory, tmp_path, monkeypatch):
     # B-frames (decode order != presentation order): no keyframe list, every colour packet up
     # to the last wanted frame is decoded, and the frames are still the right ones
-    from fractions import Fraction
-
-    import av
-
-    path = tmp_path / "bf.mkv"
-    with av.open(str(path), "w") as c:
-        cs = c.add_stream("libx264", rate=30)
-        cs.width, cs.height, cs.pix_fmt = W, H, "yuv420p"
-        cs.options = {"preset": "medium", "bf": "3", "g": "8"}
-        ds = c.add_stream("ffv1", rate=30)
-        ds.width, ds.height, ds.pix_fmt = W, H, "gray16le"
-        for i in range(24):
-            color, depth = scene(i)
-            for s, fr in ((cs, av.VideoFrame.from_ndarray(color, format="rgb24")),
-                          (ds, av.VideoFrame.from_ndarray(depth, format="gray16le"))):
-                fr.pts, fr.time_base = i, Fraction(1, 30)
-                for p in s.encode(fr):
-                    c.mux(p)
-        for s in (cs, ds):
-            for p in s.encode(None):
-                c.mux(p)
+    path = _write_b_frames(tmp_path / "bf.mkv", 24, options={"g": "8"})
     with open_recording(path, intrinsics=INTR) as rec:
         full = {f.index: f for f in rec.frames()}
         assert rec.keyframe_indices(0, 24) is None
