@@ -26,7 +26,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -207,11 +207,6 @@ def _check_frame(path: Path, fr, params: LabelParams) -> None:
                                    "are not on the same pixel grid")
 
 
-def read_frames(rec, indices: Sequence[int]) -> list:
-    """The frames with the given source indices (:meth:`Recording.frames_at`)."""
-    return rec.frames_at(indices)
-
-
 #: The automatic proposal samples its frames over this many source frames (5 s at 30 fps),
 #: so moving gloves can be told from static coloured clutter and a glove that enters the
 #: view late is still seen.
@@ -243,7 +238,7 @@ def build_model(path: Path, rec, seed: SeedSpec, params: LabelParams, log: Calla
         return model.swapped() if seed.swap else model
     frames_idx = seed.seed_frames if seed.left_rect is not None else \
         proposal_indices(rec, start, seed.proposal.frames)
-    frames = read_frames(rec, frames_idx)
+    frames = rec.frames_at(frames_idx)
     if not frames:
         raise RecordingError(path, f"no frames decoded at seed frame indices {list(frames_idx)}")
     for fr in frames:
