@@ -298,14 +298,12 @@ class _Flusher:
     closing metadata left: ~4 ms instead of ~20 ms for a 300-frame 640x480 shard and ~2 instead
     of 45-70 ms for a 1000-frame one, time in which nothing else of the run overlapped."""
 
-    def __init__(self, fd: int, sync=None):
+    def __init__(self, fd: int):
         import threading
 
         self.fd = fd
-        self._sync = sync or os.fdatasync
         self._wake = threading.Event()
         self._stop = False
-        self.n_syncs = 0
         self._thread = threading.Thread(target=self._run, name="shard-flush", daemon=True)
         self._thread.start()
 
@@ -319,8 +317,7 @@ class _Flusher:
             if self._stop:
                 return
             with contextlib.suppress(OSError):  # the final fsync reports real I/O errors
-                self._sync(self.fd)
-                self.n_syncs += 1
+                os.fdatasync(self.fd)
 
     def stop(self) -> None:
         """Wait for a sync in progress, end the thread and close ``fd``."""
