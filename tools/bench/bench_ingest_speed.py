@@ -223,7 +223,7 @@ def bench_length(path: Path, n_frames: int, repeat: int, tmp: Path, model, with_
               f"  (loop/decode loop {statistics.median(loop[name]) / dloop:.2f})")
     if proc is not None:
         print(f"{'ingest-process':<16} {proc:>20.1f}")
-    print(f"ingest setup (open, auto colour model from 8 frames over 150, sha256): "
+    print(f"ingest setup (open, keyframe scan, auto colour model from 8 frames; the hash runs beside it): "
           f"{statistics.median(setup):.2f} s")
     best = statistics.median(e2e["threads"])
     ratio = best / dmed
