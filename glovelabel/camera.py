@@ -190,9 +190,5 @@ def i420_box_rgb(i420: "np.ndarray | I420Planes", x: int, y: int, w: int, h: int
     H, W = Y.shape
     if (x | y | w | h) & 1 or x < 0 or y < 0 or w <= 0 or h <= 0 or x + w > W or y + h > H:
         raise ValueError(f"box {x},{y},{w},{h} must be even-aligned inside {W}x{H}")
-    q = (h // 2) * (w // 2)
-    box = np.empty(h * w + 2 * q, np.uint8)
-    box[:h * w].reshape(h, w)[:] = Y[y:y + h, x:x + w]
-    box[h * w:h * w + q].reshape(h // 2, w // 2)[:] = u[y // 2:(y + h) // 2, x // 2:(x + w) // 2]
-    box[h * w + q:].reshape(h // 2, w // 2)[:] = v[y // 2:(y + h) // 2, x // 2:(x + w) // 2]
-    return i420_to_rgb(box.reshape(h * 3 // 2, w))
+    cy, cx = slice(y // 2, (y + h) // 2), slice(x // 2, (x + w) // 2)
+    return i420_to_rgb(I420Planes(Y[y:y + h, x:x + w], u[cy, cx], v[cy, cx]))

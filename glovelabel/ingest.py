@@ -186,14 +186,6 @@ def open_recording_for(path: str | os.PathLike, opts: IngestOptions):
                           intrinsics_file=opts.intrinsics_file, min_confidence=opts.min_confidence)
 
 
-def _gives_i420(rec) -> bool:
-    """Whether ``rec``'s frames come with I420 planes on the common grid (the chroma gate's input)."""
-    cs = rec.source_info.get("color_stream") or {}
-    i = getattr(rec, "intrinsics", None)
-    return (hasattr(rec, "color_rgb") and cs.get("pix_fmt") == "yuv420p" and i is not None
-            and list(cs.get("size", ())) == [i.width, i.height] and i.width % 2 == 0 and i.height % 2 == 0)
-
-
 def _check_frame(path: Path, fr, params: LabelParams) -> None:
     if fr.color is None:  # I420 planes only (ContainerRecording.color_rgb off)
         i420 = fr.color_i420
@@ -352,7 +344,7 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         hasher.start()
         model = build_model(path, rec, seed, params, log, start=opts.start)
         labeller = Labeller(model, params)
-        if _gives_i420(rec) and not params.adapt:
+        if getattr(rec, "gives_i420", False) and not params.adapt:
             # the chroma gate (~45 ms of CPU, built once per colour model) is built while the
             # hash finishes and the first frames decode (which do not wait for it)
             labeller.start_chroma_gate()

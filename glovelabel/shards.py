@@ -702,7 +702,7 @@ class ShardWriter:
                 if tuple(self.meta.source_frame_range) == (0, 0):  # not given: the frames' own range
                     self._f.attrs["source_frame_range"] = np.array([int(si.min()), int(si.max()) + 1])
             self._shutdown_pool()
-            self._close_wb()
+            self._stop_flusher()
             self._f.attrs["n_frames"] = n
             self._f.attrs["complete"] = 1
             self._f.flush()
@@ -717,7 +717,7 @@ class ShardWriter:
             self._pool.shutdown(wait=True)
             self._pool = None
 
-    def _close_wb(self) -> None:
+    def _stop_flusher(self) -> None:
         if self._flusher is not None:
             self._flusher.stop()
             self._flusher = None
@@ -726,7 +726,7 @@ class ShardWriter:
         """Close and delete the partial file (never touches the final path)."""
         self._closed = True
         self._shutdown_pool()
-        self._close_wb()
+        self._stop_flusher()
         with contextlib.suppress(Exception):
             self._f.close()
         self.tmp_path.unlink(missing_ok=True)

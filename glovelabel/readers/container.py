@@ -69,32 +69,30 @@ def _is_i420(frame) -> bool:
     return frame.format.name == "yuv420p" and frame.width % 2 == 0 and frame.height % 2 == 0
 
 
+def _plane_views(frame) -> I420Planes:
+    """The Y, U, V planes of a yuv420p PyAV frame (even sides) as views of its buffers, cropped to
+    the frame's width (strided where the decoder pads its rows)."""
+    h, w = frame.height, frame.width
+    views = []
+    for plane, (ph, pw) in zip(frame.planes, ((h, w), (h // 2, w // 2), (h // 2, w // 2)), strict=True):
+        views.append(np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)[:ph, :pw])
+    return I420Planes(*views)
+
+
 def frame_i420(frame) -> np.ndarray:
     """The planes of a yuv420p PyAV frame (even sides) as one ``(3H/2) x W`` uint8 array, Y then
     U then V: what ``frame.to_ndarray()`` gives, in one copy per plane instead of two."""
-    h, w = frame.height, frame.width
-    out = np.empty((h * 3 // 2, w), np.uint8)
-    flat = out.reshape(-1)
-    q = (h // 2) * (w // 2)
-    dst = (flat[:h * w].reshape(h, w), flat[h * w:h * w + q].reshape(h // 2, w // 2),
-           flat[h * w + q:].reshape(h // 2, w // 2))
-    for plane, d in zip(frame.planes, dst, strict=True):
-        src = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)
-        np.copyto(d, src[:d.shape[0], :d.shape[1]])
-    return out
+    return _plane_views(frame).contiguous()
 
 
 def frame_i420_planes(frame) -> "I420Planes | np.ndarray":
     """The planes of a yuv420p PyAV frame (even sides) as :class:`~glovelabel.camera.I420Planes`
     views of the decoder's buffers (no copy; they keep the frame alive), or :func:`frame_i420`'s
     copy when a plane's rows are padded."""
-    h, w = frame.height, frame.width
-    views = []
-    for plane, (ph, pw) in zip(frame.planes, ((h, w), (h // 2, w // 2), (h // 2, w // 2)), strict=True):
-        if plane.line_size != pw:
-            return frame_i420(frame)
-        views.append(np.frombuffer(plane, np.uint8, count=ph * pw).reshape(ph, pw))
-    return I420Planes(*views)
+    planes = _plane_views(frame)
+    if all(p.flags.c_contiguous for p in (planes.y, planes.u, planes.v)):
+        return planes
+    return planes.contiguous()
 
 
 def frame_gray16(frame) -> np.ndarray:
@@ -256,6 +254,12 @@ class ContainerRecording(Recording):
     #: converts); ingest's labeller converts just the boxes it tests and encodes the review
     #: JPEG from the planes, so a full-frame RGB conversion is skipped (~0.1 ms per 640x480 frame)
     color_rgb: bool = True
+
+    @property
+    def gives_i420(self) -> bool:
+        """Whether frames come with the decoder's I420 planes on the common grid (``color_i420``),
+        the input of the labeller's chroma gate. False here; readers that can say so."""
+        return False
 
     def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
         """(uint8 HxWx3 RGB, float32 HxW metres NaN-invalid) on the common grid."""
@@ -507,6 +511,7 @@ class GenericContainerRecording(ContainerRecording):
                                         "'color' (upsample depth) or 'depth' (downsample colour)"))
         grid = (dw, dh) if registration == "depth" else (cw, ch)
         self._grid = grid
+        self._i420_on_grid = pix_fmt(cs) == "yuv420p" and grid == (cw, ch) and cw % 2 == 0 and ch % 2 == 0
 
         unit, unit_src = self._depth_unit(path, meta, meta_d, depth_scale, intrinsics_file)
         self._unit_m = unit
@@ -529,6 +534,10 @@ class GenericContainerRecording(ContainerRecording):
             "registration": "none (already registered)" if (cw, ch) == (dw, dh) else
             ("depth upsampled nearest to colour" if grid == (cw, ch) else "colour area-downsampled to depth"),
         })
+
+    @property
+    def gives_i420(self) -> bool:
+        return self._i420_on_grid and self._resize_to is None
 
     @staticmethod
     def _depth_unit(path, meta, meta_d, depth_scale, intrinsics_file) -> tuple[float, str]:

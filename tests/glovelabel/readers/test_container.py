@@ -383,6 +383,7 @@ def test_frames_with_planes_only(container_factory):
     with open_recording(path) as rec:
         want = list(rec.frames())
     with open_recording(path) as rec:
+        assert rec.gives_i420  # yuv420p colour on the common grid
         rec.color_rgb = False
         rec.defer_convert = True
         got = [resolved(f) for f in rec.frames()]
@@ -393,5 +394,6 @@ def test_frames_with_planes_only(container_factory):
     with open_recording(path) as rec:  # --scale composes: the resized frame has its colour
         rec.color_rgb = False
         rec.set_scale(0.5)
+        assert not rec.gives_i420  # resized frames carry RGB only
         small = list(rec.frames())
     assert small[0].color.shape == (H // 2, W // 2, 3)
