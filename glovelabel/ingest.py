@@ -453,6 +453,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 rec.prefetch = 0  # the labelling pool's queue is the read-ahead: one hand-off fewer
             if hasattr(rec, "depth_metres"):
                 rec.depth_metres = False  # labels come from the stream's integers (same labels)
+            if hasattr(rec, "busy_consumer") and opts.threads:
+                rec.busy_consumer = True  # the labelling pool keeps the cores busy
             if hasattr(rec, "color_rgb") and opts.color_format != "raw":
                 rec.color_rgb = False  # labels and review JPEG come from the I420 planes (same result)
             # the decoding thread (which also writes) only decodes: conversions run on the pool
@@ -481,34 +483,51 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         # written (~0.07 s per 1000-frame shard that stalled the pipeline); all are awaited below
         commit_pool = ThreadPoolExecutor(1, thread_name_prefix="ingest-commit")
         commits: list = []
+
+        def open_writer(s: int, h: int, w: int) -> tuple[ExitStack, ShardWriter]:
+            lo = opts.start + s * seg_src
+            hi = lo + seg_src if end is None else min(lo + seg_src, end)
+            it = intr if (intr.width, intr.height) == (w, h) else intr.resized(w, h)
+            meta = ShardMeta(recording_id=rid, subject_id=opts.subject_id, source_file=path.name,
+                             source_sha256=sha or "", intrinsics=it, depth_unit_m=opts.depth_unit_m,
+                             depth_range_m=(params.depth_min_m, params.depth_max_m),
+                             colour_model=model.to_dict(), params=sparams, height=h, width=w,
+                             segment_index=s, source_frame_range=(lo, hi))
+            st = ExitStack()
+            return st, st.enter_context(ShardWriter(out_dir / shard_name(rid, s), meta, color_format=opts.color_format,
+                                                    compression=opts.compression, overwrite=True))
+
         try:
+            if opts.threads and (end is None or first < end):
+                # The first shard is opened before frames flow: opened by the first frame, once the
+                # labelling threads were busy, its HDF5 set-up (~2 ms alone) took ~25 ms and
+                # stalled the pipeline (measured). Frames of another size replace it, still empty.
+                stack, writer = open_writer(seg_of(first), intr.height, intr.width)
+                cur_seg = seg_of(first)
             with bar:
                 for index, (h, w), encoded in stream:
                     s = seg_of(index)
+                    if writer is not None and writer.n_frames == 0 and (h, w) != (writer.meta.height, writer.meta.width):
+                        stack.pop_all()
+                        writer.discard()  # opened ahead for another frame size, still empty
+                        writer, cur_seg = None, None
                     if s != cur_seg:
                         if writer is not None:
                             writer.update_meta(source_sha256=source_hash())
                             stack.pop_all()  # the writer's exit is the commit below
                             commits.append(writer.close_async(commit_pool))
                             written.append(writer.path)
-                        lo = opts.start + s * seg_src
-                        hi = lo + seg_src if end is None else min(lo + seg_src, end)
-                        it = intr if (intr.width, intr.height) == (w, h) else intr.resized(w, h)
-                        meta = ShardMeta(recording_id=rid, subject_id=opts.subject_id, source_file=path.name,
-                                         source_sha256=sha or "", intrinsics=it, depth_unit_m=opts.depth_unit_m,
-                                         depth_range_m=(params.depth_min_m, params.depth_max_m),
-                                         colour_model=model.to_dict(), params=sparams, height=h, width=w,
-                                         segment_index=s, source_frame_range=(lo, hi))
-                        stack = ExitStack()
-                        writer = stack.enter_context(ShardWriter(out_dir / shard_name(rid, s), meta,
-                                                                 color_format=opts.color_format,
-                                                                 compression=opts.compression, overwrite=True))
+                        stack, writer = open_writer(s, h, w)
                         cur_seg = s
                     writer.append_encoded(encoded)
                     n_written += 1
                     bar.advance()
                     if on_frame is not None:
                         on_frame(n_written, index)
+            if writer is not None and writer.n_frames == 0:
+                stack.pop_all()
+                writer.discard()  # opened ahead, but no frame came
+                writer = None
             if writer is not None:
                 writer.update_meta(source_sha256=source_hash())
                 stack.close()

@@ -254,6 +254,10 @@ class ContainerRecording(Recording):
     #: converts); ingest's labeller converts just the boxes it tests and encodes the review
     #: JPEG from the planes, so a full-frame RGB conversion is skipped (~0.1 ms per 640x480 frame)
     color_rgb: bool = True
+    #: True when the consumer keeps the cores busy itself (ingest's labelling pool): PNG depth,
+    #: which FFmpeg frame-threads, is then decoded on the reading thread, ~3 % more frames/s end
+    #: to end (measured on 640x480). FFV1 keeps its slice threads (one thread: -14 %).
+    busy_consumer: bool = False
 
     @property
     def gives_i420(self) -> bool:
@@ -390,6 +394,8 @@ class ContainerRecording(Recording):
             # Frame threading: both decoders run on their own threads while we convert.
             cs.thread_type = "AUTO"
             ds.thread_type = "AUTO"
+            if self.busy_consumer and ds.codec_context.name == "png":
+                ds.thread_count = 1
             tol = self._pair_tolerance()
             # Depth packets of intra-only codecs that no selected colour frame can pair with are
             # not decoded at all: with --every 6 and up, or the colour proposal's 8 frames over 150,

@@ -397,3 +397,21 @@ def test_frames_with_planes_only(container_factory):
         assert not rec.gives_i420  # resized frames carry RGB only
         small = list(rec.frames())
     assert small[0].color.shape == (H // 2, W // 2, 3)
+
+
+@pytest.mark.parametrize("name", ["png.mov", "ffv1.mkv"])
+def test_busy_consumer_decodes_the_same_frames(container_factory, name):
+    # ingest's setting (PNG depth decoded on the reading thread) changes where decoding runs,
+    # never what comes out, also for a selection and the seek of a start
+    path = container_factory(name, n=6)
+    with open_recording(path) as rec:
+        want = list(rec.frames())
+    with open_recording(path) as rec:
+        rec.busy_consumer = True
+        got = list(rec.frames())
+        part = list(rec.frames(start=2, every=2))
+    assert [f.index for f in got] == [f.index for f in want] and [f.index for f in part] == [2, 4]
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.color, b.color)
+    np.testing.assert_array_equal(part[1].depth, want[4].depth)
