@@ -3,7 +3,7 @@
 Decoding (PyAV / cv2 / LZFSE, which release the GIL while they decode) and writing (HDF5
 calls only) run on the calling thread; labelling + encoding (cv2 labels, then the shard
 chunks: deflate of depth and labels, JPEG of the colour; all release the GIL) run on a pool
-of threads, at most ``_QUEUE_DEPTH`` frames ahead. See docs/ingest.md for the measured
+of threads, at most :func:`queue_depth` frames ahead. See docs/ingest.md for the measured
 choices (threads over processes, what each stage costs).
 
 Segments: the selected source frames ``range(start, end, every)`` are cut into segments of
@@ -38,7 +38,20 @@ from glovelabel.readers.base import frame_depth_m, ordered_map, resolved
 from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of this module's API)
 
 PARAMS_SCHEMA = "glovelabel.ingest_params"
-_QUEUE_DEPTH = 8  # frames in flight per stage: enough to absorb jitter, ~2 MB each at 640x480
+# Frames in flight between the reading thread and the labelling pool, ~2 MB each at 640x480.
+# Since the reading thread also decodes the PNG depth (busy_consumer), 8 let the pool run dry
+# now and then: 12-32 gave 1-2 % more frames/s than 8, alike (measured on 640x480). Larger
+# frames get fewer, so that what is in flight stays near _QUEUE_BYTES.
+_QUEUE_DEPTH = 16
+_QUEUE_BYTES = 64 << 20
+_BYTES_PER_PIXEL = 6.5  # I420 colour 1.5 + stream depth 2 + its native copy 2 + labels 1
+
+
+def queue_depth(width: int, height: int) -> int:
+    """Frames ingest keeps in flight for frames of ``width`` x ``height`` pixels: 16 at 640x480,
+    fewer for larger frames (64 MiB in flight at most, but never fewer than 4)."""
+    fit = int(_QUEUE_BYTES // max(1.0, width * height * _BYTES_PER_PIXEL))
+    return max(4, min(_QUEUE_DEPTH, fit))
 
 
 @dataclass(frozen=True)
@@ -282,16 +295,16 @@ def shard_params(opts: IngestOptions, model: ColourModel) -> dict:
     return json.loads(json.dumps(d, sort_keys=True))
 
 
-def _pipelined(source: Iterator, fn: Callable, workers: int = 1) -> Iterator:
+def _pipelined(source: Iterator, fn: Callable, workers: int = 1, ahead: int = _QUEUE_DEPTH) -> Iterator:
     """Yield ``fn(x)`` for x in ``source`` in source order: ``source`` runs on the calling thread
     (which also consumes the results), ``fn`` on a pool of ``workers`` threads (``fn`` must then
-    be safe to call concurrently), at most ``_QUEUE_DEPTH`` frames in flight.
+    be safe to call concurrently), at most ``ahead`` frames in flight.
 
     Decoding and writing share the calling thread, so a frame needs no hand-off between them
     (a separate decode thread measured ~0.06 ms more CPU per frame and no more frames/s). An
     exception in ``fn`` is re-raised here; on any exit, work not started is cancelled.
     """
-    for _, out in ordered_map(fn, source, max(1, workers), "ingest-label", ahead=_QUEUE_DEPTH):
+    for _, out in ordered_map(fn, source, max(1, workers), "ingest-label", ahead=ahead):
         yield out
 
 
@@ -471,7 +484,8 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         cur_seg = None
         bar = _Progress(progress, n_expected, f"ingest {rid}")
         setup_seconds = time.perf_counter() - t0
-        stream = _pipelined(frames, label_one, workers) if opts.threads else map(label_one, frames)
+        stream = _pipelined(frames, label_one, workers, queue_depth(intr.width, intr.height)) if opts.threads \
+            else map(label_one, frames)
         import cv2
 
         cv2_threads = cv2.getNumThreads()

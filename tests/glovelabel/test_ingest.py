@@ -504,3 +504,13 @@ def test_proposal_prefers_keyframes_spread_over_the_first_10_s():
     assert proposal_indices(_Keys(range(0, 400, 30)), 0, 1) == (0,)
     # too few keyframes (a 2 s GOP): the regular sampling
     assert proposal_indices(_Keys(range(0, 400, 60)), 0, 8) == tuple(range(0, 8 * step, step))
+
+
+def test_queue_depth_keeps_the_frames_in_flight_bounded():
+    from glovelabel.ingest import queue_depth
+
+    assert queue_depth(640, 480) == 16  # the measured choice at 640x480
+    assert queue_depth(1280, 720) == 11
+    assert queue_depth(3840, 2160) == 4 and queue_depth(8192, 8192) == 4  # never below 4
+    assert queue_depth(1, 1) == 16
+    assert queue_depth(1280, 720) * 1280 * 720 * 6.5 <= 64 << 20
