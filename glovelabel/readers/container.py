@@ -65,6 +65,10 @@ def frame_rgb_i420(frame) -> tuple[np.ndarray, np.ndarray | None]:
     return frame.to_ndarray(format="rgb24"), None
 
 
+#: colour frames up to this many pixels are decoded on the reading thread (busy_consumer)
+_SMALL_COLOUR_PX = 640 * 480
+
+
 def _is_i420(frame) -> bool:
     return frame.format.name == "yuv420p" and frame.width % 2 == 0 and frame.height % 2 == 0
 
@@ -255,8 +259,10 @@ class ContainerRecording(Recording):
     #: JPEG from the planes, so a full-frame RGB conversion is skipped (~0.1 ms per 640x480 frame)
     color_rgb: bool = True
     #: True when the consumer keeps the cores busy itself (ingest's labelling pool): PNG depth,
-    #: which FFmpeg frame-threads, is then decoded on the reading thread, ~3 % more frames/s end
-    #: to end (measured on 640x480). FFV1 keeps its slice threads (one thread: -14 %).
+    #: which FFmpeg frame-threads, and colour of at most 640x480 are then decoded on the reading
+    #: thread: ~3 % and ~2 % more frames/s end to end (measured on 640x480, where H.264 takes
+    #: ~0.3 ms a frame). FFV1 keeps its slice threads (one thread: -14 %); larger colour keeps
+    #: FFmpeg's threads, lest decoding on one thread become the limit (not measured).
     busy_consumer: bool = False
 
     @property
@@ -394,8 +400,11 @@ class ContainerRecording(Recording):
             # Frame threading: both decoders run on their own threads while we convert.
             cs.thread_type = "AUTO"
             ds.thread_type = "AUTO"
-            if self.busy_consumer and ds.codec_context.name == "png":
-                ds.thread_count = 1
+            if self.busy_consumer:
+                if ds.codec_context.name == "png":
+                    ds.thread_count = 1
+                if cs.codec_context.width * cs.codec_context.height <= _SMALL_COLOUR_PX:
+                    cs.thread_count = 1
             tol = self._pair_tolerance()
             # Depth packets of intra-only codecs that no selected colour frame can pair with are
             # not decoded at all: with --every 6 and up, or the colour proposal's 8 frames over 150,
