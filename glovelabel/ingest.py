@@ -35,6 +35,7 @@ from glovelabel.colour import ColourModel, ProposalParams, Rect, propose_model, 
 from glovelabel.errors import ConfigError, InputError, RecordingError, ShardError
 from glovelabel.label import Labeller, LabelParams
 from glovelabel.readers.base import frame_depth_m, ordered_map, resolved
+from glovelabel.shards import DIRECT_COMPRESSIONS
 from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of this module's API)
 
 PARAMS_SCHEMA = "glovelabel.ingest_params"
@@ -466,8 +467,10 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                 rec.prefetch = 0  # the labelling pool's queue is the read-ahead: one hand-off fewer
             if hasattr(rec, "depth_metres"):
                 rec.depth_metres = False  # labels come from the stream's integers (same labels)
-            if hasattr(rec, "busy_consumer") and opts.threads:
-                rec.busy_consumer = True  # the labelling pool keeps the cores busy
+            if hasattr(rec, "busy_consumer") and opts.threads and opts.compression in DIRECT_COMPRESSIONS:
+                # the labelling pool keeps the cores busy and the writing thread is light (with
+                # lzf/gzip HDF5 compresses there, and decoding there too made it the limit: -13 %)
+                rec.busy_consumer = True
             if hasattr(rec, "color_rgb") and opts.color_format != "raw":
                 rec.color_rgb = False  # labels and review JPEG come from the I420 planes (same result)
             # the decoding thread (which also writes) only decodes: conversions run on the pool

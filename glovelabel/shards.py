@@ -42,8 +42,9 @@ PARTIAL_SUFFIX = ".partial"
 #: through h5py's own filter pipeline.
 DEFAULT_COMPRESSION = "deflate"
 COMPRESSIONS = ("deflate", "lzf", "gzip-1", "gzip-4", "gzip-6", "gzip-9", "none")
-#: Compressions whose chunks the writer encodes itself (off the HDF5 call, GIL released).
-_DIRECT = ("deflate", "none")
+#: Compressions whose chunks FrameEncoder.encode makes itself (on the caller's thread, e.g. ingest's
+#: pool); the others are applied by HDF5 inside ShardWriter.append_encoded, on the writing thread
+DIRECT_COMPRESSIONS = ("deflate", "none")
 COLOR_FORMATS = ("jpeg", "raw", "none")
 DEFAULT_JPEG_QUALITY = 95
 LABEL_VALUES = (0, 1, 2)
@@ -429,7 +430,7 @@ class FrameEncoder:
             jpeg = jpeg_pool.submit(_encode_review_jpeg, color, color_i420, self.jpeg_quality) \
                 if jpeg_pool is not None else None
         raw = depth_m if depth_m.dtype == np.uint16 else depth_to_raw(depth_m, self.depth_unit_m)
-        if self.compression in _DIRECT:
+        if self.compression in DIRECT_COMPRESSIONS:
             raw_b = np.ascontiguousarray(raw).data
             lab_b = np.ascontiguousarray(labels).data
             if self.compression == "deflate":
@@ -591,7 +592,7 @@ class ShardWriter:
         i = self.n_frames
         if i >= self._cap:
             self._grow(i + 1)
-        if self.compression in _DIRECT:
+        if self.compression in DIRECT_COMPRESSIONS:
             self._depth.id.write_direct_chunk((i, 0, 0), frame.depth)
             self._labels.id.write_direct_chunk((i, 0, 0), frame.labels)
         else:
