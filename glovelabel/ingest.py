@@ -515,19 +515,9 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                                                     compression=opts.compression, overwrite=True))
 
         try:
-            if opts.threads and (end is None or first < end):
-                # The first shard is opened before frames flow: opened by the first frame, once the
-                # labelling threads were busy, its HDF5 set-up (~2 ms alone) took ~25 ms and
-                # stalled the pipeline (measured). Frames of another size replace it, still empty.
-                stack, writer = open_writer(seg_of(first), intr.height, intr.width)
-                cur_seg = seg_of(first)
             with bar:
                 for index, (h, w), encoded in stream:
                     s = seg_of(index)
-                    if writer is not None and writer.n_frames == 0 and (h, w) != (writer.meta.height, writer.meta.width):
-                        stack.pop_all()
-                        writer.discard()  # opened ahead for another frame size, still empty
-                        writer, cur_seg = None, None
                     if s != cur_seg:
                         if writer is not None:
                             writer.update_meta(source_sha256=source_hash())
@@ -541,10 +531,6 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
                     bar.advance()
                     if on_frame is not None:
                         on_frame(n_written, index)
-            if writer is not None and writer.n_frames == 0:
-                stack.pop_all()
-                writer.discard()  # opened ahead, but no frame came
-                writer = None
             if writer is not None:
                 writer.update_meta(source_sha256=source_hash())
                 stack.close()

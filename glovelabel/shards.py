@@ -723,10 +723,6 @@ class ShardWriter:
             self._flusher.stop()
             self._flusher = None
 
-    def discard(self) -> None:
-        """Give up this shard: close and delete the partial file; the final path is untouched."""
-        self._discard()
-
     def _discard(self) -> None:
         """Close and delete the partial file (never touches the final path)."""
         self._closed = True

@@ -108,42 +108,6 @@ def test_start_end_every(rec, tmp_path):
         assert sh.source_index.tolist() == [11, 13, 15, 17]
 
 
-def test_the_shard_opened_ahead_follows_the_frames(rec, tmp_path, monkeypatch):
-    # ingest opens the first shard before the frames flow, sized by the intrinsics; frames of
-    # another size replace it (still empty), and with no frame at all nothing is left behind
-    import glovelabel.ingest as ing
-    from glovelabel.errors import RecordingError
-
-    path, _ = rec
-    first = ingest(path, IngestOptions(out_dir=str(tmp_path / "m")), progress=False)
-    seed = SeedSpec(model_file=str(first.model_path))
-    real_open = ing.open_recording_for
-
-    def wrong_intrinsics(p, opts):
-        r = real_open(p, opts)
-        r.intrinsics = r.intrinsics.resized(160, 120)  # frames stay 320x240
-        return r
-
-    monkeypatch.setattr(ing, "open_recording_for", wrong_intrinsics)
-    res = ingest(path, IngestOptions(out_dir=str(tmp_path / "a"), shard_frames=10), seed, progress=False)
-    assert res.n_frames == N and not list((tmp_path / "a").glob("*.partial"))
-    with open_shard(res.shards[0]) as sh:
-        assert (sh.meta.width, sh.meta.height) == (320, 240) and sh.labels(0).shape == (240, 320)
-        assert (sh.meta.intrinsics.width, sh.meta.intrinsics.height) == (320, 240)
-    assert all(validate_shard(p) == [] for p in res.shards)
-
-    def unknown_length(p, opts):
-        r = real_open(p, opts)
-        r.n_frames = None  # so the run cannot know up front that start is past the end
-        return r
-
-    monkeypatch.setattr(ing, "open_recording_for", unknown_length)
-    out = tmp_path / "b"
-    with pytest.raises(RecordingError, match="no frames decoded"):
-        ingest(path, IngestOptions(out_dir=str(out), start=10 * N), seed, progress=False)
-    assert not out.exists() or not [q for q in out.iterdir() if q.suffix in (".h5", ".partial")]
-
-
 class _Kill(Exception):
     pass
 
