@@ -40,7 +40,7 @@ from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of 
 
 PARAMS_SCHEMA = "glovelabel.ingest_params"
 # Frames in flight between the reading thread and the labelling pool, ~2 MB each at 640x480.
-# Since the reading thread also decodes the PNG depth (busy_consumer), 8 let the pool run dry
+# Since the reading thread also decodes (busy_consumer), 8 let the pool run dry
 # now and then: 12-32 gave 1-2 % more frames/s than 8, alike (measured on 640x480). Larger
 # frames get fewer, so that what is in flight stays near _QUEUE_BYTES.
 _QUEUE_DEPTH = 16

@@ -65,7 +65,7 @@ def frame_rgb_i420(frame) -> tuple[np.ndarray, np.ndarray | None]:
     return frame.to_ndarray(format="rgb24"), None
 
 
-#: colour frames up to this many pixels are decoded on the reading thread (busy_consumer)
+#: H.264 colour up to this many pixels is decoded on the reading thread (busy_consumer)
 _SMALL_COLOUR_PX = 640 * 480
 
 
@@ -259,10 +259,10 @@ class ContainerRecording(Recording):
     #: JPEG from the planes, so a full-frame RGB conversion is skipped (~0.1 ms per 640x480 frame)
     color_rgb: bool = True
     #: True when the consumer keeps the cores busy itself (ingest's labelling pool): PNG depth,
-    #: which FFmpeg frame-threads, and colour of at most 640x480 are then decoded on the reading
-    #: thread: ~3 % and ~2 % more frames/s end to end (measured on 640x480, where H.264 takes
-    #: ~0.3 ms a frame). FFV1 keeps its slice threads (one thread: -14 %); larger colour keeps
-    #: FFmpeg's threads, lest decoding on one thread become the limit (not measured).
+    #: which FFmpeg frame-threads, and H.264 colour of at most 640x480 are then decoded on the
+    #: reading thread: ~3 % and ~2 % more frames/s end to end (measured on 640x480, where H.264
+    #: takes ~0.3 ms a frame). FFV1 keeps its slice threads (one thread: -14 %); other codecs and
+    #: larger colour keep FFmpeg's threads, lest one thread become the limit (not measured).
     busy_consumer: bool = False
 
     @property
@@ -403,7 +403,8 @@ class ContainerRecording(Recording):
             if self.busy_consumer:
                 if ds.codec_context.name == "png":
                     ds.thread_count = 1
-                if cs.codec_context.width * cs.codec_context.height <= _SMALL_COLOUR_PX:
+                if cs.codec_context.name == "h264" and \
+                        0 < cs.codec_context.width * cs.codec_context.height <= _SMALL_COLOUR_PX:
                     cs.thread_count = 1
             tol = self._pair_tolerance()
             # Depth packets of intra-only codecs that no selected colour frame can pair with are

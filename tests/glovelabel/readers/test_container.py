@@ -401,8 +401,8 @@ def test_frames_with_planes_only(container_factory):
 
 @pytest.mark.parametrize("name", ["png.mov", "ffv1.mkv"])
 def test_busy_consumer_decodes_the_same_frames(container_factory, name):
-    # ingest's setting (PNG depth decoded on the reading thread) changes where decoding runs,
-    # never what comes out, also for a selection and the seek of a start
+    # ingest's setting (PNG depth and small H.264 colour decoded on the reading thread) changes
+    # where decoding runs, never what comes out, also for a selection and the seek of a start
     path = container_factory(name, n=6)
     with open_recording(path) as rec:
         want = list(rec.frames())
