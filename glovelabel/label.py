@@ -115,6 +115,15 @@ _GATE_TILE_ROWS, _GATE_PAIRS_PER_ROW, _GATE_REPEAT = 64, 32, 64
 _GATE_W = 2 * _GATE_PAIRS_PER_ROW * _GATE_REPEAT  # 4096 pixels
 
 
+#: Gated labelling: when a glove's candidate 2x2 blocks fill less than _GATE_SPARSE of their
+#: box and the box is at least two bands high, the HSV test runs per band of _GATE_BAND block
+#: rows, in each band's own box, with the same labels. On the hard scene the left glove's box
+#: covered ~70 % of the frame and its candidates 7 % of the box: bands test ~5x fewer pixels,
+#: labelling 1.40 -> 1.23 ms. The easy scene's boxes (~43 % filled) stay whole: there bands
+#: saved little and cost calls.
+_GATE_BAND, _GATE_SPARSE = 32, 0.25
+
+
 def _gate_y_tile() -> np.ndarray:
     """The Y plane shared by all tiles: pixel (2r+dy, 2c+dx) holds 4*(c % 64) + 2*dy + dx."""
     c = np.arange(_GATE_W) // 2
@@ -341,13 +350,23 @@ class Labeller:
             if cand is None:
                 m, (mx, my) = self._ranges[side].mask_u8(hsv), (0, 0)
             else:
-                cx, cy, cw, ch = cv2.boundingRect(cand & np.uint8(1 << bit))
+                c = cand & np.uint8(1 << bit)
+                cx, cy, cw, ch = cv2.boundingRect(c)
                 if not cw:
                     continue
                 mx, my = 2 * cx, 2 * cy
-                box = rgb[my:my + 2 * ch, mx:mx + 2 * cw] if rgb is not None else \
-                    i420_box_rgb(i420, mx, my, 2 * cw, 2 * ch)
-                m = self._ranges[side].mask_u8(cv2.cvtColor(box, cv2.COLOR_RGB2HSV))
+                if ch >= 2 * _GATE_BAND and cv2.countNonZero(c[cy:cy + ch, cx:cx + cw]) < _GATE_SPARSE * cw * ch:
+                    # scattered candidates (clutter in the glove's colours): the HSV test runs
+                    # in each band's own box; the pixels between have no chance to pass
+                    m = np.zeros((2 * ch, 2 * cw), np.uint8)
+                    for y0 in range(cy, cy + ch, _GATE_BAND):
+                        bx, by, bw, bh = cv2.boundingRect(c[y0:min(y0 + _GATE_BAND, cy + ch), cx:cx + cw])
+                        if bw:
+                            px, py = 2 * (cx + bx), 2 * (y0 + by)
+                            m[py - my:py - my + 2 * bh, px - mx:px - mx + 2 * bw] = \
+                                self._hsv_mask(side, rgb, i420, px, py, 2 * bw, 2 * bh)
+                else:
+                    m = self._hsv_mask(side, rgb, i420, mx, my, 2 * cw, 2 * ch)
             bx, by, bw, bh = cv2.boundingRect(m)
             if not bw:
                 continue
@@ -407,6 +426,12 @@ class Labeller:
             ok = cv2.inRange(d, p.depth_min_m, p.depth_max_m)  # NaN fails the test
             out[y0:y1, x0:x1] = cv2.bitwise_and(sub, ok)
         return self._finish(hsv, out, blobs)
+
+    def _hsv_mask(self, side: int, rgb: np.ndarray | None, i420, x: int, y: int, w: int, h: int) -> np.ndarray:
+        """The ``side`` glove's HSV mask (0/255) of the ``w`` x ``h`` box at (``x``, ``y``),
+        from the RGB frame or, without it, from that box's I420 planes (all four even)."""
+        box = rgb[y:y + h, x:x + w] if rgb is not None else i420_box_rgb(i420, x, y, w, h)
+        return self._ranges[side].mask_u8(cv2.cvtColor(box, cv2.COLOR_RGB2HSV))
 
     def _finish(self, hsv: np.ndarray | None, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
         p = self.params

@@ -339,6 +339,33 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
         assert np.array_equal(unbuilt.label(None, raw, 0.001, i420=i420), want)  # whatever the gate's state
 
 
+@pytest.mark.parametrize("band", [1, 3, 32])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_banded_hsv_test_of_scattered_candidates_gives_the_same_labels(seed, band, monkeypatch):
+    # the gate's candidates tested band by band (what scattered clutter gets) must give the
+    # full-frame labels exactly; forced here for every box, with bands down to one block row
+    import glovelabel.label as lab_mod
+    from glovelabel.shards import depth_to_raw
+
+    monkeypatch.setattr(lab_mod, "_GATE_BAND", band)
+    monkeypatch.setattr(lab_mod, "_GATE_SPARSE", 2.0)  # every box counts as sparse
+    rgb, depth = _i420_scene(seed)
+    raw = depth_to_raw(depth, 0.001)
+    full, banded = Labeller(MODEL), Labeller(MODEL)
+    banded._gate = _model_gate()
+    calls = []
+    real = Labeller._hsv_mask
+    monkeypatch.setattr(Labeller, "_hsv_mask", lambda self, *a: calls.append(a[-2:]) or real(self, *a))
+    for step in range(3):
+        frame, i420 = _as_decoded(np.roll(rgb, 11 * step, axis=1))
+        want = full.label(frame, raw, 0.001)
+        assert want.any()
+        assert np.array_equal(banded.label(None, raw, 0.001, i420=i420), want)
+        assert np.array_equal(banded.label(frame, raw, 0.001, i420=i420), want)
+    assert len(calls) > 12  # more boxes than one per glove and call: the bands ran
+    assert max(h for _, h in calls) <= 2 * band
+
+
 def test_labelling_does_not_wait_for_the_gate():
     rgb, depth = _i420_scene(1)
     frame, i420 = _as_decoded(rgb)
