@@ -162,12 +162,48 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
     within 2k of that cone, so it is left out of their SDF, see ``hand_sdf_candidates``).
     """
     i0, i1, j0, j1 = box
+    ray_x = (np.arange(j0, j1, dtype=np.float64) - intr.cx) / intr.fx
+    ray_y = (np.arange(i0, i1, dtype=np.float64) - intr.cy) / intr.fy
+    z0, z1, cand = _proxy_intervals(geom, intr, box, ray_x, ray_y)
+    n = len(ray_x) * len(ray_y)
+    z0, z1, cand = z0.reshape(-1), z1.reshape(-1), cand.reshape(N_CONES, n)
+    # A ray leaves the hand for good once it is past every proxy it entered.
+    zlim = np.minimum(z_max, z1)
+    live = np.flatnonzero(np.isfinite(z0) & (z0 < zlim))
+    z = np.full(n, np.inf)
+    normals = np.full((n, 3), np.nan)
+    if live.size == 0:
+        return z, normals
+    # Per live ray, the list of candidate cones, padded with the far-away dummy cone.
+    cl = cand[:, live]
+    k = max(int(cl.sum(axis=0).max()), 1)
+    order = np.argsort(~cl, axis=0, kind="stable")[:k]
+    lists = np.where(np.take_along_axis(cl, order, axis=0), order, DUMMY_CONE)
+    jj, ii = np.meshgrid(ray_x, ray_y)
+    dx, dy = jj.ravel()[live], ii.ravel()[live]
+    counts = np.maximum(cl.sum(axis=0), 1)
+
+    def sdf(p, idx):
+        return _sdf_bucketed(p, geom, lists[:, idx], counts[idx], k)
+
+    zl = sphere_trace(sdf, dx, dy, np.maximum(z0[live], Z_NEAR), zlim[live], with_index=True, z_min=Z_NEAR)
+    ok = np.flatnonzero(np.isfinite(zl))
+    if ok.size:
+        p = np.stack([dx[ok] * zl[ok], dy[ok] * zl[ok], zl[ok]], axis=1)
+        normals[live[ok]] = _hit_normals(p, geom, lists[:, ok], counts[ok])
+    z[live] = zl
+    return z, normals
+
+
+def _proxy_intervals(geom: HandGeometry, intr: Intrinsics, box, ray_x: np.ndarray, ray_y: np.ndarray):
+    """Per ray of ``box``: entry depth into the union of the grown proxies (z0, inf = none),
+    exit depth from them (z1, metres) and which cones it passes within 2k of (cand, N_CONES x
+    hb x wb). The palm proxy is an oriented box; each phalanx a capsule."""
+    i0, i1, j0, j1 = box
     hb, wb = i1 - i0, j1 - j0
     s = geom.shape
     grow = 0.25 * s.blend_k + 1e-4
     reach = 2.0 * s.blend_k + 1e-4
-    ray_x = (np.arange(j0, j1, dtype=np.float64) - intr.cx) / intr.fx
-    ray_y = (np.arange(i0, i1, dtype=np.float64) - intr.cy) / intr.fy
     z0 = np.full((hb, wb), np.inf)
     z1 = np.zeros((hb, wb))
     cand = np.zeros((N_CONES, hb, wb), dtype=bool)
@@ -214,60 +250,40 @@ def _hand_hit(geom: HandGeometry, intr: Intrinsics, box, z_max: np.ndarray):
         sel = np.flatnonzero(near)
         e, x = capsule_interval(dxs[sel], dys[sel], a, b, R + grow)
         merge(sl, sel, e, x)
+    return z0, z1, cand
 
-    n = hb * wb
-    z0, z1, cand = z0.reshape(-1), z1.reshape(-1), cand.reshape(N_CONES, n)
-    # A ray leaves the hand for good once it is past every proxy it entered.
-    zlim = np.minimum(z_max, z1)
-    live = np.flatnonzero(np.isfinite(z0) & (z0 < zlim))
-    z = np.full(n, np.inf)
-    normals = np.full((n, 3), np.nan)
-    if live.size == 0:
-        return z, normals
-    # Per live ray, the list of candidate cones, padded with the far-away dummy cone.
-    cl = cand[:, live]
-    k = max(int(cl.sum(axis=0).max()), 1)
-    order = np.argsort(~cl, axis=0, kind="stable")[:k]
-    lists = np.where(np.take_along_axis(cl, order, axis=0), order, DUMMY_CONE)
-    jj, ii = np.meshgrid(ray_x, ray_y)
-    dx, dy = jj.ravel()[live], ii.ravel()[live]
 
-    counts = np.maximum(cl.sum(axis=0), 1)
+def _sdf_bucketed(p: np.ndarray, geom: HandGeometry, cones: np.ndarray, c: np.ndarray, k: int) -> np.ndarray:
+    """The hand SDF at points ``p`` (n, 3) over each point's candidate ``cones`` (rows) of
+    which the first ``c`` are real; ``k`` the longest list."""
+    # Rays differ a lot in how many cones they pass near (1 to ~9): evaluate buckets of
+    # similar counts with just as many list rows, instead of padding all rays to the longest.
+    if len(c) < 2048:
+        return hand_sdf_candidates(p, geom, cones[:int(c.max())], fast=True)
+    out = np.empty(len(c))
+    lo = 0
+    for hi in (2, 3, 4, 6, k):
+        sel = np.flatnonzero((c > lo) & (c <= hi))
+        if sel.size:
+            out[sel] = hand_sdf_candidates(p[sel], geom, cones[:hi, sel], fast=True)
+        lo = hi
+        if hi >= k:
+            break
+    return out
 
-    def sdf_lists(p, cones, c):
-        # Rays differ a lot in how many cones they pass near (1 to ~9): evaluate buckets of
-        # similar counts with just as many list rows, instead of padding all rays to the longest.
-        if len(c) < 2048:
-            return hand_sdf_candidates(p, geom, cones[:int(c.max())], fast=True)
-        out = np.empty(len(c))
-        lo = 0
-        for hi in (2, 3, 4, 6, k):
-            sel = np.flatnonzero((c > lo) & (c <= hi))
-            if sel.size:
-                out[sel] = hand_sdf_candidates(p[sel], geom, cones[:hi, sel], fast=True)
-            lo = hi
-            if hi >= k:
-                break
-        return out
 
-    def sdf(p, idx):
-        return sdf_lists(p, lists[:, idx], counts[idx])
-
-    zl = sphere_trace(sdf, dx, dy, np.maximum(z0[live], Z_NEAR), zlim[live], with_index=True, z_min=Z_NEAR)
-    ok = np.flatnonzero(np.isfinite(zl))
-    if ok.size:
-        p = np.stack([dx[ok] * zl[ok], dy[ok] * zl[ok], zl[ok]], axis=1)
-        # Central differences (eq. 5) with eps = 0.1 mm only see cones within 2 eps of the
-        # nearest one; the two nearest cover the ties where consecutive phalanges meet.
-        near2 = lists[:2, ok].copy()
-        many = np.flatnonzero(counts[ok] > 2)  # rays with <= 2 candidates need no search
-        if many.size:
-            kk = int(counts[ok][many].max())
-            near2[:, many] = nearest_cones(p[many], geom, lists[:kk, ok[many]], 2)
-        probe_cones = np.tile(near2, (1, 6))  # sdf_normals_fn probes 6 offsets per point, offset-major
-        normals[live[ok]] = sdf_normals_fn(lambda q: hand_sdf_candidates(q, geom, probe_cones, fast=True), p)
-    z[live] = zl
-    return z, normals
+def _hit_normals(p: np.ndarray, geom: HandGeometry, lists: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Unit SDF normals (n, 3) at surface points ``p`` (n, 3), from each point's candidate
+    cone ``lists`` (rows) of which the first ``counts`` are real."""
+    # Central differences (eq. 5) with eps = 0.1 mm only see cones within 2 eps of the
+    # nearest one; the two nearest cover the ties where consecutive phalanges meet.
+    near2 = lists[:2].copy()
+    many = np.flatnonzero(counts > 2)  # rays with <= 2 candidates need no search
+    if many.size:
+        kk = int(counts[many].max())
+        near2[:, many] = nearest_cones(p[many], geom, lists[:kk, many], 2)
+    probe_cones = np.tile(near2, (1, 6))  # sdf_normals_fn probes 6 offsets per point, offset-major
+    return sdf_normals_fn(lambda q: hand_sdf_candidates(q, geom, probe_cones, fast=True), p)
 
 
 def render(scene: Scene, intr: Intrinsics, *, want_color: bool = True, want_normals: bool = False) -> RenderResult:
