@@ -1,15 +1,18 @@
-"""Shard manifests: ``manifest.json`` beside a set of shards, and expanding shard arguments.
+"""Shard manifests: ``manifest.json`` beside a set of shards, and per-shard summaries.
 
 A manifest lists each shard (path relative to the manifest's folder) with its recording and
 subject ids, frame count, frame size and status counts, so splits (leave-one-subject-out)
 can be planned without opening every shard. It is an index, not the data: shards stay
 self-describing and the manifest can always be rebuilt with :func:`write_manifest`.
+
+Reading one (:func:`read_manifest`) and turning shard arguments into files
+(:func:`expand_shard_paths`, :func:`load_shards`) is :mod:`glovelabel.shards.find`'s, the one
+way every command finds shards; they are re-exported here.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from datetime import datetime, timezone
 from pathlib import Path
@@ -18,11 +21,22 @@ from typing import Iterable
 from glovelabel import __version__
 from glovelabel.atomic import write_json
 from glovelabel.errors import InputError, ShardError
-from glovelabel.shards import CLASS_NAMES, PARTIAL_SUFFIX, Shard, Status, open_shard
+from glovelabel.shards import (
+    CLASS_NAMES,
+    MANIFEST_NAME,
+    MANIFEST_SCHEMA,
+    MANIFEST_VERSION,
+    Shard,
+    Status,
+    expand_shard_paths,
+    load_shards,
+    open_shard,
+    read_manifest,
+    shards_in_folder,
+)
 
-MANIFEST_NAME = "manifest.json"
-MANIFEST_SCHEMA = "glovelabel.seg.manifest"
-MANIFEST_VERSION = 1
+__all__ = ["MANIFEST_NAME", "MANIFEST_SCHEMA", "MANIFEST_VERSION", "build_manifest", "expand_shard_paths",
+           "file_sha256", "load_shards", "read_manifest", "shard_summary", "summary_totals", "write_manifest"]
 
 
 def file_sha256(path: str | os.PathLike, block: int = 1 << 20) -> str:
@@ -82,78 +96,17 @@ def build_manifest(shard_paths: Iterable[str | os.PathLike], *, root: str | os.P
     }
 
 
-def _glob_shards(directory: Path) -> list[Path]:
-    # *.h5 never matches a writer's '<name>.h5.partial', so unfinished shards are skipped.
-    return sorted(p for p in directory.rglob("*.h5") if p.is_file() and not p.name.endswith(PARTIAL_SUFFIX))
-
-
 def write_manifest(directory: str | os.PathLike, *, sha256: bool = False) -> Path:
     """Scan ``directory`` (recursively) for shards and write ``directory/manifest.json`` atomically."""
     d = Path(directory)
     if not d.is_dir():
         raise InputError(d, "not a directory")
-    paths = _glob_shards(d)
+    paths = shards_in_folder(d)
     if not paths:
         raise ShardError(d, "no shards (*.h5) found")
     out = d / MANIFEST_NAME
     write_json(out, build_manifest(paths, root=d, sha256=sha256))
     return out
-
-
-def read_manifest(path: str | os.PathLike) -> list[Path]:
-    """Shard paths listed in a manifest file, resolved against its folder."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(path, f"cannot read manifest ({type(e).__name__}: {e})") from None
-    if not isinstance(doc, dict) or doc.get("schema") != MANIFEST_SCHEMA:
-        raise InputError(path, f"not a shard manifest (schema is not {MANIFEST_SCHEMA!r})")
-    if int(doc.get("schema_version", 0)) > MANIFEST_VERSION:
-        raise InputError(path, f"manifest schema_version {doc.get('schema_version')} is newer than "
-                               f"this tool ({MANIFEST_VERSION})")
-    out = []
-    for e in doc.get("shards", []):
-        p = Path(e["file"])
-        p = p if p.is_absolute() else path.parent / p
-        if not p.exists():
-            raise ShardError(p, f"listed in {path} but missing (rebuild it: glovelabel manifest {path.parent})")
-        out.append(p)
-    return out
-
-
-def expand_shard_paths(paths_or_dirs: Iterable[str | os.PathLike]) -> list[Path]:
-    """Shard file paths from files, directories and manifest files; sorted, duplicates removed.
-
-    A directory yields every ``*.h5`` beneath it (a stale manifest can then never hide a
-    shard); a ``*.json`` manifest yields exactly the shards it lists, so a fixed dataset is
-    named by its manifest file. Raises :class:`ShardError` if nothing is found.
-    """
-    found: dict[Path, Path] = {}
-    args = [Path(p) for p in paths_or_dirs]
-    for p in args:
-        if p.is_dir():
-            items = _glob_shards(p)
-            if not items:
-                raise ShardError(p, "no shards (*.h5) found in this directory")
-        elif p.suffix == ".json":
-            items = read_manifest(p)
-        elif p.exists():
-            items = [p]
-        else:
-            raise ShardError(p, "no such shard, directory or manifest")
-        for q in items:
-            found.setdefault(q.resolve(), q)
-    if not found:
-        raise ShardError(None, "no shards given")
-    return sorted(found.values(), key=lambda q: str(q))
-
-
-def load_shards(paths_or_dirs: Iterable[str | os.PathLike] | str | os.PathLike, mode: str = "r") -> list[Shard]:
-    """Open every shard named by ``paths_or_dirs`` (see :func:`expand_shard_paths`)."""
-    if isinstance(paths_or_dirs, (str, os.PathLike)):
-        paths_or_dirs = [paths_or_dirs]
-    return [open_shard(p, mode) for p in expand_shard_paths(paths_or_dirs)]
 
 
 def shard_summary(shard: Shard) -> dict:

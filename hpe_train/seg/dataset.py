@@ -20,7 +20,8 @@ import numpy as np
 import torch
 
 from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
-from glovelabel.errors import InputError, TrainingError
+from glovelabel.errors import TrainingError
+from glovelabel.shards import Status, find_shards, open_shard
 from hpe_train.seg.augment import AugmentParams, augment_crop, augment_pair
 
 #: Network input size (width, height) in pixels: the thesis's 640x480 halved.
@@ -78,31 +79,20 @@ def resize_labels(labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def discover_shards(paths: Sequence[str | os.PathLike]) -> list[Path]:
-    """Shard files named by ``paths``: ``*.h5`` files as given, folders searched recursively
-    (``*.partial`` leftovers of killed writers are skipped). Raises InputError when a path is
-    missing or nothing is found."""
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(q for q in p.rglob("*.h5") if q.is_file())
-            if not found:
-                raise InputError(p, "folder contains no *.h5 shards")
-            out.extend(found)
-        elif p.is_file():
-            out.append(p)
-        else:
-            raise InputError(p, "no such shard file or folder")
-    if not out:
-        raise TrainingError("no shards given (pass --data SHARD.h5 or a folder of shards)")
-    seen: set[Path] = set()
-    return [p for p in out if not (p.resolve() in seen or seen.add(p.resolve()))]
+    """Shard files named by ``paths`` (``--data``): ``*.h5`` files as given, folders searched
+    recursively (``*.partial`` leftovers of killed writers are skipped) and ``manifest.json``
+    files (exactly the shards listed), in the order given, each once; see
+    :func:`glovelabel.shards.find_shards`. ShardError (an InputError) names a path that is
+    missing or finds nothing; TrainingError when no path is given."""
+    paths = list(paths)
+    if not paths:
+        raise TrainingError("no shards given (pass --data SHARD.h5, a folder of shards or a manifest.json)")
+    return find_shards(paths)
 
 
 def open_shards(paths: Sequence[str | os.PathLike]):
-    """Open every shard (``glovelabel.shards.open_shard``; ShardError names a bad file) and
-    check they share one frame size. Returns the list of Shard objects."""
-    from glovelabel.shards import open_shard
-
+    """Open every shard named by ``paths`` (see :func:`discover_shards`; ShardError names a bad
+    file) and check they share one frame size. Returns the list of Shard objects."""
     shards = [open_shard(p) for p in discover_shards(paths)]
     sizes = {(s.width, s.height) for s in shards}
     if len(sizes) > 1:
@@ -124,8 +114,6 @@ class FrameRef:
 def select_frames(shards, include_unreviewed: bool = False, shard_ids: Sequence[int] | None = None) -> list[FrameRef]:
     """Accepted + edited frames (and unreviewed ones with ``include_unreviewed``) of the shards
     ``shard_ids`` (default all). Raises TrainingError when none qualifies."""
-    from glovelabel.shards import Status
-
     wanted = [Status.ACCEPTED, Status.EDITED] + ([Status.UNREVIEWED] if include_unreviewed else [])
     ids = range(len(shards)) if shard_ids is None else shard_ids
     refs = [FrameRef(i, int(k)) for i in ids for k in shards[i].frames_with_status(wanted)]
