@@ -3,8 +3,7 @@
 An argument is a shard file (taken as given), a folder (every ``*.h5`` beneath it, searched
 recursively; a killed writer's ``*.h5.partial`` never matches, and a stale manifest can never
 hide a shard) or a ``*.json`` manifest (exactly the shards it lists: the way to name a fixed
-dataset). ``glovelabel info|export|validate`` and ``hpe-train seg train|eval --data`` all
-take these.
+dataset). ``glovelabel info|export`` and ``hpe-train seg train|eval --data`` take these.
 """
 
 from __future__ import annotations

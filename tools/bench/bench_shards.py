@@ -96,7 +96,7 @@ def main() -> None:
     args = ap.parse_args()
     depths, labels, colors, src = load_frames()
     frames = (depths, labels, colors)
-    # lzf + jpeg was the default before "deflate" (writer-side ISA-L/zlib chunks): the baseline row
+    # lzf + jpeg was the default before "deflate" (writer-side ISA-L chunks): the baseline row
     settings = [(DEFAULT_COMPRESSION, "jpeg"), ("lzf", "jpeg"), ("gzip-1", "jpeg"), ("none", "jpeg"),
                 (DEFAULT_COMPRESSION, "none"), ("lzf", "none"), ("gzip-1", "none"), ("lzf", "raw"), ("gzip-1", "raw")]
     print(f"shard bench: {args.frames} frames 640x480 per setting from {src}, {args.reads} random reads, "

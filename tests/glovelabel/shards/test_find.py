@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-import pytest
-from shard_helpers import make_frames, write_shard
+import json
+from dataclasses import replace
 
-from glovelabel.errors import ShardError
-from glovelabel.shards import Status, partial_path
+import pytest
+from shard_helpers import make_frames, make_meta, write_shard
+
+from glovelabel.errors import InputError, ShardError
+from glovelabel.shards import Status, expand_shard_paths, find_shards, partial_path
 
 
 def test_manifest_and_load_shards(tmp_path):
@@ -38,3 +41,56 @@ def test_manifest_and_load_shards(tmp_path):
         load_shards(tmp_path / "empty")
     with pytest.raises(ShardError, match="no such"):
         load_shards([tmp_path / "nope"])
+
+
+def _named(tmp_path, rec):
+    return write_shard(tmp_path / f"{rec}.h5", make_frames(1), shard_meta=replace(make_meta(), recording_id=rec))
+
+
+def test_find_shards_keeps_the_order_given_and_names_each_file_once(tmp_path):
+    (tmp_path / "d" / "sub").mkdir(parents=True)
+    b = _named(tmp_path / "d", "b")
+    a = _named(tmp_path / "d" / "sub", "a")
+    z = _named(tmp_path, "z")
+    partial_path(tmp_path / "d" / "c.h5").write_bytes(b"left by a killed writer")
+    (tmp_path / "d" / "notes.txt").write_text("not a shard")
+    # a folder gives its *.h5 sorted by path (no *.partial); a file given twice comes once, first place
+    assert find_shards([z, tmp_path / "d", b]) == [z, b, a]
+    assert find_shards([tmp_path / "d" / ".." / "z.h5", z]) == [tmp_path / "d" / ".." / "z.h5"]
+    assert expand_shard_paths([z, tmp_path / "d"]) == [b, a, z]  # sorted by path
+    # a file is taken as given: opening it says what is wrong with it
+    assert find_shards([partial_path(tmp_path / "d" / "c.h5")]) == [partial_path(tmp_path / "d" / "c.h5")]
+
+
+def test_find_shards_reads_manifests(tmp_path):
+    from glovelabel.manifest import write_manifest
+
+    (tmp_path / "ds").mkdir()
+    paths = [_named(tmp_path / "ds", r) for r in ("a", "b", "c")]
+    out = write_manifest(tmp_path / "ds")
+    assert find_shards([out]) == paths
+    doc = json.loads(out.read_text())
+    doc["shards"] = [e for e in doc["shards"] if e["recording_id"] != "b"][::-1]  # a subset, in its own order
+    sub = tmp_path / "subset.json"
+    sub.write_text(json.dumps({**doc, "shards": [{**e, "file": f"ds/{e['file']}"} for e in doc["shards"]]}))
+    assert find_shards([sub]) == [paths[2], paths[0]]
+    assert find_shards([sub, out]) == [paths[2], paths[0], paths[1]]
+
+
+def test_find_shards_errors_name_the_path(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ShardError, match="empty: no shards found \\(no \\*.h5 shards in this folder or below\\)"):
+        find_shards([tmp_path / "empty"])
+    with pytest.raises(ShardError, match="nope.h5: no such shard, directory or manifest"):
+        find_shards([tmp_path / "nope.h5"])
+    with pytest.raises(ShardError, match="^no shards given$"):
+        find_shards([])
+    (tmp_path / "other.json").write_text('{"schema": "something.else"}')
+    with pytest.raises(InputError, match="other.json: not a shard manifest"):
+        find_shards([tmp_path / "other.json"])
+    (tmp_path / "future.json").write_text('{"schema": "glovelabel.seg.manifest", "schema_version": 99}')
+    with pytest.raises(InputError, match="schema_version 99 is newer"):
+        find_shards([tmp_path / "future.json"])
+    (tmp_path / "broken.json").write_text("{")
+    with pytest.raises(InputError, match="broken.json: cannot read manifest"):
+        find_shards([tmp_path / "broken.json"])

@@ -27,3 +27,38 @@ def test_validator_finds_wrong_chunking(tmp_path):
         del f["labels"]
         f.create_dataset("labels", data=data, chunks=(2, H, W))
     assert any("one frame per chunk" in q for q in validate_shard(p))
+
+
+def test_validator_reports_every_broken_part_once(tmp_path):
+    p = write_shard(tmp_path / "s.h5", make_frames(3))
+    with h5py.File(p, "r+") as f:
+        f.attrs["n_frames"] = 5
+        f.attrs["depth_unit_m"] = -1.0
+        del f["depth"].attrs["depth_unit_m"]
+        f["source_index"][0] = 99
+        del f["timestamp"]
+        c = f["color"][1]
+        f["color"][1] = c[:-2]  # truncated JPEG: no EOI marker
+    problems = validate_shard(p)
+    assert problems == [
+        "depth_unit_m must be positive, got -1.0",
+        "'depth' lacks the depth_unit_m attribute",
+        "n_frames attribute 5 != 3 stored frames",
+        "missing dataset 'timestamp'",
+        "source_index spans [11, 99] outside source_frame_range [10, 30)",
+        "1 colour image(s) are not JPEG data (first: frame 1)",
+    ]
+
+
+def test_validator_stops_at_the_header_and_without_frame_datasets(tmp_path):
+    p = write_shard(tmp_path / "s.h5", make_frames(1))
+    with h5py.File(p, "r+") as f:
+        del f["depth"], f["labels"]
+    assert validate_shard(p) == ["missing dataset 'depth'", "missing dataset 'labels'"]
+    with h5py.File(p, "r+") as f:
+        del f.attrs["subject_id"]
+    assert validate_shard(p)[0].startswith("malformed metadata (KeyError")
+    with h5py.File(p, "r+") as f:
+        f.attrs["complete"] = 0
+    assert validate_shard(p) == ["incomplete shard (writer did not finish; 'complete' attribute is not 1)"]
+    assert validate_shard(tmp_path / "missing.h5") == ["no such shard file"]
