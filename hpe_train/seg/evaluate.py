@@ -123,9 +123,17 @@ def evaluate(checkpoint: str | Path, data: list[str], *, include_unreviewed: boo
                         "component_vote": {"split_fraction": split_fraction}, "tta_flip": tta_flip},
         "net_ms_per_frame": 1000.0 * t_net / max(len(ds), 1), "device": str(ctx.device), "batch_size": batch_size,
     }
-    samples = Samples(*(np.stack([r[i] for r in sample_rows]) for i in range(5)),
-                      names=tuple(r[5] for r in sample_rows))
-    return EvalResult(raw.compute(), post.compute(), vote.compute(), info, samples)
+    return EvalResult(raw.compute(), post.compute(), vote.compute(), info, _samples(sample_rows, tuple(cfg["size"])))
+
+
+def _samples(rows: list, size: tuple[int, int]) -> Samples:
+    """The picture grid's frames at the network ``size`` (width, height); none (``--samples 0``)
+    gives empty (0, H, W) arrays."""
+    if not rows:
+        w, h = size
+        return Samples(np.empty((0, h, w), np.float32), *(np.empty((0, h, w), np.uint8) for _ in range(4)),
+                       names=())
+    return Samples(*(np.stack([r[i] for r in rows]) for i in range(5)), names=tuple(r[5] for r in rows))
 
 
 class _progress:

@@ -55,3 +55,15 @@ def test_train_and_eval_on_manifests_use_exactly_their_shards(blob_shards, tmp_p
                          str(tmp_path / "r2"), *SMALL]) == 2
     err = capsys.readouterr().err
     assert "not-a-manifest.json: not a shard manifest" in err and len(err.strip().splitlines()) == 1
+
+
+def test_eval_with_no_sample_frames_writes_a_report_without_the_picture(blob_shards, tmp_path):
+    a, b, _c = blob_shards
+    run = tmp_path / "run"
+    assert run_app(app, ["seg", "train", "--data", str(a), "--out", str(run), *SMALL, "--epochs", "1",
+                         "--val-fraction", "0"]) == 0
+    rep = tmp_path / "eval"
+    assert run_app(app, ["seg", "eval", "--checkpoint", str(run / "last.pt"), "--data", str(b),
+                         "--out", str(rep), "--quiet", "--device", "cpu", "--samples", "0"]) == 0
+    assert (rep / "report.json").is_file() and not (rep / "samples.png").exists()
+    assert "Sample frames" not in (rep / "report.md").read_text()
