@@ -1,8 +1,12 @@
-"""Shared CLI plumbing: user errors become one line on stderr and exit code 2."""
+"""Shared CLI plumbing: commands' help re-flows to the terminal; user errors become one line on
+stderr and exit code 2."""
 
 from __future__ import annotations
 
+import inspect
+import re
 import sys
+from typing import Callable, TypeVar
 
 import typer
 from rich.console import Console
@@ -10,6 +14,28 @@ from rich.console import Console
 from glovelabel.errors import GloveLabelError
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+F = TypeVar("F", bound=Callable[..., None])
+
+
+def reflow(doc: str | None) -> str | None:
+    """A docstring as help text: each prose paragraph joined into one line, so that rich wraps it
+    at the terminal's width instead of at the source's line breaks. A paragraph indented deeper
+    than the docstring's text (an example command) keeps its lines."""
+    if not doc:
+        return doc
+    paragraphs = re.split(r"\n[ \t]*\n", inspect.cleandoc(doc))
+    return "\n\n".join(p if p.startswith((" ", "\t")) else " ".join(p.split()) for p in paragraphs)
+
+
+def command(app: typer.Typer, name: str) -> Callable[[F], F]:
+    """``app.command(name)`` with the help taken from the function's docstring through :func:`reflow`."""
+
+    def register(function: F) -> F:
+        app.command(name, help=reflow(function.__doc__))(function)
+        return function
+
+    return register
 
 
 def print_error(message: str) -> None:

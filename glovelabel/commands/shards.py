@@ -10,112 +10,119 @@ from typing import List
 
 import typer
 
-from glovelabel.cliutil import fail
+from glovelabel.cliutil import command, fail
 
 SHARDS_ARG = typer.Argument(..., help="Shard files (*.h5), directories of shards, or manifest.json files.",
                             show_default=False)
 
 
+def validate(
+    shards: List[Path] = typer.Argument(..., help="Shard files (*.h5, *.h5.partial) or directories of shards.",
+                                        show_default=False),
+    quick: bool = typer.Option(False, "--quick", help="Skip decompressing every depth and label chunk (checks "
+                               "layout and metadata only)."),
+) -> None:
+    """Check shards against the glovelabel.seg schema: prints OK or one line per problem.
+
+    Exit code 0 if every shard is valid, 2 otherwise.
+    """
+    from glovelabel.shards import validate_shard
+
+    paths = _validate_paths(shards)
+    bad = 0
+    for p in paths:
+        problems = validate_shard(p, check_data=not quick)
+        if problems:
+            bad += 1
+            for q in problems:
+                typer.echo(f"{p}: {q}")
+        else:
+            typer.echo(f"{p}: OK")
+    if bad:
+        raise fail(f"{bad} of {len(paths)} shard(s) invalid")
+
+
+def _validate_paths(shards: List[Path]) -> list[Path]:
+    from glovelabel.manifest import expand_shard_paths
+
+    paths = []
+    for p in shards:
+        # Files given by name (a .partial too, reported incomplete) and missing paths are
+        # validated as given, so one bad argument does not hide the report on the others.
+        paths += expand_shard_paths([p]) if p.is_dir() else [p]
+    unique: dict[Path, Path] = {}
+    for p in paths:
+        unique.setdefault(p.resolve(), p)  # de-duplicate, first mention wins
+    return list(unique.values())
+
+
+def info(
+    shards: List[Path] = SHARDS_ARG,
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON document (per-shard list + totals)."),
+) -> None:
+    """Summarise shards: frames, review status, class pixel fractions, ids, intrinsics, source."""
+    import json
+
+    from glovelabel.manifest import load_shards, shard_summary, summary_totals
+
+    from rich.console import Console
+    from rich.progress import track
+
+    loaded = load_shards(shards)
+    # Class fractions decompress every label chunk, which takes a while on big shards: show progress.
+    summaries = [shard_summary(s) for s in track(loaded, description="reading labels",
+                                                 console=Console(stderr=True), transient=True,
+                                                 disable=len(loaded) < 2)]
+    totals = summary_totals(summaries)
+    if as_json:
+        typer.echo(json.dumps({"shards": summaries, "totals": totals}, indent=2))
+        return
+    _print_table(summaries, totals)
+
+
+def export(
+    shards: List[Path] = SHARDS_ARG,
+    to: Path = typer.Option(..., "--to", help="Output directory (must be empty or new unless --force).",
+                            show_default=False),
+    fmt: str = typer.Option("png", "--format", help="png: depth/ labels/ color/ index.csv; handseg: images/ "
+                            "masks/ with HandSeg's labels (1 right, 2 left)."),
+    status: str = typer.Option("accepted,edited", "--status", help="Comma-separated review statuses to export "
+                               "(unreviewed, accepted, rejected, edited)."),
+    force: bool = typer.Option(False, "--force", help="Write into a non-empty directory, overwriting files."),
+) -> None:
+    """Export frames with the chosen review status as PNG images (depth in mm, labels, colour)."""
+    from glovelabel.errors import ConfigError
+    from glovelabel.export import FORMATS, export_shards
+    from glovelabel.manifest import load_shards
+    from glovelabel.shards import Status
+
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    try:
+        statuses = Status.parse_list(status)
+    except ValueError as e:
+        raise ConfigError(f"--status: {e}") from None
+    loaded = load_shards(shards)
+    res = export_shards(loaded, to, fmt, statuses, force=force)
+    counts = ", ".join(f"{v} {k}" for k, v in res.status_counts.items() if v)
+    typer.echo(f"exported {res.n_frames} frames ({counts}) as {fmt} to {res.out_dir}")
+
+
+def manifest(
+    directory: Path = typer.Argument(..., help="Directory holding shards (searched recursively).",
+                                     show_default=False),
+    sha256: bool = typer.Option(False, "--sha256", help="Also record each shard file's SHA-256 (reads all data)."),
+) -> None:
+    """Write DIR/manifest.json listing the shards with recording/subject ids and status counts."""
+    from glovelabel.manifest import write_manifest
+
+    out = write_manifest(directory, sha256=sha256)
+    typer.echo(f"wrote {out}")
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("validate")
-    def validate(
-        shards: List[Path] = typer.Argument(..., help="Shard files (*.h5, *.h5.partial) or directories of shards.",
-                                            show_default=False),
-        quick: bool = typer.Option(False, "--quick", help="Skip decompressing every depth and label chunk (checks layout and metadata only)."),
-    ) -> None:
-        """Check shards against the glovelabel.seg schema: prints OK or one line per problem.
-
-        Exit code 0 if every shard is valid, 2 otherwise.
-        """
-        from glovelabel.manifest import expand_shard_paths
-        from glovelabel.shards import validate_shard
-
-        paths = []
-        for p in shards:
-            # Files given by name (a .partial too, reported incomplete) and missing paths are
-            # validated as given, so one bad argument does not hide the report on the others.
-            paths += expand_shard_paths([p]) if p.is_dir() else [p]
-        unique: dict[Path, Path] = {}
-        for p in paths:
-            unique.setdefault(p.resolve(), p)  # de-duplicate, first mention wins
-        paths = list(unique.values())
-        bad = 0
-        for p in paths:
-            problems = validate_shard(p, check_data=not quick)
-            if problems:
-                bad += 1
-                for q in problems:
-                    typer.echo(f"{p}: {q}")
-            else:
-                typer.echo(f"{p}: OK")
-        if bad:
-            raise fail(f"{bad} of {len(paths)} shard(s) invalid")
-
-    @app.command("info")
-    def info(
-        shards: List[Path] = SHARDS_ARG,
-        as_json: bool = typer.Option(False, "--json", help="Print one JSON document (per-shard list + totals)."),
-    ) -> None:
-        """Summarise shards: frames, review status, class pixel fractions, ids, intrinsics, source."""
-        import json
-
-        from glovelabel.manifest import load_shards, shard_summary, summary_totals
-
-        from rich.console import Console
-        from rich.progress import track
-
-        loaded = load_shards(shards)
-        # Class fractions read every label chunk (~0.5 ms per 640x480 frame): show progress.
-        summaries = [shard_summary(s) for s in track(loaded, description="reading labels",
-                                                     console=Console(stderr=True), transient=True,
-                                                     disable=len(loaded) < 2)]
-        totals = summary_totals(summaries)
-        if as_json:
-            typer.echo(json.dumps({"shards": summaries, "totals": totals}, indent=2))
-            return
-        _print_table(summaries, totals)
-
-    @app.command("export")
-    def export(
-        shards: List[Path] = SHARDS_ARG,
-        to: Path = typer.Option(..., "--to", help="Output directory (must be empty or new unless --force).",
-                                show_default=False),
-        fmt: str = typer.Option("png", "--format",
-                                help="png: depth/ labels/ color/ index.csv; handseg: images/ masks/ with "
-                                     "HandSeg's labels (1 right, 2 left)."),
-        status: str = typer.Option("accepted,edited", "--status",
-                                   help="Comma-separated review statuses to export "
-                                        "(unreviewed, accepted, rejected, edited)."),
-        force: bool = typer.Option(False, "--force", help="Write into a non-empty directory, overwriting files."),
-    ) -> None:
-        """Export frames with the chosen review status as PNG images (depth in mm, labels, colour)."""
-        from glovelabel.errors import ConfigError
-        from glovelabel.export import FORMATS, export_shards
-        from glovelabel.manifest import load_shards
-        from glovelabel.shards import Status
-
-        if fmt not in FORMATS:
-            raise ConfigError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
-        try:
-            statuses = Status.parse_list(status)
-        except ValueError as e:
-            raise ConfigError(f"--status: {e}") from None
-        loaded = load_shards(shards)
-        res = export_shards(loaded, to, fmt, statuses, force=force)
-        counts = ", ".join(f"{v} {k}" for k, v in res.status_counts.items() if v)
-        typer.echo(f"exported {res.n_frames} frames ({counts}) as {fmt} to {res.out_dir}")
-
-    @app.command("manifest")
-    def manifest(
-        directory: Path = typer.Argument(..., help="Directory holding shards (searched recursively).",
-                                         show_default=False),
-        sha256: bool = typer.Option(False, "--sha256", help="Also record each shard file's SHA-256 (reads all data)."),
-    ) -> None:
-        """Write DIR/manifest.json listing the shards with recording/subject ids and status counts."""
-        from glovelabel.manifest import write_manifest
-
-        out = write_manifest(directory, sha256=sha256)
-        typer.echo(f"wrote {out}")
+    for name, function in (("validate", validate), ("info", info), ("export", export), ("manifest", manifest)):
+        command(app, name)(function)
 
 
 def _print_table(summaries: list[dict], totals: dict) -> None:

@@ -6,28 +6,32 @@ from pathlib import Path
 
 import typer
 
+from glovelabel.cliutil import command
+
+
+def synth(
+    out: Path = typer.Argument(..., help="Output recording, .mov or .mkv (also writes OUT.gt.h5 and "
+                                          "OUT.intrinsics.json beside it)."),
+    frames: int = typer.Option(90, "--frames", "-n", help="Number of frames (30 fps)."),
+    seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives identical files."),
+    scene: str = typer.Option("easy", "--scene", help="Scene preset: easy or hard."),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+    jobs: int = typer.Option(1, "--jobs", "-j", help="Render frames in this many processes "
+                                                     "(same output for any value)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
+) -> None:
+    """Render a 640x480 30 fps synthetic recording of two gloved hands (colour H.264 + 16-bit
+    depth in mm) in the container layout of docs/formats/recording.md, with ground-truth
+    labels and joints in OUT.gt.h5."""
+    from glovelabel.synth.recording import exit_cleanly_on_sigterm, synthesize
+
+    exit_cleanly_on_sigterm()
+    s = synthesize(out, frames, seed, scene, force=force, progress=not quiet, jobs=jobs)
+    if not quiet:
+        typer.echo(f"wrote {s['recording']} ({s['frames']} frames, {s['frames_per_s']:.2f} frames/s), "
+                   f"{s['gt']}, {s['intrinsics']}; hands visible: left {s['visible_fraction']['left']:.0%}, "
+                   f"right {s['visible_fraction']['right']:.0%}")
+
 
 def register(app: typer.Typer) -> None:
-    @app.command("synth")
-    def synth(
-        out: Path = typer.Argument(..., help="Output recording, .mov or .mkv (also writes OUT.gt.h5 and "
-                                              "OUT.intrinsics.json beside it)."),
-        frames: int = typer.Option(90, "--frames", "-n", help="Number of frames (30 fps)."),
-        seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives identical files."),
-        scene: str = typer.Option("easy", "--scene", help="Scene preset: easy or hard."),
-        force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
-        jobs: int = typer.Option(1, "--jobs", "-j", help="Render frames in this many processes "
-                                                         "(same output for any value)."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
-    ) -> None:
-        """Render a 640x480 30 fps synthetic recording of two gloved hands (colour H.264 + 16-bit
-        depth in mm) in the container layout of docs/formats/recording.md, with ground-truth
-        labels and joints in OUT.gt.h5."""
-        from glovelabel.synth.recording import exit_cleanly_on_sigterm, synthesize
-
-        exit_cleanly_on_sigterm()
-        s = synthesize(out, frames, seed, scene, force=force, progress=not quiet, jobs=jobs)
-        if not quiet:
-            typer.echo(f"wrote {s['recording']} ({s['frames']} frames, {s['frames_per_s']:.2f} frames/s), "
-                       f"{s['gt']}, {s['intrinsics']}; hands visible: left {s['visible_fraction']['left']:.0%}, "
-                       f"right {s['visible_fraction']['right']:.0%}")
+    command(app, "synth")(synth)
