@@ -21,7 +21,8 @@ F = TypeVar("F", bound=Callable[..., None])
 def reflow(doc: str | None) -> str | None:
     """A docstring as help text: each prose paragraph joined into one line, so that rich wraps it
     at the terminal's width instead of at the source's line breaks. A paragraph indented deeper
-    than the docstring's text (an example command) keeps its lines."""
+    than the docstring's text (an example command) keeps its lines (typer prints them at the left
+    margin, one per line)."""
     if not doc:
         return doc
     paragraphs = re.split(r"\n[ \t]*\n", inspect.cleandoc(doc))

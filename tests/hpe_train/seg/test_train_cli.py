@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -134,6 +136,22 @@ def test_bad_options_exit_2(tmp_path, blob_shards, capsys):
         err = capsys.readouterr().err
         assert opt in err and err.count("\n") == 1 and "Traceback" not in err
     assert not (tmp_path / "r" / "last.pt").exists()
+
+
+def test_malformed_sizes_and_ranges_are_one_line_exit_2_even_under_python_O(tmp_path):
+    # The checks must not be asserts, which `python -O` strips. One interpreter runs every case.
+    cases = [("--size", "320"), ("--size", "axb"), ("--size", "0x240"), ("--size", "320x240x3"),
+             ("--crop", "160"), ("--crop", "-16x16"), ("--translate-x", "0.1"), ("--translate-x", "0.1,0.2,0.3")]
+    script = ("import sys; from glovelabel.cliutil import run_app; from hpe_train.cli import app\n"
+              f"for opt, bad in {cases!r}:\n"
+              f"    print(run_app(app, ['seg', 'train', '--data', {str(tmp_path / 'd')!r}, "
+              f"'--out', {str(tmp_path / 'r')!r}, opt, bad]))\n")
+    r = subprocess.run([sys.executable, "-O", "-c", script], capture_output=True, text=True)
+    assert r.stdout.split() == ["2"] * len(cases), r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == len(cases) and "Traceback" not in r.stderr
+    for (opt, bad), line in zip(cases, lines, strict=True):
+        assert f"{opt} must" in line and repr(bad) in line, line
 
 
 def test_nan_loss_keeps_previous_checkpoint(tmp_path, blob_shards, monkeypatch):
