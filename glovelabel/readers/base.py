@@ -22,7 +22,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
-from glovelabel.camera import Intrinsics, depth_from_uint16
+from glovelabel.camera import I420Planes, Intrinsics, depth_from_uint16, i420_to_rgb
 from glovelabel.errors import ConfigError, RecordingError
 
 #: How many leading frames must all lack valid depth before a recording is rejected.
@@ -38,49 +38,109 @@ REGISTRATIONS = ("auto", "color", "depth", "color-raw")
 
 @dataclass(frozen=True)
 class Frame:
-    """One registered RGBD frame.
+    """One registered RGBD frame, with the raw payloads a reader could hand over as they were.
 
-    ``color`` is uint8 HxWx3 RGB; ``depth`` is float32 HxW metres with NaN invalid, on the
-    same HxW grid as ``color``. ``index`` is the 0-based frame number in the recording's own
-    numbering (containers: from the colour timestamp); ``timestamp`` is seconds since the
-    recording's start (the colour stream's for containers; NaN where a format has none).
+    ``index`` is the 0-based frame number in the recording's own numbering (containers: from
+    the colour timestamp); ``timestamp`` is seconds since the recording's start (the colour
+    stream's for containers; NaN where a format has none). Colour and depth share one HxW
+    grid (pixels of ``Recording.intrinsics``).
+
+    ``color``: uint8 HxWx3 RGB, or None when the frame carries only ``color_i420`` (read with
+    ``ReadOptions(rgb=False)``); :meth:`rgb` always gives the RGB. ``depth``: float32 HxW
+    metres, NaN invalid, or None when the frame carries only ``depth_raw`` (read with
+    ``ReadOptions(depth_metres=False)``); :meth:`depth_m` always gives the metres.
+
+    Optional raw payloads (None where the reader has none, or the frame was resampled):
+    ``depth_raw`` HxW uint16 in ``depth_unit_m`` metres per step, 0 invalid, so that
+    ``depth == depth_from_uint16(depth_raw, depth_unit_m)`` (containers); ``color_i420`` the
+    decoder's I420 planes whose OpenCV conversion is ``color`` (``(3H/2) x W`` uint8 array or
+    :class:`~glovelabel.camera.I420Planes`, BT.601 video range; containers with yuv420p
+    colour on the grid); ``color_jpeg`` the recording's own JPEG bytes whose decode is
+    ``color`` (Record3D ``.r3d`` on its colour grid).
     """
 
     index: int
     timestamp: float
-    color: np.ndarray
-    depth: np.ndarray
+    color: np.ndarray | None
+    depth: np.ndarray | None
+    depth_raw: np.ndarray | None = None
+    depth_unit_m: float = 0.0
+    color_i420: "np.ndarray | I420Planes | None" = None
+    color_jpeg: bytes | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
         """(height, width) of the common grid, pixels."""
-        return self.depth.shape  # type: ignore[return-value]
+        return (self.depth if self.depth is not None else self.depth_raw).shape  # type: ignore[union-attr]
 
+    def rgb(self) -> np.ndarray:
+        """The colour, uint8 HxWx3 RGB (converted from ``color_i420`` when ``color`` is None)."""
+        if self.color is not None:
+            return self.color
+        return i420_to_rgb(self.color_i420)  # type: ignore[arg-type]
 
-@dataclass(frozen=True)
-class SourceJpegFrame(Frame):
-    """A :class:`Frame` whose ``color`` is exactly the decode of ``color_jpeg``, the recording's
-    own JPEG bytes (Record3D ``.r3d`` at the colour grid): ingest stores those bytes as the
-    review image instead of encoding the colour again (no second generation of JPEG loss)."""
+    def depth_m(self) -> np.ndarray:
+        """The depth, float32 HxW metres, NaN invalid (from ``depth_raw`` when ``depth`` is None)."""
+        if self.depth is not None:
+            return self.depth
+        return depth_from_uint16(self.depth_raw, self.depth_unit_m)  # type: ignore[arg-type]
 
-    color_jpeg: bytes | None = None
+    def resolve(self) -> "Frame":
+        """The frame itself (see :meth:`PendingFrame.resolve`)."""
+        return self
 
 
 @dataclass(frozen=True)
 class PendingFrame:
-    """A decoded frame whose conversion (colour to RGB, depth to the common grid) has not run
-    yet: ``resolve()`` runs it and returns the :class:`Frame`. Readers hand these out only when
-    :attr:`Recording.defer_convert` is set, so that a consumer with worker threads (ingest)
-    converts there and the decoding thread only decodes. ``resolve`` may run on any thread."""
+    """A decoded frame whose conversion (colour to RGB or planes, depth to the common grid) has
+    not run yet: ``resolve()`` runs it and returns the :class:`Frame`; it may run on any thread.
+    Readers yield these only when asked (``ReadOptions(defer_convert=True)``), so that a consumer
+    with worker threads (ingest) converts there and the decoding thread only decodes. A consumer
+    calls ``frame.resolve()`` on whatever :meth:`Recording.frames` yields: a :class:`Frame`
+    resolves to itself."""
 
     index: int
     timestamp: float
     resolve: Callable[[], Frame]
 
 
-def resolved(frame: "Frame | PendingFrame") -> Frame:
-    """``frame`` itself, or the :class:`Frame` a :class:`PendingFrame` converts to."""
-    return frame.resolve() if isinstance(frame, PendingFrame) else frame
+@dataclass(frozen=True)
+class ReadOptions:
+    """How one :meth:`Recording.frames` pass reads, for consumers with their own threads (ingest).
+
+    The defaults give every consumer RGB and metres. A reader that cannot honour an option
+    ignores it (the frames are then those of the default), so a consumer must read the
+    payload it gets (:meth:`Frame.rgb`, :meth:`Frame.depth_m` always work). Nothing of these
+    stays on the recording after the pass.
+
+    - ``prefetch``: frames decoded ahead in a background thread; None = the recording's
+      default (``open_recording(prefetch=)``, else :data:`DEFAULT_PREFETCH`), 0 = decode on
+      the consumer's thread.
+    - ``defer_convert``: yield :class:`PendingFrame` where the conversion can wait (container
+      readers); the consumer calls ``resolve()``, on any thread. The first
+      :data:`DEPTH_CHECK_FRAMES` frames come converted (the all-invalid-depth check needs them).
+    - ``rgb``: False: a frame whose colour is the decoder's I420 on the common grid carries
+      ``color=None`` and ``color_i420`` only (container readers with yuv420p colour; see
+      :attr:`Recording.gives_i420`).
+    - ``depth_metres``: False: a frame whose depth is the stream's integers on the common grid
+      carries ``depth=None`` and ``depth_raw`` + ``depth_unit_m`` only (container readers).
+    - ``busy_consumer``: the consumer keeps the cores busy itself: container readers decode
+      PNG depth and H.264 colour of at most 640x480 on the reading thread instead of FFmpeg's
+      frame threads (same frames; docs/adr/0010-ingest-throughput.md).
+    """
+
+    prefetch: int | None = None
+    defer_convert: bool = False
+    rgb: bool = True
+    depth_metres: bool = True
+    busy_consumer: bool = False
+
+    def __post_init__(self) -> None:
+        if self.prefetch is not None and self.prefetch < 0:
+            raise ConfigError(f"prefetch must be >= 0, got {self.prefetch}")
+
+
+DEFAULT_READ = ReadOptions()
 
 
 @dataclass(frozen=True)
@@ -118,15 +178,22 @@ class Recording(ABC):
         self._closed = False
         #: (width, height) the native common grid is resized to (the ``scale`` option), or None.
         self._resize_to: tuple[int, int] | None = None
-        #: Frames decoded ahead in a background thread (0 = decode in the caller's thread).
-        self.prefetch = DEFAULT_PREFETCH
-        #: True: readers that can (containers) yield :class:`PendingFrame` instead of Frame, so
-        #: the caller converts frames on its own threads (:func:`resolved`)
-        self.defer_convert = False
+        #: Frames decoded ahead in a background thread when a read does not say (0 = decode in
+        #: the caller's thread); set once, by ``open_recording(prefetch=)``.
+        self.default_prefetch = DEFAULT_PREFETCH
+
+    @property
+    def gives_i420(self) -> bool:
+        """Whether frames can carry the decoder's I420 planes on the common grid (``color_i420``,
+        the input of the labeller's chroma gate; ``ReadOptions(rgb=False)`` then drops the RGB).
+        False here; container readers with yuv420p colour on the grid say True."""
+        return False
 
     # -- the public iterator -------------------------------------------------------------
-    def frames(self, start: int = 0, end: int | None = None, every: int = 1) -> Iterator[Frame]:
-        """Yield frames with source index in ``range(start, end, every)`` (end None = all).
+    def frames(self, start: int = 0, end: int | None = None, every: int = 1,
+               options: ReadOptions = DEFAULT_READ) -> Iterator[Frame]:
+        """Yield frames with source index in ``range(start, end, every)`` (end None = all), read
+        as ``options`` says (:class:`ReadOptions`: the defaults give RGB and metres).
 
         The first :data:`DEPTH_CHECK_FRAMES` frames are decoded before the first is yielded:
         if none of them has a single valid depth pixel, or nothing in the range decodes at
@@ -136,11 +203,12 @@ class Recording(ABC):
             raise RecordingError(self.path, "recording is closed")
         if start < 0 or every < 1 or (end is not None and end < start):
             raise ConfigError(f"frames(start={start}, end={end}, every={every}): need 0 <= start <= end, every >= 1")
-        it = self._frames(start, end, every)
+        it = self._frames(start, end, every, options)
         if self._resize_to is not None:
             it = self._resized(it, *self._resize_to)
-        if self.prefetch > 0:
-            it = prefetched(it, self.prefetch)
+        ahead = self.default_prefetch if options.prefetch is None else options.prefetch
+        if ahead > 0:
+            it = prefetched(it, ahead)
         return self._checked(it)
 
     def frames_at(self, indices: Iterable[int]) -> list[Frame]:
@@ -163,7 +231,7 @@ class Recording(ABC):
         try:
             for fr in checked:
                 if fr.index in want:
-                    got[fr.index] = resolved(fr)
+                    got[fr.index] = fr.resolve()
                 if len(got) == len(want):
                     break
         finally:
@@ -182,7 +250,7 @@ class Recording(ABC):
         """Frames that include the sorted source indices ``want`` (others may come too)."""
         step = reduce(gcd, (b - a for a, b in zip(want[:-1], want[1:], strict=True)), 0) or 1
         # every = gcd of the gaps: the reader converts only frames on that lattice
-        return self._frames(want[0], want[-1] + 1, step)
+        return self._frames(want[0], want[-1] + 1, step, DEFAULT_READ)
 
     def set_scale(self, scale: float) -> None:
         """Make the common grid ``scale`` times the native one (colour area-averaged, depth
@@ -199,8 +267,7 @@ class Recording(ABC):
     @staticmethod
     def _resized(it: Iterator[Frame], w: int, h: int) -> Iterator[Frame]:
         def resize(f: Frame) -> Frame:
-            return Frame(f.index, f.timestamp, color_to_grid(frame_color(f), w, h),
-                         depth_to_color_grid(frame_depth_m(f), w, h))
+            return Frame(f.index, f.timestamp, color_to_grid(f.rgb(), w, h), depth_to_color_grid(f.depth_m(), w, h))
 
         for f in it:
             if isinstance(f, PendingFrame):
@@ -212,7 +279,7 @@ class Recording(ABC):
         skipped0 = self.n_skipped
         head: list[Frame] = []
         for frame in it:
-            head.append(resolved(frame))  # the check needs the depth: these few convert here
+            head.append(frame.resolve())  # the check needs the depth: these few convert here
             if len(head) >= DEPTH_CHECK_FRAMES:
                 break
         if not head and self.n_skipped > skipped0:
@@ -225,8 +292,9 @@ class Recording(ABC):
         yield from it
 
     @abstractmethod
-    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
-        """Format-specific decoding; arguments already validated."""
+    def _frames(self, start: int, end: int | None, every: int, options: ReadOptions) -> Iterator[Frame]:
+        """Format-specific decoding; arguments already validated. ``options``: honour what the
+        format can (``prefetch`` is applied by :meth:`frames`), ignore the rest."""
 
     # -- lifetime ------------------------------------------------------------------------
     def close(self) -> None:
@@ -337,39 +405,22 @@ def decode_threads() -> int:
     return n if n > 1 else 0
 
 
-def frame_depth_m(frame: Frame) -> np.ndarray:
-    """The frame's depth in metres, float32 HxW, NaN invalid, also for a frame that carries only
-    its stream's integers (``depth`` None, ``depth_raw`` + ``depth_unit_m``: see
-    ``ContainerRecording.depth_metres``)."""
-    if frame.depth is not None:
-        return frame.depth
-    return depth_from_uint16(frame.depth_raw, frame.depth_unit_m)  # type: ignore[attr-defined]
-
-
-def frame_color(frame: Frame) -> np.ndarray:
-    """The frame's colour, uint8 HxWx3 RGB, also for a frame that carries only the decoder's
-    I420 planes (``color`` None, ``color_i420``: see ``ContainerRecording.color_rgb``)."""
-    if frame.color is not None:
-        return frame.color
-    from glovelabel.camera import i420_to_rgb
-
-    return i420_to_rgb(frame.color_i420)  # type: ignore[attr-defined]
-
-
 def _any_valid_depth(frame: Frame) -> bool:
     if frame.depth is None:
         return bool(np.any(frame.depth_raw))  # type: ignore[attr-defined]
     return bool(np.isfinite(frame.depth).any())
 
 
-def decode_only(recording: Recording, start: int = 0, end: int | None = None, every: int = 1) -> DecodeStats:
+def decode_only(recording: Recording, start: int = 0, end: int | None = None, every: int = 1,
+                options: ReadOptions = DEFAULT_READ) -> DecodeStats:
     """Time one pass of :meth:`Recording.frames` that does nothing with the frames.
 
-    This is exactly the decode + registration work ingest pays per frame, minus labelling.
+    With the default ``options`` this is the decode + registration work of a frame as the API
+    gives it (RGB, metres), minus labelling.
     """
     t0 = time.perf_counter()
     n = 0
-    for _ in recording.frames(start, end, every):
+    for _ in recording.frames(start, end, every, options):
         n += 1
     return DecodeStats(n, time.perf_counter() - t0, recording.n_skipped)
 

@@ -5,8 +5,9 @@ a colour video stream (title/handler COLOR, any codec) and a gray16le/gray16be d
 (title/handler DEPTH; rawvideo, FFV1 or PNG), depth in millimetres unless the metadata key
 ``depth_unit_m`` says otherwise, intrinsics as the metadata key ``intrinsics`` (JSON
 {"fx","fy","cx","cy","width","height"}, pixels). Colour and depth frames are paired by
-presentation time. :func:`open_container` also recognises Azure Kinect and Record3D files
-and hands them to their readers.
+presentation time. :class:`ContainerRecording` is also the base of the Azure Kinect and
+Record3D RGBD mp4 readers; which reader opens a file is decided in
+:mod:`glovelabel.readers.sniff`.
 """
 
 from __future__ import annotations
@@ -16,15 +17,30 @@ from collections import deque
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
-from glovelabel.camera import I420Planes, Intrinsics, depth_from_uint16
+from glovelabel.camera import Intrinsics, depth_from_uint16
 from glovelabel.errors import RecordingError
+from glovelabel.readers.av_util import (
+    GRAY16,
+    codec_intra_only,
+    decoded_frames,
+    frame_gray16,
+    frame_i420_planes,
+    frame_rgb_i420,
+    is_i420,
+    open_av,
+    pix_fmt,
+    stream_role,
+    stream_tags,
+)
 from glovelabel.readers.base import (
+    DEFAULT_READ,
     Frame,
     PendingFrame,
+    ReadOptions,
     Recording,
     check_registration,
     color_to_grid,
@@ -34,166 +50,16 @@ from glovelabel.readers.base import (
     sidecar_depth_scale,
 )
 
-GRAY16 = ("gray16le", "gray16be")
 #: Depth codecs whose every frame decodes on its own (so undecoded packets cost nothing later).
 INTRA_DEPTH_CODECS = frozenset({"png", "rawvideo", "tiff"})
 #: frames(start=N) seeks instead of decoding from the beginning when N is at least this.
 SEEK_MIN_FRAMES = 60
 #: Pairing tolerance when the frame rate is unknown, seconds.
 DEFAULT_PAIR_TOLERANCE_S = 0.02
-
-
-def frame_rgb(frame) -> np.ndarray:
-    """HxWx3 uint8 RGB of a decoded PyAV video frame.
-
-    yuv420p (what H.264/HEVC decoders give) goes through OpenCV's I420 conversion, which
-    releases the GIL; PyAV's swscale path holds it (~0.2 ms per 640x480 frame, measured
-    with py-spy), and ingest's other threads wait for it. Both use BT.601 video range.
-    """
-    return frame_rgb_i420(frame)[0]
-
-
-def frame_rgb_i420(frame) -> tuple[np.ndarray, np.ndarray | None]:
-    """(:func:`frame_rgb`, the decoder's I420 planes as one ``(3H/2) x W`` uint8 array, or None
-    when the frame is not yuv420p with even sides). Ingest encodes the review JPEG from the
-    planes (:func:`glovelabel.shards.encode_jpeg_i420`)."""
-    import cv2
-
-    if _is_i420(frame):
-        i420 = frame_i420(frame)
-        return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420), i420
-    return frame.to_ndarray(format="rgb24"), None
-
-
-#: H.264 colour up to this many pixels is decoded on the reading thread (busy_consumer)
+#: H.264 colour up to this many pixels is decoded on the reading thread with
+#: ``ReadOptions(busy_consumer=True)``: the size measured (docs/adr/0010-ingest-throughput.md);
+#: larger colour keeps FFmpeg's threads, lest one thread become the limit.
 _SMALL_COLOUR_PX = 640 * 480
-
-
-def _is_i420(frame) -> bool:
-    return frame.format.name == "yuv420p" and frame.width % 2 == 0 and frame.height % 2 == 0
-
-
-def _plane_views(frame) -> I420Planes:
-    """The Y, U, V planes of a yuv420p PyAV frame (even sides) as views of its buffers, cropped to
-    the frame's width (strided where the decoder pads its rows)."""
-    h, w = frame.height, frame.width
-    views = []
-    for plane, (ph, pw) in zip(frame.planes, ((h, w), (h // 2, w // 2), (h // 2, w // 2)), strict=True):
-        views.append(np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)[:ph, :pw])
-    return I420Planes(*views)
-
-
-def frame_i420(frame) -> np.ndarray:
-    """The planes of a yuv420p PyAV frame (even sides) as one ``(3H/2) x W`` uint8 array, Y then
-    U then V: what ``frame.to_ndarray()`` gives, in one copy per plane instead of two."""
-    return _plane_views(frame).contiguous()
-
-
-def frame_i420_planes(frame) -> "I420Planes | np.ndarray":
-    """The planes of a yuv420p PyAV frame (even sides) as :class:`~glovelabel.camera.I420Planes`
-    views of the decoder's buffers (no copy; they keep the frame alive), or :func:`frame_i420`'s
-    copy when a plane's rows are padded."""
-    planes = _plane_views(frame)
-    if all(p.flags.c_contiguous for p in (planes.y, planes.u, planes.v)):
-        return planes
-    return planes.contiguous()
-
-
-def frame_gray16(frame) -> np.ndarray:
-    """HxW native-endian uint16 of a gray16le/gray16be PyAV frame.
-
-    A numpy view of the plane cast to native order in one pass: PyAV's to_ndarray()
-    byte-swaps gray16be in place with the GIL held (0.3 ms per 640x480 frame, measured)."""
-    name = frame.format.name
-    if name not in GRAY16:
-        return frame.to_ndarray()
-    plane = frame.planes[0]
-    h, w = plane.height, plane.width
-    view = np.frombuffer(plane, dtype=">u2" if name == "gray16be" else "<u2")
-    return view.reshape(h, plane.line_size // 2)[:, :w].astype(np.uint16)
-
-
-def decoded_frames(rec: Recording, packets, skip=None, flush: bool = False) -> Iterator[tuple[Any, Any]]:
-    """(packet, frame) for every frame the demuxed ``packets`` decode to. An undecodable packet
-    is skipped and counted in ``rec.n_skipped``; a demuxer error (a truncated or corrupt tail)
-    ends the stream, counted too, with ``rec.source_info["truncated"]``. Packets for which
-    ``skip(packet)`` is true are not decoded at all. ``flush``: when ``packets`` ends, drain the
-    decoders of the streams seen (for a demux stopped before the end of the file, whose
-    decoders still hold frames: frame threads, B-frame reordering)."""
-    import av
-
-    last: dict[int, Any] = {}
-    while True:
-        try:
-            packet = next(packets)
-        except StopIteration:
-            if flush:
-                for p in last.values():
-                    try:
-                        frames = p.stream.decode(None)
-                    except av.FFmpegError:
-                        continue
-                    for f in frames:
-                        yield p, f
-            return
-        except av.FFmpegError:  # truncated / corrupt tail: keep what decoded
-            rec.n_skipped += 1
-            rec.source_info["truncated"] = True
-            return
-        if skip is not None and skip(packet):
-            continue
-        if flush:
-            last[packet.stream.index] = packet
-        try:
-            decoded = packet.decode()
-        except av.FFmpegError:
-            rec.n_skipped += 1
-            continue
-        for f in decoded:
-            yield packet, f
-
-
-def open_av(path: Path):
-    """``av.open`` with the failure modes turned into one-line RecordingErrors."""
-    import av
-
-    try:
-        return av.open(str(path), metadata_errors="ignore")
-    except av.FFmpegError as e:
-        raise RecordingError(path, f"not a readable recording ({type(e).__name__}: {e.strerror or e})") from None
-
-
-def stream_tags(stream) -> dict[str, str]:
-    """Stream metadata with lower-cased keys."""
-    return {str(k).lower(): str(v) for k, v in dict(stream.metadata).items()}
-
-
-def stream_role(stream) -> str | None:
-    """'color' / 'depth' / None from the stream's title, name or handler_name (Matroska
-    keeps ``title``; QuickTime files carry ``name`` / ``handler_name`` instead)."""
-    tags = stream_tags(stream)
-    for key in ("title", "name", "handler_name"):
-        name = tags.get(key, "").strip().lower()
-        if name in ("depth", "depthvideohandler") or name.startswith("depth"):
-            return "depth"
-        if name in ("color", "colour", "rgb") or name.startswith(("color", "colour", "rgb")):
-            return "color"
-    return None
-
-
-def pix_fmt(stream) -> str | None:
-    """The stream's decoder pixel format (e.g. 'gray16be'), or None."""
-    try:
-        return stream.codec_context.pix_fmt
-    except Exception:  # a stream without a decoder: not video we can use
-        return None
-
-
-def _codec_intra_only(stream) -> bool:
-    try:
-        return bool(stream.codec_context.codec.intra_only)
-    except Exception:  # no decoder: frames() reports it
-        return False
 
 
 @dataclass(frozen=True)
@@ -219,75 +85,33 @@ class _PacketPlan:
                     return
 
 
-@dataclass(frozen=True)
-class ContainerFrame(Frame):
-    """A :class:`Frame` that also carries the depth as the stream stored it, when the reader did
-    not resample it: ``depth_raw`` HxW uint16 in ``depth_unit_m`` metres per step (0 invalid),
-    so ``depth == depth_from_uint16(depth_raw, depth_unit_m)``. Lets ingest store depth without
-    converting metres back to integers."""
-
-    depth_raw: np.ndarray | None = None
-    depth_unit_m: float = 0.0
-    #: the colour as the decoder gave it, when ``color`` is exactly its conversion: I420 planes,
-    #: ``(3H/2) x W`` uint8, BT.601 video range (see :func:`frame_rgb_i420`); else None.
-    #: ``color`` itself is None when the reader's ``color_rgb`` is off (then this is set, as
-    #: :class:`~glovelabel.camera.I420Planes` views of the decoder's buffers where it can)
-    color_i420: "np.ndarray | I420Planes | None" = None
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(height, width) of the common grid, pixels (``depth`` may be None: see
-        :attr:`ContainerRecording.depth_metres`)."""
-        return (self.depth if self.depth is not None else self.depth_raw).shape  # type: ignore[union-attr]
-
-
 class ContainerRecording(Recording):
     """PyAV decode of a colour and a depth stream, paired by presentation time.
 
-    Subclasses set ``_color_index``, ``_depth_index`` and implement :meth:`_convert`.
+    Subclasses set ``_color_index``, ``_depth_index`` and implement :meth:`_convert` (or
+    :meth:`_make_frame`, to hand over raw payloads and honour :class:`ReadOptions`).
     """
 
     _color_index: int
     _depth_index: int
-    #: False: a frame whose depth needs no resampling carries ``depth=None`` and only
-    #: ``depth_raw`` + ``depth_unit_m``; ingest labels from the integers and so skips a
-    #: full-frame conversion to metres (~0.2 ms per 640x480 frame)
-    depth_metres: bool = True
-    #: False: a frame whose colour is the decoder's I420 on the common grid carries
-    #: ``color=None`` and only ``color_i420`` (:func:`glovelabel.readers.base.frame_color`
-    #: converts); ingest's labeller converts just the boxes it tests and encodes the review
-    #: JPEG from the planes, so a full-frame RGB conversion is skipped (~0.1 ms per 640x480 frame)
-    color_rgb: bool = True
-    #: True when the consumer keeps the cores busy itself (ingest's labelling pool): PNG depth,
-    #: which FFmpeg frame-threads, and H.264 colour of at most 640x480 are then decoded on the
-    #: reading thread: ~3 % and ~2 % more frames/s end to end (measured on 640x480, where H.264
-    #: takes ~0.3 ms a frame). FFV1 keeps its slice threads (one thread: -14 %); other codecs and
-    #: larger colour keep FFmpeg's threads, lest one thread become the limit (not measured).
-    busy_consumer: bool = False
 
-    @property
-    def gives_i420(self) -> bool:
-        """Whether frames come with the decoder's I420 planes on the common grid (``color_i420``),
-        the input of the labeller's chroma gate. False here; readers that can say so."""
-        return False
+    def __init__(self, path: Path):
+        super().__init__(path)
+        #: (end, scan, at end of file) of the last :meth:`_colour_scan`, or None
+        self._scan_cache: tuple[int, dict | None, bool] | None = None
+        #: whether the colour codec is intra-only, once known
+        self._intra: bool | None = None
 
     def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
         """(uint8 HxWx3 RGB, float32 HxW metres NaN-invalid) on the common grid."""
         raise NotImplementedError
 
-    def _convert_raw(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, float,
-                                                               np.ndarray | None]:
-        """:meth:`_convert` plus the stream's uint16 depth and its unit (metres), when depth is
-        on the common grid unchanged (else None, 0), and the colour's I420 planes when colour
-        is on the grid unchanged (else None)."""
+    def _make_frame(self, index: int, timestamp: float, color_frame, depth_frame, options: ReadOptions) -> Frame:
+        """The :class:`Frame` of a decoded pair. Runs on the decoding thread, or on a consumer's
+        worker (``options.defer_convert``): it reads only state set up when the recording was
+        opened. This default converts with :meth:`_convert` and ignores ``rgb``/``depth_metres``."""
         color, depth = self._convert(color_frame, depth_frame)
-        return color, depth, None, 0.0, None
-
-    def _make_frame(self, index: int, timestamp: float, color_frame, depth_frame) -> "ContainerFrame":
-        # on the decoding thread, or a consumer's worker (defer_convert): reads only state
-        # set up when the recording was opened
-        color, depth, raw, unit, i420 = self._convert_raw(color_frame, depth_frame)
-        return ContainerFrame(index, timestamp, color, depth, raw, unit, i420)
+        return Frame(index, timestamp, color, depth)
 
     def _pair_tolerance(self) -> float:
         return 0.5 / self.fps if self.fps else DEFAULT_PAIR_TOLERANCE_S
@@ -297,7 +121,7 @@ class ContainerRecording(Recording):
         from one demux pass without decoding (cached), or None when packet-level selection is
         not safe: no frame rate or start time, or packets whose times, rounded to frames, are
         not exactly 0, 1, 2, ... in decode order (gaps, variable rate, B-frame reordering)."""
-        cached = getattr(self, "_scan_cache", None)
+        cached = self._scan_cache
         if cached is not None and (cached[0] >= end or cached[2]):
             return cached[1]
         if self.fps is None:
@@ -305,7 +129,7 @@ class ContainerRecording(Recording):
         container = open_av(self.path)
         try:
             cs = container.streams[self._color_index]
-            self._intra = _codec_intra_only(cs)
+            self._intra = codec_intra_only(cs)
             if cs.start_time is None:
                 return None
             t0 = float(cs.start_time * cs.time_base)
@@ -345,10 +169,10 @@ class ContainerRecording(Recording):
 
     def _intra_only_colour(self) -> bool:
         """Whether the colour codec codes every frame on its own (MJPEG); cached."""
-        if getattr(self, "_intra", None) is None:
+        if self._intra is None:
             container = open_av(self.path)
             try:
-                self._intra = _codec_intra_only(container.streams[self._color_index])
+                self._intra = codec_intra_only(container.streams[self._color_index])
             finally:
                 container.close()
         return self._intra
@@ -369,11 +193,11 @@ class ContainerRecording(Recording):
                 k -= 1
             need_colour.update(range(k, j + 1))
         plan = _PacketPlan(frozenset(want), frozenset(need_colour), tuple(scan[j][0] for j in want))
-        return self._decode(want[0], want[-1] + 1, 1, seek=False, plan=plan)
+        return self._decode(want[0], want[-1] + 1, 1, DEFAULT_READ, seek=False, plan=plan)
 
-    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+    def _frames(self, start: int, end: int | None, every: int, options: ReadOptions) -> Iterator[Frame]:
         if start >= SEEK_MIN_FRAMES and self.fps is not None:
-            it = self._decode(start, end, every, seek=True)
+            it = self._decode(start, end, every, options, seek=True)
             try:
                 frame = next(it)
             except StopIteration:
@@ -384,118 +208,181 @@ class ContainerRecording(Recording):
                 yield from it
                 return
             it.close()  # the seek landed after the start (or found nothing): decode from 0
-        yield from self._decode(start, end, every, seek=False)
+        yield from self._decode(start, end, every, options, seek=False)
 
     @staticmethod
     def _first_selected(start: int, end: int | None, every: int) -> int | None:
         return start if end is None or start < end else None
 
-    def _decode(self, start: int, end: int | None, every: int, seek: bool,
+    def _decode(self, start: int, end: int | None, every: int, options: ReadOptions, seek: bool,
                 plan: "_PacketPlan | None" = None) -> Iterator[Frame]:
-
+        """Frames in ``range(start, end, every)`` (and in ``plan.want`` with a plan), decoded from
+        the start of the file or, with ``seek``, from the keyframe before ``start``."""
         container = open_av(self.path)
         try:
             cs = container.streams[self._color_index]
             ds = container.streams[self._depth_index]
-            # Frame threading: both decoders run on their own threads while we convert.
-            cs.thread_type = "AUTO"
-            ds.thread_type = "AUTO"
-            if self.busy_consumer:
-                if ds.codec_context.name == "png":
-                    ds.thread_count = 1
-                if cs.codec_context.name == "h264" and \
-                        0 < cs.codec_context.width * cs.codec_context.height <= _SMALL_COLOUR_PX:
-                    cs.thread_count = 1
-            tol = self._pair_tolerance()
-            # Depth packets of intra-only codecs that no selected colour frame can pair with are
-            # not decoded at all: with --every 6 and up, or the colour proposal's 8 frames over 150,
-            # most of the depth decoding (PNG: ~1.3 ms per 640x480 frame) is skipped. A margin of
-            # one frame either side keeps timestamp jitter safe (so below every 6, with 3 of every
-            # N frames decoded on one thread, it would not pay).
-            skip_depth = every >= 6 and self.fps is not None and ds.codec_context.name in INTRA_DEPTH_CODECS
-            if plan is not None:
-                skip_depth = ds.codec_context.name in INTRA_DEPTH_CODECS
-            if skip_depth and plan is None:
-                # a frame-threaded decoder hands a frame out only after more packets went in: with
-                # the next ones skipped, a selected depth frame would wait for the end of the file
-                ds.thread_type = "SLICE"
-            cq: deque = deque()  # (colour ordinal, time s, frame)
-            dq: deque = deque()  # (time s, frame)
-            c_ord = 0
+            skip_depth = self._skips_depth(ds, every, plan)
+            self._set_threads(cs, ds, options.busy_consumer, slice_depth=skip_depth and plan is None)
             # Time zero is the colour stream's start, so numbering is the same with or without a seek.
-            t0: float | None = float(cs.start_time * cs.time_base) if cs.start_time is not None else None
-            if seek:
-                if t0 is None or self.fps is None:
-                    return
-                # Land on the keyframe before the frame ahead of `start`; decode forward from it.
-                target = t0 + (start - 1) / self.fps
-                container.seek(int(target / cs.time_base), stream=cs, backward=True, any_frame=False)
+            t0 = float(cs.start_time * cs.time_base) if cs.start_time is not None else None
+            if seek and not self._seek(container, cs, t0, start):
+                return
 
             def chosen(j: int) -> bool:
                 return select(j, start, end, every) and (plan is None or j in plan.want)
 
-            def skip(packet) -> bool:  # a packet no selected frame needs
-                if packet.pts is None or t0 is None:
-                    return False
-                if plan is not None and packet.stream.index == self._color_index:
-                    return round((float(packet.pts * packet.time_base) - t0) * self.fps) not in plan.colour
-                if not (skip_depth and packet.stream.index == self._depth_index and packet.is_keyframe):
-                    return False
-                if plan is not None:  # exactly the depth that pairs with a wanted colour time
-                    td = float(packet.pts * packet.time_base)
-                    return not any(abs(tc - td) <= tol for tc in plan.colour_times)
-                k = round((float(packet.pts * packet.time_base) - t0) * self.fps)
-                return not any(select(j, start, end, every) for j in (k - 1, k, k + 1))
-
+            pairs = _Pairing(self, self._pair_tolerance(), t0, skip_depth)
+            skip = self._unneeded_packets(pairs, start, end, every, plan)
             packets = container.demux(cs, ds)
             if plan is not None:
-                packets = plan.until_past(packets, self._color_index, self._depth_index, tol)
+                packets = plan.until_past(packets, self._color_index, self._depth_index, pairs.tol)
             for packet, f in decoded_frames(self, packets, skip, flush=plan is not None):
                 if f.time is None:
                     self.n_skipped += 1
                     continue
                 if packet.stream.index == self._color_index:
-                    if t0 is None:
-                        t0 = f.time
-                    # Number frames by time so a dropped packet leaves a gap instead of
-                    # renumbering everything after it; never go backwards or repeat.
-                    if self.fps:
-                        c_ord = max(c_ord, round((f.time - t0) * self.fps))
-                    if not skip_depth or chosen(c_ord):
-                        # (with skip_depth only selected colour frames wait for a partner:
-                        # the others may have no decoded depth, on purpose)
-                        cq.append((c_ord, f.time, f))
-                    c_ord += 1
+                    pairs.add_colour(f, chosen)
                 else:
-                    dq.append((f.time, f))
-                while cq and dq:
-                    idx, tc, cf = cq[0]
-                    td, df = dq[0]
-                    if abs(tc - td) <= tol:
-                        cq.popleft()
-                        dq.popleft()
-                        if chosen(idx):
-                            ts = float(tc - (t0 or 0.0))
-                            if self.defer_convert:
-                                yield PendingFrame(idx, ts, partial(self._make_frame, idx, ts, cf, df))
-                            else:
-                                yield self._make_frame(idx, ts, cf, df)
-                    elif tc < td:  # a colour frame without depth: drop it, depth may match the next
-                        cq.popleft()
-                        self.source_info["unpaired_color"] = self.source_info.get("unpaired_color", 0) + 1
-                    else:
-                        dq.popleft()
-                        if not skip_depth:  # (with it, the neighbours decoded for the margin are expected)
-                            self.source_info["unpaired_depth"] = self.source_info.get("unpaired_depth", 0) + 1
+                    pairs.add_depth(f)
+                for idx, ts, cf, df in pairs.matched(chosen):
+                    yield self._frame_or_pending(idx, ts, cf, df, options)
                 # Every later colour frame has an ordinal >= this: nothing left to select.
-                if end is not None and (cq[0][0] if cq else c_ord) >= end:
+                if end is not None and pairs.next_ordinal() >= end:
                     return
-            # Frames left over at the end had no partner (one stream has a frame more).
-            for key, q in (("unpaired_color", cq), ("unpaired_depth", () if skip_depth else dq)):
-                if q:
-                    self.source_info[key] = self.source_info.get(key, 0) + len(q)
+            pairs.count_unpaired()
         finally:
             container.close()
+
+    def _frame_or_pending(self, idx: int, ts: float, cf, df, options: ReadOptions) -> "Frame | PendingFrame":
+        if options.defer_convert:
+            return PendingFrame(idx, ts, partial(self._make_frame, idx, ts, cf, df, options))
+        return self._make_frame(idx, ts, cf, df, options)
+
+    def _skips_depth(self, ds, every: int, plan: "_PacketPlan | None") -> bool:
+        """Whether depth packets that no selected colour frame can pair with go undecoded.
+
+        Only for intra-only depth codecs, and (without a plan) from ``every`` 6 up: with a
+        margin of one frame either side for timestamp jitter, 3 of every N depth frames are
+        still decoded, on one thread, which does not pay below that (measurements:
+        docs/adr/0007-readers-and-registration.md)."""
+        intra = ds.codec_context.name in INTRA_DEPTH_CODECS
+        if plan is not None:
+            return intra
+        return every >= 6 and self.fps is not None and intra
+
+    @staticmethod
+    def _set_threads(cs, ds, busy_consumer: bool, slice_depth: bool) -> None:
+        """Decoder threading: frame threads for both streams while the caller converts, except
+        (``busy_consumer``) PNG depth and small H.264 colour, decoded on the reading thread
+        (the consumer's threads keep the cores busy); FFV1 keeps its slice threads, which it
+        needs. ``slice_depth``: a frame-threaded decoder hands a frame out only after more packets
+        went in, so with the next ones skipped a selected depth frame would wait for the end of
+        the file."""
+        cs.thread_type = "AUTO"
+        ds.thread_type = "AUTO"
+        if busy_consumer:
+            if ds.codec_context.name == "png":
+                ds.thread_count = 1
+            if cs.codec_context.name == "h264" and \
+                    0 < cs.codec_context.width * cs.codec_context.height <= _SMALL_COLOUR_PX:
+                cs.thread_count = 1
+        if slice_depth:
+            ds.thread_type = "SLICE"
+
+    def _seek(self, container, cs, t0: float | None, start: int) -> bool:
+        """Land on the keyframe before the frame ahead of ``start``; False when there are no
+        times to seek by (the caller then yields nothing and decodes from 0)."""
+        if t0 is None or self.fps is None:
+            return False
+        target = t0 + (start - 1) / self.fps
+        container.seek(int(target / cs.time_base), stream=cs, backward=True, any_frame=False)
+        return True
+
+    def _unneeded_packets(self, pairs: "_Pairing", start: int, end: int | None, every: int,
+                          plan: "_PacketPlan | None") -> Callable:
+        """``skip(packet)``: True for a packet no selected frame needs (not decoded at all)."""
+        fps, tol = self.fps, pairs.tol
+
+        def ordinal(packet) -> int:
+            return round((float(packet.pts * packet.time_base) - pairs.t0) * fps)
+
+        def skip(packet) -> bool:
+            if packet.pts is None or pairs.t0 is None:
+                return False
+            if plan is not None and packet.stream.index == self._color_index:
+                return ordinal(packet) not in plan.colour
+            if not (pairs.skip_depth and packet.stream.index == self._depth_index and packet.is_keyframe):
+                return False
+            if plan is not None:  # exactly the depth that pairs with a wanted colour time
+                td = float(packet.pts * packet.time_base)
+                return not any(abs(tc - td) <= tol for tc in plan.colour_times)
+            k = ordinal(packet)
+            return not any(select(j, start, end, every) for j in (k - 1, k, k + 1))
+
+        return skip
+
+
+class _Pairing:
+    """Colour and depth frames of one decode, paired by presentation time (within ``tol`` s).
+
+    Colour frames are numbered by time (``t0``: the colour stream's start), so a dropped
+    packet leaves a gap instead of renumbering everything after it; numbers never go
+    backwards or repeat. Unpaired frames are counted in the recording's ``source_info``.
+    ``skip_depth``: depth packets are being skipped on purpose (:meth:`ContainerRecording.
+    _skips_depth`), so only selected colour frames wait for a partner and the neighbours
+    decoded for the margin are not counted as unpaired.
+    """
+
+    def __init__(self, rec: ContainerRecording, tol: float, t0: float | None, skip_depth: bool):
+        self.rec, self.tol, self.t0, self.skip_depth = rec, tol, t0, skip_depth
+        self.cq: deque = deque()  # (colour ordinal, time s, frame)
+        self.dq: deque = deque()  # (time s, frame)
+        self.c_ord = 0
+
+    def add_colour(self, f, chosen: Callable[[int], bool]) -> None:
+        if self.t0 is None:
+            self.t0 = f.time
+        if self.rec.fps:
+            self.c_ord = max(self.c_ord, round((f.time - self.t0) * self.rec.fps))
+        if not self.skip_depth or chosen(self.c_ord):
+            self.cq.append((self.c_ord, f.time, f))
+        self.c_ord += 1
+
+    def add_depth(self, f) -> None:
+        self.dq.append((f.time, f))
+
+    def matched(self, chosen: Callable[[int], bool]) -> Iterator[tuple[int, float, object, object]]:
+        """(index, timestamp s, colour frame, depth frame) of each chosen pair now complete."""
+        cq, dq = self.cq, self.dq
+        while cq and dq:
+            idx, tc, cf = cq[0]
+            td, df = dq[0]
+            if abs(tc - td) <= self.tol:
+                cq.popleft()
+                dq.popleft()
+                if chosen(idx):
+                    yield idx, float(tc - (self.t0 or 0.0)), cf, df
+            elif tc < td:  # a colour frame without depth: drop it, depth may match the next
+                cq.popleft()
+                self._count("unpaired_color", 1)
+            else:
+                dq.popleft()
+                if not self.skip_depth:
+                    self._count("unpaired_depth", 1)
+
+    def next_ordinal(self) -> int:
+        """The lowest number a colour frame still to come (or waiting) can have."""
+        return self.cq[0][0] if self.cq else self.c_ord
+
+    def count_unpaired(self) -> None:
+        """Count the frames left over at the end (one stream had a frame more)."""
+        for key, q in (("unpaired_color", self.cq), ("unpaired_depth", () if self.skip_depth else self.dq)):
+            if q:
+                self._count(key, len(q))
+
+    def _count(self, key: str, n: int) -> None:
+        self.rec.source_info[key] = self.rec.source_info.get(key, 0) + n
 
 
 class GenericContainerRecording(ContainerRecording):
@@ -584,59 +471,26 @@ class GenericContainerRecording(ContainerRecording):
                                          "width, height") from None
         return None
 
-    def _convert(self, color_frame, depth_frame) -> tuple[np.ndarray, np.ndarray]:
-        return self._convert_raw(color_frame, depth_frame)[:2]
-
-    def _convert_raw(self, color_frame, depth_frame):
+    def _make_frame(self, index: int, timestamp: float, color_frame, depth_frame, options: ReadOptions) -> Frame:
+        """The frame with the stream's uint16 depth when it is on the grid unchanged, and the
+        decoder's I420 planes when the colour is; ``options.rgb`` / ``depth_metres`` False
+        leave out the RGB / metres those payloads make redundant."""
         w, h = self._grid
         same_c = (color_frame.height, color_frame.width) == (h, w)
-        if not self.color_rgb and same_c and _is_i420(color_frame):
+        if not options.rgb and same_c and is_i420(color_frame):
             color, i420 = None, frame_i420_planes(color_frame)
         else:
             color, i420 = frame_rgb_i420(color_frame)
             color = color_to_grid(color, w, h)
         raw = frame_gray16(depth_frame)
         same = raw.shape == (h, w)
-        depth = None if same and not self.depth_metres else \
+        depth = None if same and not options.depth_metres else \
             depth_to_color_grid(depth_from_uint16(raw, self._unit_m), w, h)
-        return color, depth, (raw if same else None), \
-            (self._unit_m if same else 0.0), (i420 if same_c else None)
+        return Frame(index, timestamp, color, depth, (raw if same else None), (self._unit_m if same else 0.0),
+                     (i420 if same_c else None))
 
 
-def open_container(path: Path, *, intrinsics: Intrinsics | str | None = None, depth_scale: float | None = None,
-                   intrinsics_file: Path | None = None, registration: str = "auto", **kwargs: Any) -> Recording:
-    """Open a .mov/.mp4/.mkv: Azure Kinect, Record3D RGBD mp4 or a generic colour+depth container."""
-    container = open_av(path)
-    try:
-        video = [s for s in container.streams if s.type == "video"]
-        if not video:
-            raise RecordingError(path, "no video streams: not an RGBD recording")
-        if _is_kinect(container):
-            from glovelabel.readers.kinect import KinectRecording
-
-            return KinectRecording(path, container, registration=registration, intrinsics_file=intrinsics_file,
-                                   **kwargs)
-        if len(video) == 1:
-            from glovelabel.readers.rgbd_mp4 import find_intrinsic_matrix, RGBDMp4Recording
-
-            if pix_fmt(video[0]) not in GRAY16 and find_intrinsic_matrix(path) is not None:
-                return RGBDMp4Recording(path, container, registration=registration, **kwargs)
-        color_i, depth_i = _pick_streams(path, video)
-        return GenericContainerRecording(path, container, color_i, depth_i, intrinsics=intrinsics,
-                                         intrinsics_file=intrinsics_file, depth_scale=depth_scale,
-                                         registration=registration)
-    finally:
-        container.close()
-
-
-def _is_kinect(container) -> bool:
-    tags = [stream_tags(s) for s in container.streams]
-    has_cal = any("k4a_calibration_file" in t for t in tags)
-    titled = {t.get("title", "").upper() for t in tags}
-    return has_cal or ({"COLOR", "DEPTH"} <= titled and any(k.startswith("k4a_") for t in tags for k in t))
-
-
-def _pick_streams(path: Path, video: list) -> tuple[int, int]:
+def pick_streams(path: Path, video: list) -> tuple[int, int]:
     """Colour and depth stream indices: by title/handler first, then by pixel format."""
     roles = {s.index: stream_role(s) for s in video}
     depth = [s for s in video if roles[s.index] == "depth"] or [s for s in video if pix_fmt(s) in GRAY16]

@@ -25,6 +25,7 @@ from glovelabel.camera import Intrinsics, depth_from_uint16
 from glovelabel.errors import RecordingError
 from glovelabel.readers.base import (
     Frame,
+    ReadOptions,
     Recording,
     check_registration,
     color_to_grid,
@@ -212,7 +213,7 @@ class FolderRecording(Recording):
             return None
         return color_to_grid(color, w, h), depth_to_color_grid(depth, w, h)
 
-    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+    def _frames(self, start: int, end: int | None, every: int, options: ReadOptions) -> Iterator[Frame]:
         n = len(self._pairs) if end is None else min(end, len(self._pairs))
         todo = [i for i in range(n) if select(i, start, end, every)]
         # the images of a pair are independent of the others': PNG/JPEG decoding (which

@@ -38,7 +38,8 @@ import numpy as np
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import ConfigError, RecordingError
 from glovelabel.readers.base import check_registration, color_to_grid
-from glovelabel.readers.container import ContainerRecording, frame_gray16, frame_rgb, pix_fmt, stream_tags
+from glovelabel.readers.av_util import frame_gray16, frame_rgb, pix_fmt, stream_tags
+from glovelabel.readers.container import ContainerRecording
 
 #: depth mode -> (binned sensor resolution, crop offset, output resolution), pixels (SDK table).
 DEPTH_MODES: dict[str, tuple[tuple[int, int], tuple[int, int], tuple[int, int]]] = {

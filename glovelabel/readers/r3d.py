@@ -26,8 +26,17 @@ import numpy as np
 
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import ConfigError, RecordingError
-from glovelabel.readers.base import (Frame, Recording, SourceJpegFrame, check_registration, color_to_grid,
-                                     decode_threads, depth_to_color_grid, ordered_map, select)
+from glovelabel.readers.base import (
+    Frame,
+    ReadOptions,
+    Recording,
+    check_registration,
+    color_to_grid,
+    decode_threads,
+    depth_to_color_grid,
+    ordered_map,
+    select,
+)
 
 _FRAME_RE = re.compile(r"^rgbd/(\d+)\.(jpg|depth|conf)$")
 
@@ -149,17 +158,17 @@ class R3DRecording(Recording):
             return None
         return np.frombuffer(raw, np.uint8).reshape(self._dh, self._dw)
 
-    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
+    def _frames(self, start: int, end: int | None, every: int, options: ReadOptions) -> Iterator[Frame]:
         todo = [i for i in self._indices if (end is None or i < end) and select(i, start, end, every)]
-        # frames are independent zip entries: on one thread the reader decoded ~350 frames/s at
-        # 640x480 and bounded ingest (tools/bench/bench_ingest_speed.py --format r3d)
+        # frames are independent zip entries, decoded on a few threads (on one, the reader was
+        # what bounded ingest: docs/adr/0007-readers-and-registration.md)
         for i, got in ordered_map(self._read, todo, decode_threads(), "r3d-decode"):
             if got is None:  # a damaged entry: skip it, count it
                 self.n_skipped += 1
                 continue
             if got[3]:
                 self.source_info["frames_without_confidence"] = self.source_info.get("frames_without_confidence", 0) + 1
-            yield SourceJpegFrame(i, self._timestamp(i), got[0], got[1], got[2])
+            yield Frame(i, self._timestamp(i), got[0], got[1], color_jpeg=got[2])
 
     def close(self) -> None:
         """Close the zip archive."""

@@ -22,8 +22,9 @@ import numpy as np
 
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import RecordingError
-from glovelabel.readers.base import Frame, Recording, check_registration, select
-from glovelabel.readers.container import ContainerRecording, decoded_frames, open_av, pix_fmt
+from glovelabel.readers.av_util import decoded_frames, open_av, pix_fmt
+from glovelabel.readers.base import Frame, ReadOptions, Recording, check_registration, select
+from glovelabel.readers.container import ContainerRecording
 
 #: Bytes at the end of the file searched for the intrinsics JSON.
 TAIL_BYTES = 1 << 20
@@ -98,8 +99,9 @@ class RGBDMp4Recording(ContainerRecording):
     def keyframe_indices(self, start: int, end: int) -> list[int] | None:
         return None
 
-    def _frames(self, start: int, end: int | None, every: int) -> Iterator[Frame]:
-
+    def _frames(self, start: int, end: int | None, every: int, options: ReadOptions) -> Iterator[Frame]:
+        # one stream, converted with swscale (as the hue-depth decoding was calibrated): no
+        # raw payloads, and the options of the two-stream containers do not apply
         container = open_av(self.path)
         try:
             s = container.streams[self._color_index]

@@ -325,24 +325,24 @@ def test_container_frames_carry_the_stream_depth_that_ingest_stores(rec, tmp_pat
 
 
 def test_ingest_labels_from_the_stream_integers_as_from_metres(rec, tmp_path):
-    # ingest asks the container reader for depth_raw only (depth_metres=False: no full-frame
-    # conversion); the frames and the labels must be those of the metres path
+    # ingest asks the container reader for depth_raw only (ReadOptions(depth_metres=False): no
+    # full-frame conversion); the frames and the labels must be those of the metres path
+    from glovelabel.ingest import read_options
     from glovelabel.label import Labeller
-    from glovelabel.readers import open_recording
-    from glovelabel.readers.base import frame_depth_m
+    from glovelabel.readers import ReadOptions, open_recording
 
+    assert not read_options(IngestOptions()).depth_metres
     path, _ = rec
     with open_recording(path) as r:
         full = list(r.frames(end=6))
     with open_recording(path) as r:
-        r.depth_metres = False
-        lean = list(r.frames(end=6))
+        lean = list(r.frames(end=6, options=ReadOptions(depth_metres=False)))
     res = ingest(path, IngestOptions(out_dir=str(tmp_path / "o"), end=6), progress=False)
     lab = Labeller(res.model)
     labels = _read_all(tmp_path / "o")[2]
     for a, b, stored in zip(full, lean, labels, strict=True):
         assert b.depth is None and b.shape == a.shape and np.array_equal(b.depth_raw, a.depth_raw)
-        np.testing.assert_array_equal(frame_depth_m(b), a.depth)
+        np.testing.assert_array_equal(b.depth_m(), a.depth)
         want = lab.label(a.color, a.depth)
         np.testing.assert_array_equal(lab.label(b.color, b.depth_raw, b.depth_unit_m), want)
         np.testing.assert_array_equal(stored, want)

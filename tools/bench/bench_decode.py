@@ -31,8 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import numpy as np  # noqa: E402
 
 from glovelabel.camera import Intrinsics  # noqa: E402
-from glovelabel.readers import decode_only, open_recording  # noqa: E402
-from glovelabel.readers._testdata import write_rgbd_container  # noqa: E402
+from glovelabel.readers import ReadOptions, decode_only, open_recording  # noqa: E402
+from glovelabel.synth.formats import write_rgbd_container  # noqa: E402
 
 W, H = 640, 480
 
@@ -85,11 +85,11 @@ def label_like(frame) -> None:
 
 
 def reader_pass(rec, prefetch: int, consume=None) -> int:
-    rec.prefetch = prefetch
+    options = ReadOptions(prefetch=prefetch)
     if consume is None:
-        return decode_only(rec).n_frames
+        return decode_only(rec, options=options).n_frames
     n = 0
-    for f in rec.frames():
+    for f in rec.frames(options=options):
         consume(f)
         n += 1
     return n
@@ -147,7 +147,7 @@ def main() -> None:
         size_mb = path.stat().st_size / 1e6
         tb, nb = best_of(lambda: baseline(path), args.repeat)
         rec = open_recording(path)
-        default_prefetch = rec.prefetch
+        default_prefetch = rec.default_prefetch
         tr, nr = best_of(lambda: reader_pass(rec, default_prefetch), args.repeat)
         t0_, n0 = best_of(lambda: reader_pass(rec, 0), args.repeat)
         tl, nl = best_of(lambda: reader_pass(rec, default_prefetch, label_like), args.repeat)

@@ -272,7 +272,7 @@ def main() -> None:
         t0, c0 = time.perf_counter(), time.process_time()
         labels = [lab.label(f.color, f.depth) for f in frames]
         label_ms = (time.perf_counter() - t0) / len(frames) * 1e3, (time.process_time() - c0) / len(frames) * 1e3
-        i420 = [getattr(f, "color_i420", None) for f in frames]
+        i420 = [f.color_i420 for f in frames]
         if all(x is not None for x in i420):
             t0 = time.perf_counter()
             lab.chroma_gate()

@@ -69,7 +69,7 @@ def write_r3d(path: Path, n: int = 3, *, w: int = 64, h: int = 48, dw: int = 16,
 @pytest.fixture
 def container_factory(tmp_path):
     """Write an RGBD container of ``n`` scene frames; keyword args go to the writer."""
-    from glovelabel.readers._testdata import write_rgbd_container
+    from glovelabel.synth.formats import write_rgbd_container
 
     def make(name: str = "rec.mkv", n: int = 6, depth_fn=None, **kw) -> Path:
         frames = [scene(i) for i in range(n)]

@@ -9,7 +9,7 @@ import pytest
 
 from glovelabel.camera import Intrinsics
 from glovelabel.errors import RecordingError
-from glovelabel.readers import decode_only, open_recording
+from glovelabel.readers import ReadOptions, decode_only, open_recording
 
 from .conftest import H, INTR, W, scene
 
@@ -71,8 +71,7 @@ def test_sparse_selection_skips_depth_decoding_but_gives_the_same_frames(contain
         every1 = {f.index: f for f in rec.frames()}
     decoded = _count_decodes(monkeypatch)
     with open_recording(path) as rec:
-        rec.prefetch = 0
-        sparse = list(rec.frames(start=1, end=20, every=6))
+        sparse = list(rec.frames(start=1, end=20, every=6, options=ReadOptions(prefetch=0)))
         info, depth_index = dict(rec.source_info), rec._depth_index
     assert [f.index for f in sparse] == [1, 7, 13, 19]
     for f in sparse:
@@ -88,7 +87,7 @@ def test_sparse_selection_skips_depth_decoding_but_gives_the_same_frames(contain
 
 
 def test_one_stream_has_a_frame_more(tmp_path):
-    from glovelabel.readers._testdata import write_rgbd_container
+    from glovelabel.synth.formats import write_rgbd_container
 
     frames = [scene(i) for i in range(4)]
     path = write_rgbd_container(tmp_path / "x.mkv", [c for c, _ in frames], [d for _, d in frames],
@@ -140,7 +139,7 @@ def test_all_invalid_depth_is_rejected_before_any_frame(container_factory):
 
 
 def test_size_mismatch(tmp_path):
-    from glovelabel.readers._testdata import write_rgbd_container
+    from glovelabel.synth.formats import write_rgbd_container
 
     frames = [scene(i) for i in range(3)]
     small = [d[::2, ::2] for _, d in frames]
@@ -265,7 +264,7 @@ def test_pairing_with_b_frames_late_and_missing_depth(tmp_path):
 def test_frame_i420_equals_pyav_to_ndarray(container_factory):
     import av
 
-    from glovelabel.readers.container import frame_i420
+    from glovelabel.readers.av_util import frame_i420
 
     path = container_factory("i.mov", n=3)
     with av.open(str(path)) as c:
@@ -280,8 +279,8 @@ def test_frame_i420_planes_are_views_of_the_decoder_buffers(tmp_path, w):
     import av
 
     from glovelabel.camera import I420Planes
-    from glovelabel.readers._testdata import write_rgbd_container
-    from glovelabel.readers.container import frame_i420, frame_i420_planes
+    from glovelabel.synth.formats import write_rgbd_container
+    from glovelabel.readers.av_util import frame_i420, frame_i420_planes
 
     rng = np.random.default_rng(2)
     colors = [rng.integers(0, 256, (48, w, 3), dtype=np.uint8) for _ in range(2)]
@@ -301,15 +300,14 @@ def test_frame_i420_planes_are_views_of_the_decoder_buffers(tmp_path, w):
 
 @pytest.mark.parametrize("name", ["a.mov", "b.mkv"])
 def test_deferred_conversion_gives_the_same_frames(container_factory, name):
-    from glovelabel.readers.base import PendingFrame, resolved
+    from glovelabel.readers import Frame, PendingFrame
 
     path = container_factory(name, n=24)
     with open_recording(path) as rec:
         want = list(rec.frames(start=1, every=2))
     with open_recording(path) as rec:
-        rec.defer_convert = True
-        rec.prefetch = 0
-        got = list(rec.frames(start=1, every=2))
+        got = list(rec.frames(start=1, every=2, options=ReadOptions(defer_convert=True, prefetch=0)))
+        assert not any(isinstance(f, PendingFrame) for f in rec.frames(start=1, every=2))  # nothing stays set
     # the first frames are converted by the all-invalid-depth check; the rest are left to the caller
     assert any(isinstance(f, PendingFrame) for f in got)
     assert [f.index for f in got] == [f.index for f in want]
@@ -317,7 +315,8 @@ def test_deferred_conversion_gives_the_same_frames(container_factory, name):
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(2) as pool:
-        done = list(pool.map(resolved, got[::-1]))[::-1]
+        done = list(pool.map(lambda f: f.resolve(), got[::-1]))[::-1]
+    assert all(isinstance(f, Frame) for f in done)
     for a, b in zip(done, want, strict=True):
         assert (a.index, a.timestamp) == (b.index, b.timestamp)
         assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth, equal_nan=True)
@@ -377,25 +376,21 @@ def test_frames_at_edge_cases(container_factory):
 
 
 def test_frames_with_planes_only(container_factory):
-    from glovelabel.readers.base import frame_color, resolved
-
     path = container_factory("png.mov", n=4)
     with open_recording(path) as rec:
         want = list(rec.frames())
+    planes_only = ReadOptions(rgb=False, defer_convert=True)
     with open_recording(path) as rec:
         assert rec.gives_i420  # yuv420p colour on the common grid
-        rec.color_rgb = False
-        rec.defer_convert = True
-        got = [resolved(f) for f in rec.frames()]
+        got = [f.resolve() for f in rec.frames(options=planes_only)]
     for a, b in zip(got, want, strict=True):
         assert a.color is None and a.color_i420.shape == (H * 3 // 2, W)
-        np.testing.assert_array_equal(frame_color(a), b.color)
+        np.testing.assert_array_equal(a.rgb(), b.color)
         np.testing.assert_array_equal(a.depth, b.depth)
     with open_recording(path) as rec:  # --scale composes: the resized frame has its colour
-        rec.color_rgb = False
         rec.set_scale(0.5)
         assert not rec.gives_i420  # resized frames carry RGB only
-        small = list(rec.frames())
+        small = list(rec.frames(options=ReadOptions(rgb=False)))
     assert small[0].color.shape == (H // 2, W // 2, 3)
 
 
@@ -406,10 +401,10 @@ def test_busy_consumer_decodes_the_same_frames(container_factory, name):
     path = container_factory(name, n=6)
     with open_recording(path) as rec:
         want = list(rec.frames())
+    busy = ReadOptions(busy_consumer=True)
     with open_recording(path) as rec:
-        rec.busy_consumer = True
-        got = list(rec.frames())
-        part = list(rec.frames(start=2, every=2))
+        got = list(rec.frames(options=busy))
+        part = list(rec.frames(start=2, every=2, options=busy))
     assert [f.index for f in got] == [f.index for f in want] and [f.index for f in part] == [2, 4]
     for a, b in zip(got, want, strict=True):
         np.testing.assert_array_equal(a.depth, b.depth)

@@ -80,7 +80,7 @@ def test_prefetch_thread_propagates_errors_and_stops(container_factory):
 
     before = threading.active_count()
     rec = open_recording(container_factory(n=8))
-    assert rec.prefetch > 0
+    assert rec.default_prefetch > 0
     # Breaking out early stops the decode thread (and closes the container in it).
     for f in rec.frames():
         assert isinstance(f, Frame)
@@ -91,8 +91,8 @@ def test_prefetch_thread_propagates_errors_and_stops(container_factory):
     off = [(f.index, float(np.nansum(f.depth))) for f in open_recording(rec.path, prefetch=0).frames()]
     assert on == off and len(on) == 8
 
-    def broken(start, end, every):
-        yield from list(type(rec)._frames(rec, start, end, every))[:6]
+    def broken(start, end, every, options):
+        yield from list(type(rec)._frames(rec, start, end, every, options))[:6]
         raise RecordingError(rec.path, "boom")
 
     rec._frames = broken

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from glovelabel.readers import open_recording
-from glovelabel.readers._testdata import write_rgbd_mp4
+from glovelabel.synth.formats import write_rgbd_mp4
 from glovelabel.readers.rgbd_mp4 import decode_hue_depth, find_intrinsic_matrix
 
 H, W = 48, 64

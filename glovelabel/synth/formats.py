@@ -1,7 +1,13 @@
-"""Writers for small synthetic recordings, used by the reader tests and the decode benchmark.
+"""Writers of recordings in the layouts the readers document (docs/formats/readers.md).
 
-They write the layouts the readers document (not a general recorder); depth is given in
-millimetres as uint16 (0 = invalid).
+Given frames in memory, they write a file that :func:`glovelabel.readers.open_recording`
+reads back: a generic colour + gray16 depth container (:func:`write_rgbd_container`) and a
+Record3D-style RGBD mp4 (:func:`write_rgbd_mp4`). They are the reference writers of those
+layouts for the reader tests, the decode benchmark and anyone producing such files; the
+full synthetic scene generator (:mod:`glovelabel.synth.recording`) renders the frames and
+writes its own container. Not a general recorder: every frame is given, none is captured.
+Depth for the container is uint16 in millimetres (0 = invalid) unless ``depth_unit_m`` says
+another unit; for the RGBD mp4 it is float32 metres (NaN invalid).
 """
 
 from __future__ import annotations
