@@ -102,3 +102,20 @@ def test_prefetch_thread_propagates_errors_and_stops(container_factory):
             got.append(f.index)
     assert got == [0, 1, 2, 3, 4, 5]
     assert threading.active_count() == before
+
+
+def test_read_options_are_per_read_and_validated(container_factory):
+    from glovelabel.errors import ConfigError
+    from glovelabel.readers import ReadOptions
+
+    with pytest.raises(ConfigError, match="prefetch must be >= 0"):
+        ReadOptions(prefetch=-1)
+    rec = open_recording(container_factory(n=4), prefetch=0)
+    assert rec.default_prefetch == 0
+    lean = list(rec.frames(options=ReadOptions(rgb=False, depth_metres=False)))
+    assert lean and all(f.color is None and f.depth is None for f in lean)
+    plain = list(rec.frames())  # the next read is a plain one again: nothing stayed on the recording
+    assert all(f.color is not None and f.depth is not None for f in plain)
+    for a, b in zip(lean, plain, strict=True):
+        np.testing.assert_array_equal(a.rgb(), b.color)
+        np.testing.assert_array_equal(a.depth_m(), b.depth)
