@@ -407,7 +407,7 @@ def decode_threads() -> int:
 
 def _any_valid_depth(frame: Frame) -> bool:
     if frame.depth is None:
-        return bool(np.any(frame.depth_raw))  # type: ignore[attr-defined]
+        return bool(np.any(frame.depth_raw))
     return bool(np.isfinite(frame.depth).any())
 
 
