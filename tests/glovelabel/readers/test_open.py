@@ -80,7 +80,7 @@ def test_prefetch_thread_propagates_errors_and_stops(container_factory):
 
     before = threading.active_count()
     rec = open_recording(container_factory(n=8))
-    assert rec.prefetch > 0
+    assert rec.default_prefetch > 0
     # Breaking out early stops the decode thread (and closes the container in it).
     for f in rec.frames():
         assert isinstance(f, Frame)
@@ -91,8 +91,8 @@ def test_prefetch_thread_propagates_errors_and_stops(container_factory):
     off = [(f.index, float(np.nansum(f.depth))) for f in open_recording(rec.path, prefetch=0).frames()]
     assert on == off and len(on) == 8
 
-    def broken(start, end, every):
-        yield from list(type(rec)._frames(rec, start, end, every))[:6]
+    def broken(start, end, every, options):
+        yield from list(type(rec)._frames(rec, start, end, every, options))[:6]
         raise RecordingError(rec.path, "boom")
 
     rec._frames = broken
@@ -102,3 +102,20 @@ def test_prefetch_thread_propagates_errors_and_stops(container_factory):
             got.append(f.index)
     assert got == [0, 1, 2, 3, 4, 5]
     assert threading.active_count() == before
+
+
+def test_read_options_are_per_read_and_validated(container_factory):
+    from glovelabel.errors import ConfigError
+    from glovelabel.readers import ReadOptions
+
+    with pytest.raises(ConfigError, match="prefetch must be >= 0"):
+        ReadOptions(prefetch=-1)
+    rec = open_recording(container_factory(n=4), prefetch=0)
+    assert rec.default_prefetch == 0
+    lean = list(rec.frames(options=ReadOptions(rgb=False, depth_metres=False)))
+    assert lean and all(f.color is None and f.depth is None for f in lean)
+    plain = list(rec.frames())  # the next read is a plain one again: nothing stayed on the recording
+    assert all(f.color is not None and f.depth is not None for f in plain)
+    for a, b in zip(lean, plain, strict=True):
+        np.testing.assert_array_equal(a.rgb(), b.color)
+        np.testing.assert_array_equal(a.depth_m(), b.depth)
