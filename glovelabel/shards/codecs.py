@@ -101,7 +101,7 @@ def encode_jpeg_i420(i420, quality: int = DEFAULT_JPEG_QUALITY) -> np.ndarray | 
     decoders give). None if the layout does not fit (odd size, not uint8; the caller then
     encodes RGB with :func:`encode_jpeg`).
 
-    Decodes to the same colours as the RGB that :func:`glovelabel.readers.container.frame_rgb`
+    Decodes to the same colours as the RGB that :func:`glovelabel.readers.av_util.frame_rgb`
     makes of the planes, costs less than RGB through OpenCV, and keeps the decoder's chroma
     instead of subsampling an upsampled copy a second time.
     """

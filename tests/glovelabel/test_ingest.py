@@ -371,8 +371,7 @@ def test_review_jpeg_from_the_decoders_planes_matches_the_rgb(rec):
         fr = next(iter(r.frames(end=1)))
     assert fr.color_i420 is not None and fr.color_i420.shape == (fr.shape[0] * 3 // 2, fr.shape[1])
     planes = encode_jpeg_i420(fr.color_i420)
-    if planes is None:
-        pytest.skip("simplejpeg not installed")
+    assert planes is not None
     via_rgb = cv2.PSNR(decode_jpeg(encode_jpeg(fr.color)), fr.color)
     via_planes = cv2.PSNR(decode_jpeg(planes), fr.color)
     # same colours (video range expanded to JFIF's full range), no worse than through RGB
