@@ -17,7 +17,7 @@ SHARDS_ARG = typer.Argument(..., help="Shard files (*.h5), directories of shards
 
 
 def validate(
-    shards: List[Path] = typer.Argument(..., help="Shard files (*.h5, *.h5.partial) or directories of shards.",
+    shards: List[Path] = typer.Argument(..., help="Shard files (*.h5, *.h5.partial), directories of shards or manifest.json files.",
                                         show_default=False),
     quick: bool = typer.Option(False, "--quick", help="Skip decompressing every depth and label chunk (checks "
                                "layout and metadata only)."),
@@ -49,7 +49,7 @@ def _validate_paths(shards: List[Path]) -> list[Path]:
     for p in shards:
         # Files given by name (a .partial too, reported incomplete) and missing paths are
         # validated as given, so one bad argument does not hide the report on the others.
-        paths += expand_shard_paths([p]) if p.is_dir() else [p]
+        paths += expand_shard_paths([p]) if p.is_dir() or p.suffix == ".json" else [p]
     unique: dict[Path, Path] = {}
     for p in paths:
         unique.setdefault(p.resolve(), p)  # de-duplicate, first mention wins

@@ -42,7 +42,7 @@ def _parse_translate_x(text: str) -> tuple[float, float]:
 
 @command(seg_app, "train")
 def train(
-    data: List[Path] = typer.Option(..., "--data", help="Shard files (*.h5) or folders of shards; repeatable."),
+    data: List[Path] = typer.Option(..., "--data", help="Shard files (*.h5), folders of shards or manifest.json files; repeatable."),
     out: Path = typer.Option(..., "--out", help="Run directory (checkpoints, metrics, config)."),
     model: str = typer.Option("handseg-8", "--model", help="Registered seg model: handseg-8/16/32/64."),
     epochs: int = typer.Option(30, "--epochs", min=1, help="Total number of epochs."),
@@ -117,7 +117,7 @@ def train(
 @command(seg_app, "eval")
 def eval_(
     checkpoint: Path = typer.Option(..., "--checkpoint", help="Checkpoint (RUN/best.pt or RUN/last.pt)."),
-    data: List[Path] = typer.Option(..., "--data", help="Test shard files or folders (held-out recordings)."),
+    data: List[Path] = typer.Option(..., "--data", help="Test shard files, folders or manifest.json files (held-out recordings)."),
     out: Path = typer.Option(..., "--out", help="Report folder (report.md, report.json, PNGs)."),
     include_unreviewed: bool = typer.Option(False, "--include-unreviewed",
                                             help="Also evaluate on unreviewed (auto-labelled) frames."),

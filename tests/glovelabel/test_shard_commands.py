@@ -64,6 +64,22 @@ def test_validate_exit_codes(tmp_path):
     assert r.stderr.strip() == "error: 1 of 2 shard(s) invalid"
 
 
+
+def test_validate_takes_a_manifest(tmp_path, capsys):
+    from glovelabel.atomic import write_json
+    from glovelabel.manifest import build_manifest
+
+    _make(tmp_path / "a.h5")
+    _make(tmp_path / "b.h5", rec="rec02")
+    m = tmp_path / "subset.json"
+    write_json(m, build_manifest([tmp_path / "b.h5"], root=tmp_path))
+    assert run_app(app, ["validate", str(m)]) == 0
+    assert capsys.readouterr().out.strip() == f"{tmp_path / 'b.h5'}: OK"  # exactly the shards it lists
+    (tmp_path / "b.h5").unlink()
+    assert run_app(app, ["validate", str(m)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "b.h5" in err and "missing" in err and len(err.splitlines()) == 1
+
 def test_info_json_values(tmp_path, capsys):
     fa = _make(tmp_path / "a.h5", rec="recA", subj="alice")
     fb = _make(tmp_path / "b.h5", rec="recB", subj="bob", statuses=(1, 1, 3), seed=1)
