@@ -81,7 +81,7 @@ R_CANON = np.diag([1.0, -1.0, -1.0])
 _MIRROR = np.diag([-1.0, 1.0, 1.0])
 
 #: Fraction of the tip radius by which the tip joint lies inside the finger end.
-_TIP_INSET = 0.2
+TIP_INSET = 0.2
 
 #: Relaxed open hand, degrees per finger (base flex, base abd, middle flex, distal flex).
 _REST_FINGERS_DEG = (
@@ -293,7 +293,7 @@ def global_rotation(theta) -> np.ndarray:
 # ----------------------------------------------------------------------------- kinematics
 
 @functools.lru_cache(maxsize=64)
-def _base_frames(shape: HandShape) -> tuple[np.ndarray, ...]:
+def base_frames(shape: HandShape) -> tuple[np.ndarray, ...]:
     """Rest frames (columns lateral l, distal d, palmar n; l x d = n) of the five base joints."""
     frames = []
     for f in range(4):
@@ -367,7 +367,7 @@ def hand_geometry(theta, shape: HandShape | None = None, side: str = "left") -> 
     joints = np.zeros((N_JOINTS, 3))
     rots = np.zeros((15, 3, 3))
     ends = np.zeros((15, 3))
-    frames = _base_frames(shape)
+    frames = base_frames(shape)
     for f in range(5):
         flex0, abd, flex1, flex2 = fing[f]
         # Abduction about the palmar axis (negative angle moves distal towards +lateral),
@@ -390,7 +390,7 @@ def hand_geometry(theta, shape: HandShape | None = None, side: str = "left") -> 
     rb = radii[:, 1:].reshape(-1)
     for f in range(5):
         b = 3 * f + 2
-        ends[b] = ends[b] - rots[b][:, 1] * (1.0 - _TIP_INSET) * rb[b]
+        ends[b] = ends[b] - rots[b][:, 1] * (1.0 - TIP_INSET) * rb[b]
 
     to_cam = _rotation_from_deg(deg[:3]) @ (_MIRROR if side == "right" else np.eye(3))
     origin = t[0:3].copy()
@@ -518,14 +518,15 @@ def palm_sdf_canonical(q: np.ndarray, shape: HandShape) -> np.ndarray:
     gradient stays below ~1.05: close enough to a distance for sphere tracing.
     """
     q = np.asarray(q, dtype=np.float64)
-    return _palm_xyz(q[:, 0], q[:, 1], q[:, 2], shape)
+    return palm_xyz(q[:, 0], q[:, 1], q[:, 2], shape)
 
 
 #: Fraction of the palm length (from the wrist edge) over which the palm narrows.
 _PALM_TAPER_FRACTION = 0.55
 
 
-def _palm_xyz(x, y, z, shape: HandShape):
+def palm_xyz(x, y, z, shape: HandShape):
+    """The palm SDF (metres) at canonical-frame coordinates ``x, y, z`` (arrays, metres)."""
     c, h = _palm_box(shape)
     y = y - c[1]
     # Full width over the distal 45 %, then a quarter-sine narrowing to the wrist edge.
@@ -545,7 +546,7 @@ def palm_sdf(points: np.ndarray, geom: HandGeometry) -> np.ndarray:
     qx = px * T[0, 0] + py * T[1, 0] + pz * T[2, 0]
     qy = px * T[0, 1] + py * T[1, 1] + pz * T[2, 1]
     qz = px * T[0, 2] + py * T[1, 2] + pz * T[2, 2]
-    return _palm_xyz(qx, qy, qz, geom.shape)
+    return palm_xyz(qx, qy, qz, geom.shape)
 
 
 _CHUNK = 32768

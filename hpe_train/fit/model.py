@@ -27,7 +27,7 @@ from glovelabel.synth.hand import (
     round_cone_kernel,
     smin,
 )
-from glovelabel.synth.hand import _TIP_INSET, _base_frames, _palm_xyz
+from glovelabel.synth.hand import TIP_INSET, base_frames, palm_xyz
 
 _LIM = np.asarray(JOINT_LIMITS_DEG, dtype=np.float64).reshape(20, 2)
 _LO = np.deg2rad(np.concatenate([[ROTATION_RANGE_DEG[0]] * 3, _LIM[:, 0]]))
@@ -91,13 +91,13 @@ class FitModel:
     def __init__(self, shape: HandShape | None = None):
         self.shape = HandShape.default() if shape is None else shape
         s = self.shape
-        self.frames = np.stack(_base_frames(s))                         # (5, 3, 3)
+        self.frames = np.stack(base_frames(s))                         # (5, 3, 3)
         self.base = np.asarray(s.base_positions, dtype=np.float64)     # (5, 3)
         self.lengths = np.asarray(s.bone_lengths, dtype=np.float64)    # (5, 3)
         radii = np.asarray(s.joint_radii, dtype=np.float64)            # (5, 4)
         self.ra = radii[:, :3].reshape(-1)
         self.rb = radii[:, 1:].reshape(-1)
-        self.inset = (1.0 - _TIP_INSET) * radii[:, 3]
+        self.inset = (1.0 - TIP_INSET) * radii[:, 3]
         self.blend_k = float(s.blend_k)
 
     def rotation(self, thetas: np.ndarray) -> np.ndarray:
@@ -160,7 +160,7 @@ class FitModel:
 
     def palm(self, qx: np.ndarray, qy: np.ndarray, qz: np.ndarray) -> np.ndarray:
         """Palm SDF (same shape as qx) metres at canonical coordinates."""
-        return _palm_xyz(qx, qy, qz, self.shape)
+        return palm_xyz(qx, qy, qz, self.shape)
 
     def fingers(self, qx: np.ndarray, qy: np.ndarray, qz: np.ndarray, cones: np.ndarray) -> np.ndarray:
         """(P, N) min over cones at canonical coordinates (P, N) float32.
