@@ -17,7 +17,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from glovelabel import __version__
+from glovelabel import __version__, masks
 from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
 from glovelabel.errors import ConfigError, InputError
 
@@ -226,7 +226,7 @@ def grabcut_rect(rgb: np.ndarray, rect: Rect, iterations: int = 5, max_side: int
     covering the whole image is shrunk by one pixel. GrabCut runs on a crop of the rectangle
     plus a margin of its size: the background model then describes the glove's
     surroundings. The crop is downscaled so its longer side is at most ``max_side`` pixels
-    (GrabCut costs ~300 ms on a 300x400 crop, tens of ms at 160 px) and the mask scaled back up;
+    (GrabCut's cost grows with the crop's pixels; ADR 0003) and the mask scaled back up;
     colour statistics do not need full-resolution masks. Deterministic: OpenCV's RNG is reseeded.
     """
     h, w = rgb.shape[:2]
@@ -336,15 +336,6 @@ class _Candidate:
         return self.chroma ** 2 * np.sqrt(self.area) * (0.5 + min(self.motion, 0.5)) * self.presence
 
 
-def _blob_pixels(blob: np.ndarray, rim_px: int) -> np.ndarray:
-    """The blob grown (``rim_px`` > 0) or shrunk (< 0) by ``rim_px`` pixels."""
-    if rim_px == 0:
-        return blob
-    k = np.ones((2 * abs(rim_px) + 1,) * 2, np.uint8)
-    op = cv2.dilate if rim_px > 0 else cv2.erode
-    return op(blob.view(np.uint8), k) > 0
-
-
 def _chroma_ok(hsv: np.ndarray, chroma_min: int) -> np.ndarray:
     return hsv[..., 1].astype(np.uint16) * hsv[..., 2] >= chroma_min * 255
 
@@ -380,36 +371,25 @@ def _glove_component(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tu
     column, mask) or (0, None, 0, None). Blur and components run in the mask's bounding box
     (+ the blur radius), which gives the full-frame result (outside it everything is 0).
     """
-    from glovelabel.label import median_blur_mask
-
-    H, W = mask_u8.shape
-    bx, by, bw, bh = cv2.boundingRect(mask_u8)
-    if bw == 0:
+    win = masks.nonzero_window(mask_u8, ksize // 2)
+    if win is None:
         return 0, None, 0.0, None
-    r = ksize // 2
-    x0, y0 = max(0, bx - r), max(0, by - r)
-    m = median_blur_mask(mask_u8[y0:min(H, by + bh + r), x0:min(W, bx + bw + r)], ksize)
-    n, lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
-    order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA])
-    for i in order:
-        a = int(stats[i, cv2.CC_STAT_AREA])
-        if a < min_px:
-            break
-        x, y, w, h = (int(v) for v in stats[i, :4])
-        inner = lab[y:y + h, x:x + w] == i
+    m, (x0, y0, _, _) = win
+    for comp in masks.components(masks.median_blur(m, ksize), min_px):
+        x, y, w, h = comp.box
         x, y = x + x0, y + y0
         if depth is not None and focal_px is not None:
-            z = depth[y:y + h, x:x + w][inner]
+            z = depth[y:y + h, x:x + w][comp.mask]
             z = z[np.isfinite(z)]
             if len(z) == 0:
                 continue
             # each pixel covers (z/fx) x (z/fy) m^2 at its depth
-            a_m2 = float(np.median(z)) ** 2 * a / (focal_px[0] * focal_px[1])
+            a_m2 = float(np.median(z)) ** 2 * comp.area / (focal_px[0] * focal_px[1])
             if not area_m2[0] <= a_m2 <= area_m2[1]:
                 continue
-        blob = np.zeros((H, W), bool)
-        blob[y:y + h, x:x + w] = inner
-        return a, (x, y, w, h), float(cents[i][0]) + x0, blob
+        blob = np.zeros(mask_u8.shape, bool)
+        blob[y:y + h, x:x + w] = comp.mask
+        return comp.area, (x, y, w, h), comp.centroid[0] + x0, blob
     return 0, None, 0.0, None
 
 
@@ -430,8 +410,8 @@ def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | No
        best peaks at least ``min_separation`` apart are the gloves.
     3. The ranges come from the blob pixels (chroma >= half the threshold, hue within 25)
        of the first ``grabcut_frames`` frames, as for seeding. ``grabcut=True`` first runs
-       GrabCut on the padded blob rectangles: measured 10x slower and lower F1 with the
-       default labelling (tools/bench/bench_ingest_f1.py), so it is off.
+       GrabCut on the padded blob rectangles: slower and lower F1 with the default
+       labelling in tools/bench/bench_ingest_f1.py (docs/ingest.md), so it is off.
     4. LEFT vs RIGHT: the camera faces the person, so the person's LEFT hand appears on the
        image's RIGHT: the blob further right on average over the frames showing both (hands
        cross at times) is LEFT (label 1). ``left_hue``
@@ -459,67 +439,106 @@ def _frame_prep(im: np.ndarray, d: np.ndarray | None, chroma_min: int, depth_min
 
 def _propose(imgs, deps, pool, params: ProposalParams, left_hue, swap, source, depth_min_m, depth_max_m,
              grabcut, focal_px) -> ColourModel:
+    """:func:`propose_model`'s steps on the frames (``pool`` runs the per-frame work)."""
     prep = list(pool.map(lambda a: _frame_prep(a[0], a[1], params.chroma_min, depth_min_m, depth_max_m),
                          zip(imgs, deps, strict=True)))
     hsvs, oks, sels, goods, hues = (list(x) for x in zip(*prep, strict=True))
-    # chromatic pixels with valid depth, once per frame (not once per hue peak)
+    # 1. chromatic pixels with valid depth, once per frame (not once per hue peak)
     hist = _hue_histogram(hsvs, sels)
-    area_img = imgs[0].shape[0] * imgs[0].shape[1]
-    min_area = params.min_area_frac * area_img
-
-    # local maxima of the circular histogram, highest first
-    peaks = [i for i in range(180) if hist[i] > 0 and hist[i] >= hist[i - 1] and hist[i] >= hist[(i + 1) % 180]]
-    peaks.sort(key=lambda i: -hist[i])
+    min_area = params.min_area_frac * imgs[0].shape[0] * imgs[0].shape[1]
+    # 2. a candidate glove per hue peak, the two best far enough apart
     cands: list[_Candidate] = []
-    for pk in peaks:
+    for pk in _hue_peaks(hist):
         if len(cands) >= params.max_peaks:
             break
         if any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands):
             continue
-        lo, hi = (pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180
-        areas, chromas, rects, cxs, ious, prev, masks = [], [], [], [], [], None, []
+        cand = _peak_candidate(pk, hsvs, hues, goods, deps, pool, params, focal_px, min_area)
+        if cand is not None:
+            cands.append(cand)
+    chosen = _two_gloves(cands, params, source, len(imgs), min_area)
+    # 4. which is LEFT; 3. each glove's range from its blob pixels
+    chosen, rule = _left_then_right(chosen, left_hue, swap)
+    ranges = [_blob_range(c, imgs, hsvs, oks, params, grabcut) for c in chosen]
+    prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),
+            "hues": {"left": chosen[0].hue, "right": chosen[1].hue},
+            "blob_rects_first_frame": {"left": chosen[0].rects[0], "right": chosen[1].rects[0]},
+            "left_right_rule": rule, "grabcut": grabcut, "swap": swap,
+            "left_hue_option": left_hue}
+    return ColourModel(ranges[0], ranges[1], prov)
 
-        def component(a, lo=lo, hi=hi):
-            hue, good, dep = a
-            return _glove_component(cv2.bitwise_and(_hue_mask_u8(hue, lo, hi), good), dep, focal_px,
-                                    params.hand_area_m2, min_area)
 
-        comps = list(pool.map(component, zip(hues, goods, deps, strict=True)))
-        for hsv, (a, r, c, blob) in zip(hsvs, comps, strict=True):
-            rects.append(r if a >= min_area else None)
-            cxs.append(c if a >= min_area else None)
-            masks.append(blob if a >= min_area else None)
-            if a >= min_area:
-                areas.append(a)
-                # the blob is False outside its rectangle: the same pixels, in the same order
-                x, y, w, h = r
-                box, inner = hsv[y:y + h, x:x + w], blob[y:y + h, x:x + w]
-                chromas.append(float((box[..., 1][inner].astype(np.float64) * box[..., 2][inner]).mean() / 255.0))
-                if prev is not None:
-                    (px, py, pw, ph), pb = prev
-                    x0, y0 = min(x, px), min(y, py)
-                    x1, y1 = max(x + w, px + pw), max(y + h, py + ph)
-                    u, v = pb[y0:y1, x0:x1], blob[y0:y1, x0:x1]
-                    ious.append(np.count_nonzero(u & v) / max(1, np.count_nonzero(u | v)))
-                prev = r, blob
-        if areas and np.mean(chromas) >= params.glove_chroma_min:
-            motion = 1.0 - float(np.mean(ious)) if ious else 0.5
-            cands.append(_Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), tuple(cxs),
-                                    tuple(rects), motion, len(areas) / len(hsvs), tuple(masks)))
-    cands.sort(key=lambda c: -c.score)
+def _hue_peaks(hist: np.ndarray) -> list[int]:
+    """Local maxima of the circular 180-bin histogram, highest first."""
+    peaks = [i for i in range(180) if hist[i] > 0 and hist[i] >= hist[i - 1] and hist[i] >= hist[(i + 1) % 180]]
+    peaks.sort(key=lambda i: -hist[i])
+    return peaks
+
+
+def _peak_candidate(pk: int, hsvs, hues, goods, deps, pool, params: ProposalParams, focal_px,
+                    min_area: float) -> _Candidate | None:
+    """The glove candidate of hue peak ``pk``: per frame, the hand-sized blob of the chromatic
+    pixels within ``peak_halfwidth`` of it; None when it has none or is too dull."""
+    lo, hi = (pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180
+
+    def component(a):
+        hue, good, dep = a
+        return _glove_component(cv2.bitwise_and(_hue_mask_u8(hue, lo, hi), good), dep, focal_px,
+                                params.hand_area_m2, min_area)
+
+    comps = list(pool.map(component, zip(hues, goods, deps, strict=True)))
+    areas, chromas, rects, cxs, ious, prev, blobs = [], [], [], [], [], None, []
+    for hsv, (a, r, c, blob) in zip(hsvs, comps, strict=True):
+        found = a >= min_area
+        rects.append(r if found else None)
+        cxs.append(c if found else None)
+        blobs.append(blob if found else None)
+        if not found:
+            continue
+        areas.append(a)
+        # the blob is False outside its rectangle: the same pixels, in the same order
+        x, y, w, h = r
+        box, inner = hsv[y:y + h, x:x + w], blob[y:y + h, x:x + w]
+        chromas.append(float((box[..., 1][inner].astype(np.float64) * box[..., 2][inner]).mean() / 255.0))
+        if prev is not None:
+            ious.append(_box_iou(prev, (r, blob)))
+        prev = r, blob
+    if not areas or np.mean(chromas) < params.glove_chroma_min:
+        return None
+    motion = 1.0 - float(np.mean(ious)) if ious else 0.5
+    return _Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), tuple(cxs), tuple(rects), motion,
+                      len(areas) / len(hsvs), tuple(blobs))
+
+
+def _box_iou(a: tuple[Rect, np.ndarray], b: tuple[Rect, np.ndarray]) -> float:
+    """IoU of two HxW bool blobs, each False outside its rectangle: counted in their union box."""
+    (ax, ay, aw, ah), am = a
+    (bx, by, bw, bh), bm = b
+    x0, y0 = min(ax, bx), min(ay, by)
+    x1, y1 = max(ax + aw, bx + bw), max(ay + ah, by + bh)
+    u, v = am[y0:y1, x0:x1], bm[y0:y1, x0:x1]
+    return np.count_nonzero(u & v) / max(1, np.count_nonzero(u | v))
+
+
+def _two_gloves(cands: list[_Candidate], params: ProposalParams, source, n_frames: int,
+                min_area: float) -> list[_Candidate]:
+    """The two best-scoring candidates at least ``min_separation`` apart; InputError without two."""
     chosen: list[_Candidate] = []
-    for c in cands:
+    for c in sorted(cands, key=lambda c: -c.score):
         if all(hue_distance(c.hue, o.hue) >= params.min_separation for o in chosen):
             chosen.append(c)
         if len(chosen) == 2:
-            break
-    if len(chosen) < 2:
-        found = ", ".join(f"hue {c.hue:.0f}" for c in chosen) or "none"
-        raise InputError(source, f"cannot find two distinct glove colours in the first {len(imgs)} frame(s) "
-                                 f"(chromatic blobs of at least {int(min_area)} px found: {found}); "
-                                 "give --left/--right rectangles or --model")
+            return chosen
+    found = ", ".join(f"hue {c.hue:.0f}" for c in chosen) or "none"
+    raise InputError(source, f"cannot find two distinct glove colours in the first {n_frames} frame(s) "
+                             f"(chromatic blobs of at least {int(min_area)} px found: {found}); "
+                             "give --left/--right rectangles or --model")
+
+
+def _left_then_right(chosen: list[_Candidate], left_hue: float | None, swap: bool) -> tuple[list[_Candidate], str]:
+    """(LEFT, RIGHT) glove and the rule that decided (see :func:`propose_model`, step 4)."""
     if left_hue is not None:
-        chosen.sort(key=lambda c: hue_distance(c.hue, left_hue))
+        chosen = sorted(chosen, key=lambda c: hue_distance(c.hue, left_hue))
         rule = f"glove hue nearest --left-hue {left_hue:g} is LEFT"
     else:
         # hands cross and overlap at times: decide by the mean column difference over all
@@ -536,38 +555,35 @@ def _propose(imgs, deps, pool, params: ProposalParams, left_hue, swap, source, d
         rule = ("blob further right in the image (mean over the proposal frames) is the person's LEFT "
                 "hand (camera faces the person)")
     if swap:
-        chosen.reverse()
+        chosen = chosen[::-1]
         rule += "; swapped by --swap"
+    return chosen, rule
 
-    ranges = []
-    for c in chosen:
-        px = []
-        n_gc = 0
-        for img, hsv, ok, r, blob in zip(imgs, hsvs, oks, c.rects, c.blobs, strict=True):
-            if r is None or n_gc >= params.grabcut_frames:
-                continue
-            n_gc += 1
-            x, y, w, h = r
-            if grabcut:
-                pad = max(4, int(0.15 * max(w, h)))
-                fg = grabcut_rect(img, (x - pad, y - pad, w + 2 * pad, h + 2 * pad))
-                win = (slice(None), slice(None))
-            else:
-                # the grown blob lies in its rectangle + the rim, and so does everything the
-                # rim's dilation (or erosion) reads: the same pixels, in the same order
-                rim = abs(params.blob_rim_px)
-                H, W = blob.shape
-                win = (slice(max(0, y - rim), min(H, y + h + rim)), slice(max(0, x - rim), min(W, x + w + rim)))
-                fg = _blob_pixels(np.ascontiguousarray(blob[win]), params.blob_rim_px)
-            box = hsv[win]
-            near = HSVRange((round(c.hue) - 25) % 180, (round(c.hue) + 25) % 180, 0, 255, 0, 255).mask(box)
-            sel = fg & ok[win] & near & _chroma_ok(box, int(params.chroma_min * params.pixel_chroma_frac))
-            px.append(box[sel])
-        ranges.append(HSVRange.from_pixels(np.concatenate(px), lo_pct=params.lo_pct, hi_pct=100 - params.lo_pct,
-                                           sv_margin=params.sv_margin))
-    prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),
-            "hues": {"left": chosen[0].hue, "right": chosen[1].hue},
-            "blob_rects_first_frame": {"left": chosen[0].rects[0], "right": chosen[1].rects[0]},
-            "left_right_rule": rule, "grabcut": grabcut, "swap": swap,
-            "left_hue_option": left_hue}
-    return ColourModel(ranges[0], ranges[1], prov)
+
+def _blob_range(c: _Candidate, imgs, hsvs, oks, params: ProposalParams, grabcut: bool) -> HSVRange:
+    """The HSV range of candidate ``c`` from its blob pixels (grown by ``blob_rim_px``, or
+    GrabCut-refined) in the first ``grabcut_frames`` frames that show it."""
+    px = []
+    n_gc = 0
+    for img, hsv, ok, r, blob in zip(imgs, hsvs, oks, c.rects, c.blobs, strict=True):
+        if r is None or n_gc >= params.grabcut_frames:
+            continue
+        n_gc += 1
+        x, y, w, h = r
+        if grabcut:
+            pad = max(4, int(0.15 * max(w, h)))
+            fg = grabcut_rect(img, (x - pad, y - pad, w + 2 * pad, h + 2 * pad))
+            win = (slice(None), slice(None))
+        else:
+            # the grown blob lies in its rectangle + the rim, and so does everything the
+            # rim's dilation (or erosion) reads: the same pixels, in the same order
+            rim = abs(params.blob_rim_px)
+            H, W = blob.shape
+            win = (slice(max(0, y - rim), min(H, y + h + rim)), slice(max(0, x - rim), min(W, x + w + rim)))
+            fg = masks.grow(np.ascontiguousarray(blob[win]), params.blob_rim_px)
+        box = hsv[win]
+        near = HSVRange((round(c.hue) - 25) % 180, (round(c.hue) + 25) % 180, 0, 255, 0, 255).mask(box)
+        sel = fg & ok[win] & near & _chroma_ok(box, int(params.chroma_min * params.pixel_chroma_frac))
+        px.append(box[sel])
+    return HSVRange.from_pixels(np.concatenate(px), lo_pct=params.lo_pct, hi_pct=100 - params.lo_pct,
+                                sv_margin=params.sv_margin)

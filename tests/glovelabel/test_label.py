@@ -8,7 +8,8 @@ import pytest
 
 from glovelabel.colour import ColourModel, HSVRange
 from glovelabel.errors import ConfigError
-from glovelabel.label import Labeller, LabelParams, chroma_gate, confusion, f1_scores, label_frame
+from glovelabel.chroma_gate import build_table
+from glovelabel.label import Labeller, LabelParams, confusion, f1_scores, label_frame
 
 _spec = importlib.util.spec_from_file_location("c2_blobs", Path(__file__).parent / "ingest" / "blobs.py")
 blobs = importlib.util.module_from_spec(_spec)
@@ -188,18 +189,6 @@ def test_box_restricted_labelling_equals_the_full_frame_reference(seed):
     assert want.any() and np.array_equal(got, want)
 
 
-@pytest.mark.parametrize("ksize", [1, 3, 5, 7, 15, 17])
-def test_median_blur_mask_equals_cv2_median_blur(ksize):
-    from glovelabel.label import median_blur_mask
-
-    rng = np.random.default_rng(ksize)
-    for _ in range(40):
-        h, w = (int(v) for v in rng.integers(1, 60, 2))
-        m = (rng.random((h, w)) < rng.random()).astype(np.uint8) * np.uint8(255)
-        want = m if ksize == 1 else cv2.medianBlur(m, ksize)
-        assert np.array_equal(median_blur_mask(m, ksize), want), (h, w)
-
-
 @pytest.mark.parametrize("shape", [(1, 1), (4, 1), (1, 4), (2, 2)])
 @pytest.mark.parametrize("refine", ["none", "depth"])
 def test_tiny_blobs_are_labelled_whole(shape, refine):
@@ -240,7 +229,7 @@ GATE_RANGES = (MODEL.left, MODEL.right, HSVRange(100, 130, 40, 200, 30, 220))  #
 
 
 def _yuv_table() -> np.ndarray:
-    """RGB of every (Y, U, V), shape 256x256x256x3, built independently of label.chroma_gate: one
+    """RGB of every (Y, U, V), shape 256x256x256x3, built independently of chroma_gate.build_table: one
     512x512 I420 frame per Y value, chroma (U, V) = (row, column) of the 256x256 chroma plane."""
     u, v = np.meshgrid(np.arange(256, dtype=np.uint8), np.arange(256, dtype=np.uint8), indexing="ij")
     table = np.empty((256, 256, 256, 3), np.uint8)
@@ -256,10 +245,8 @@ def yuv_table():
 
 
 def test_chroma_gate_is_exact_over_all_yuv_triples(yuv_table):
-    from glovelabel.label import chroma_gate
-
-    gate = chroma_gate(GATE_RANGES)
-    assert np.array_equal(chroma_gate(GATE_RANGES, threads=1), gate)  # the split over threads is the same
+    gate = build_table(GATE_RANGES)
+    assert np.array_equal(build_table(GATE_RANGES, threads=1), gate)  # the split over threads is the same
     hsv = cv2.cvtColor(yuv_table.reshape(256, -1, 3), cv2.COLOR_RGB2HSV).reshape(256, 65536, 3)
     for i, r in enumerate(GATE_RANGES):
         # bit i of pair U*256+V <=> some Y passes range i
@@ -273,7 +260,7 @@ def test_chroma_gate_is_exact_over_all_yuv_triples(yuv_table):
 def test_i420_conversion_is_a_function_of_each_pixels_yuv(yuv_table, h, w):
     # the gate assumes OpenCV's I420 -> RGB gives a pixel the RGB of its own Y and its 2x2
     # block's (U, V), whatever the frame size and position (SIMD body or scalar tail)
-    from glovelabel.label import chroma_pairs
+    from glovelabel.chroma_gate import chroma_pairs
 
     rng = np.random.default_rng(h * w)
     i420 = rng.integers(0, 256, (h * 3 // 2, w), dtype=np.uint8)
@@ -299,7 +286,7 @@ def _i420_scene(seed: int):
 @functools.lru_cache(maxsize=1)
 def _model_gate():
     """MODEL's chroma gate, built once for the whole module (~45 ms)."""
-    return chroma_gate((MODEL.left, MODEL.right))
+    return build_table((MODEL.left, MODEL.right))
 
 
 def _separate(i420):
@@ -344,11 +331,11 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
 def test_banded_hsv_test_of_scattered_candidates_gives_the_same_labels(seed, band, monkeypatch):
     # the gate's candidates tested band by band (what scattered clutter gets) must give the
     # full-frame labels exactly; forced here for every box, with bands down to one block row
-    import glovelabel.label as lab_mod
+    import glovelabel.chroma_gate as gate_mod
     from glovelabel.shards import depth_to_raw
 
-    monkeypatch.setattr(lab_mod, "_GATE_BAND", band)
-    monkeypatch.setattr(lab_mod, "_GATE_SPARSE", 2.0)  # every box counts as sparse
+    monkeypatch.setattr(gate_mod, "_BAND", band)
+    monkeypatch.setattr(gate_mod, "_SPARSE", 2.0)  # every box counts as sparse
     rgb, depth = _i420_scene(seed)
     raw = depth_to_raw(depth, 0.001)
     full, banded = Labeller(MODEL), Labeller(MODEL)
