@@ -250,7 +250,7 @@ class Labeller:
 def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, depth_unit_m: float | None, i420) -> None:
     """ConfigError unless colour (RGB, or the I420 planes when ``rgb`` is None) and depth are
     on one pixel grid, and ``depth_unit_m`` comes with uint16 depth only."""
-    if rgb is None:  # the decoder's planes only (ContainerRecording.color_rgb off)
+    if rgb is None:  # the decoder's planes only (read with ReadOptions(rgb=False))
         if i420 is None or len(i420.shape) != 2 or i420.dtype != np.uint8:
             raise ConfigError("label() needs the RGB colour or the I420 planes")
         if i420.shape[0] * 2 % 3 or i420.shape != (depth.shape[0] * 3 // 2, depth.shape[1]):
