@@ -8,23 +8,26 @@ It covers what every trainer here needs and nothing model-specific:
   even in one process), so ``--resume`` reproduces the uninterrupted run exactly;
 * CUDA mixed precision (autocast + GradScaler), a no-op on CPU;
 * atomic checkpoints carrying model, optimiser, scheduler, scaler, epoch, config, metrics and
-  the Python / NumPy / torch (/ CUDA) RNG states, loaded with ``weights_only=True``;
-* a metric logger (CSV + JSON lines, TensorBoard when installed) and a NaN guard.
+  the Python / NumPy / torch (/ CUDA) RNG states, loaded with ``weights_only=True``; a
+  :class:`Checkpointer` writes ``last.pt`` / ``best.pt`` of a run and resumes from ``last.pt``;
+* a weight EMA (:func:`make_ema`, ``torch.optim.swa_utils.AveragedModel``);
+* a metric logger (CSV + JSON lines, TensorBoard when installed), a NaN guard that stops every
+  rank together (:func:`check_finite_all`) and a progress bar (:class:`Progress`);
+* ONE training loop: :func:`train_one_epoch` for an epoch, :func:`fit` for a run, both driven
+  by a :class:`Task` (the task's loss, evaluation and metric names).
 
-Typical loop::
+Typical use (``seg/train.py`` and ``pose/train.py`` do this)::
 
     ctx = setup_distributed()
     model = wrap_model(model, ctx)
+    state = TrainState(model, optimizer, scheduler, make_scaler(ctx))
+    ckpt = Checkpointer(run_dir, config, is_main=ctx.is_main)
+    start = int(ckpt.resume(state, ctx.device)["epoch"]) if resuming else 0
     loader = make_loader(ds, 32, shuffle=True, ctx=ctx, workers=2, seed=seed)
-    for epoch in range(start, epochs):
-        set_epoch(loader, epoch)
-        for step, batch in enumerate(loader):
-            with autocast(ctx):
-                loss = ...
-            check_finite(loss, f"epoch {epoch} step {step}")
-            ...
-        if ctx.is_main:
-            save_checkpoint(run / "last.pt", model=model, optimizer=opt, epoch=epoch + 1, ...)
+    task = Task(loss=lambda model, batch: (loss, batch_size), evaluate=lambda model: {"val": {...}})
+    with Progress(ctx.is_main, epochs, start, len(loader)) as bar:
+        best = fit(task, state, loader, ctx, epochs=epochs, start=start, checkpointer=ckpt,
+                   logger=MetricLogger(run_dir, enabled=ctx.is_main), progress=bar)
     cleanup_distributed(ctx)
 """
 
@@ -38,9 +41,10 @@ import json
 import os
 import platform
 import random
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -133,7 +137,13 @@ def all_reduce_sum(t: torch.Tensor, ctx: DistContext) -> torch.Tensor:
         import torch.distributed as dist
 
         # Gloo cannot reduce every integer dtype on every build; int64 and float64 are safe.
-        dist.all_reduce(t, op=dist.ReduceOp.SUM)
+        if ctx.backend == "nccl" and t.device.type != "cuda":
+            # NCCL reduces CUDA tensors only; the trainers' small statistics live on the CPU.
+            on_dev = t.to(ctx.device)
+            dist.all_reduce(on_dev, op=dist.ReduceOp.SUM)
+            t.copy_(on_dev.cpu())
+        else:
+            dist.all_reduce(t, op=dist.ReduceOp.SUM)
     return t
 
 
@@ -412,25 +422,281 @@ class MetricLogger:
             self._tb.close()
 
 
+_NAN_ADVICE = "training stopped and the last good checkpoint was kept (check the data or lower the learning rate)"
+
+
 def check_finite(loss: torch.Tensor, where: str) -> None:
     """Raise TrainingError("NaN loss at <where>: ...") when ``loss`` is NaN or infinite."""
     if not bool(torch.isfinite(loss.detach()).all()):
         raise TrainingError(f"NaN loss at {where}: loss is {loss.detach().float().flatten()[0].item()}; "
-                            "training stopped and the last good checkpoint was kept "
-                            "(check the data or lower the learning rate)")
+                            + _NAN_ADVICE)
 
 
-def iter_batches_progress(iterable, total: int, description: str, enabled: bool = True) -> Iterator:
-    """Wrap ``iterable`` in a rich progress bar (shown on the main rank only)."""
-    if not enabled:
-        yield from iterable
+def check_finite_all(loss: torch.Tensor, ctx: DistContext, where: str) -> None:
+    """:func:`check_finite` that stops every rank together: under DDP a rank that raised alone
+    would leave the others waiting forever in the next gradient all-reduce. The ranks sum a
+    "not finite" flag, so all of them raise the same TrainingError at the same step."""
+    if ctx.world_size <= 1:
+        check_finite(loss, where)
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
+    flag = torch.tensor([0.0 if bool(torch.isfinite(loss.detach()).all()) else 1.0], dtype=torch.float64)
+    bad = int(all_reduce_sum(flag, ctx).item())
+    if bad:
+        raise TrainingError(f"NaN loss at {where} (on {bad} of {ctx.world_size} ranks): {_NAN_ADVICE}")
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TimeRemainingColumn(), transient=False) as prog:
-        task = prog.add_task(description, total=total)
-        for item in iterable:
-            yield item
-            prog.advance(task)
+
+# --- progress ------------------------------------------------------------------------------
+
+class Progress:
+    """A rich progress bar over every batch of epochs ``start..epochs-1`` (``steps`` batches
+    each); a no-op when not ``enabled`` (pass ``progress and ctx.is_main``: other ranks stay
+    silent). Rich draws no live bar when the output is not a terminal.
+
+    :func:`fit` calls :meth:`step` after every batch and :meth:`epoch_done` after each epoch's
+    checkpoints; subclasses override :meth:`summary` for a line per epoch above the bar."""
+
+    def __init__(self, enabled: bool, epochs: int, start: int, steps: int):
+        self.enabled, self.epochs, self.start, self.steps = enabled, epochs, start, steps
+        self.prog = None
+
+    def __enter__(self) -> "Progress":
+        if self.enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, \
+                TimeRemainingColumn
+            from rich.progress import Progress as RichProgress
+
+            self.prog = RichProgress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                     TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"))
+            self.prog.__enter__()
+            self.task = self.prog.add_task("train", total=(self.epochs - self.start) * self.steps, info="")
+        return self
+
+    def step(self, epoch: int, loss: float) -> None:
+        """One batch of ``epoch`` (0-based) done with mean loss ``loss``."""
+        if self.prog:
+            self.prog.update(self.task, advance=1, description=f"epoch {epoch + 1}/{self.epochs}",
+                             info=f"loss {loss:.4f}")
+
+    def epoch_done(self, epoch: int, metrics: dict) -> None:
+        """Epoch ``epoch`` (0-based) finished with ``metrics`` ({split: {name: value}})."""
+        line = self.summary(epoch, metrics) if self.prog else None
+        if line:
+            self.prog.console.print(line)
+
+    def summary(self, epoch: int, metrics: dict) -> str | None:
+        """The line printed for a finished epoch (None: nothing)."""
+        return None
+
+    def __exit__(self, *exc) -> None:
+        if self.prog:
+            self.prog.__exit__(*exc)
+
+
+# --- weight averaging ----------------------------------------------------------------------
+
+def ema_multi_avg_fn(decay: float) -> Callable:
+    """``multi_avg_fn`` for ``AveragedModel``: after optimiser step ``t`` (= ``num_averaged``
+    with :func:`make_ema`) ``ema = d * ema + (1 - d) * current`` with the usual warm-up
+    ``d = min(decay, (1 + t) / (10 + t))``, so the first steps do not freeze the random start;
+    tensors that are not floating point (BatchNorm's ``num_batches_tracked``) are copied."""
+
+    @torch.no_grad()
+    def update(averaged: list[torch.Tensor], current: list[torch.Tensor], num_averaged) -> None:
+        if averaged[0].dtype.is_floating_point:
+            t = int(num_averaged)
+            d = min(decay, (1 + t) / (10 + t))
+            torch._foreach_lerp_(averaged, current, 1.0 - d)
+        else:
+            for a, c in zip(averaged, current, strict=True):
+                a.copy_(c)
+
+    return update
+
+
+def make_ema(model: nn.Module, decay: float) -> "torch.optim.swa_utils.AveragedModel":
+    """An exponential moving average of ``model``'s parameters AND buffers (BatchNorm running
+    statistics averaged too: ``use_buffers=True``), per :func:`ema_multi_avg_fn`.
+
+    Call ``ema.update_parameters(unwrap(model))`` after every optimiser step (:func:`train_one_epoch`
+    does); ``ema.module`` is the averaged network. ``n_averaged`` starts at 1 (the starting weights
+    are the first "average"), so optimiser steps averaged = ``n_averaged - 1`` (:func:`ema_steps`)."""
+    from torch.optim.swa_utils import AveragedModel
+
+    net = unwrap(model)
+    ema = AveragedModel(net, multi_avg_fn=ema_multi_avg_fn(float(decay)), use_buffers=True)
+    ema.update_parameters(net)  # n_averaged 0 -> 1 copies the weights it already holds
+    ema.module.requires_grad_(False)
+    return ema
+
+
+def ema_steps(ema) -> int:
+    """Optimiser steps averaged into ``ema`` (the checkpoints' ``ema_steps``)."""
+    return int(ema.n_averaged) - 1
+
+
+def set_ema_steps(ema, steps: int) -> None:
+    ema.n_averaged.fill_(int(steps) + 1)
+
+
+@dataclass
+class TrainState:
+    """What a run trains and checkpoints: the (maybe DDP-wrapped) model, its optimiser, optional
+    scheduler (stepped once per epoch), GradScaler and EMA (:func:`make_ema`)."""
+
+    model: nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: Any = None
+    scaler: torch.amp.GradScaler | None = None
+    ema: Any = None
+
+    @property
+    def eval_model(self) -> nn.Module:
+        """What validation, the checkpoints' ``model_state``, eval and export use: the averaged
+        weights with an EMA, else the trained model."""
+        return self.ema.module if self.ema is not None else self.model
+
+
+class Checkpointer:
+    """A run's checkpoints: ``RUN/last.pt`` after every epoch and ``RUN/best.pt`` whenever the
+    score improved (``keep_best``), written atomically by the main rank (temp file + rename: a
+    kill leaves the previous file), each carrying ``config``.
+
+    With an EMA, ``model_state`` holds the averaged weights (what eval and export load) and
+    ``train_model_state`` + ``ema_steps`` the optimiser's own weights and the EMA's step count,
+    for an exact resume. Checkpoints written before the EMA was an ``AveragedModel`` have the
+    same keys and resume the same way."""
+
+    def __init__(self, run_dir: str | os.PathLike, config: dict, *, is_main: bool = True, keep_best: bool = True):
+        self.run_dir, self.config, self.is_main, self.keep_best = Path(run_dir), config, is_main, keep_best
+
+    @property
+    def last(self) -> Path:
+        return self.run_dir / "last.pt"
+
+    def save(self, state: TrainState, epoch: int, metrics: dict, best: dict | None = None,
+             improved: bool = False) -> None:
+        """Write last.pt (and best.pt when ``improved``) after ``epoch`` completed epochs; no-op
+        off the main rank."""
+        if not self.is_main:
+            return
+        extra = None
+        if state.ema is not None:
+            extra = {"train_model_state": unwrap(state.model).state_dict(), "ema_steps": ema_steps(state.ema)}
+        names = ["last.pt"] + (["best.pt"] if improved and self.keep_best else [])
+        for name in names:
+            save_checkpoint(self.run_dir / name, model=state.eval_model, optimizer=state.optimizer,
+                            scheduler=state.scheduler, scaler=state.scaler, epoch=epoch, config=self.config,
+                            metrics=metrics, best=best, extra=extra)
+
+    def resume(self, state: TrainState, map_location="cpu") -> dict:
+        """Load last.pt into ``state`` (and restore the RNG states); returns its payload."""
+        ck = load_checkpoint(self.last, model=state.eval_model, optimizer=state.optimizer,
+                             scheduler=state.scheduler, scaler=state.scaler, map_location=map_location)
+        if state.ema is not None:
+            if "train_model_state" not in ck:
+                raise TrainingError(f"{self.last}: run was trained without --ema; resume it without --ema")
+            unwrap(state.model).load_state_dict(ck["train_model_state"])
+            set_ema_steps(state.ema, int(ck.get("ema_steps", 0)))
+        return ck
+
+
+# --- the training loop ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EpochStats:
+    """One epoch of training over all ranks: mean loss per sample, samples seen, wall seconds,
+    the learning rate the epoch used and the one after the scheduler's step (the next epoch's)."""
+
+    loss: float
+    samples: int
+    seconds: float
+    lr: float
+    lr_next: float
+
+
+LossFn = Callable[[nn.Module, Any], "tuple[torch.Tensor, int]"]
+
+
+def train_one_epoch(model: nn.Module, loss_fn: LossFn, loader, optimizer: torch.optim.Optimizer,
+                    ctx: DistContext, epoch: int, *, scaler: torch.amp.GradScaler | None = None, ema=None,
+                    progress: Progress | None = None) -> EpochStats:
+    """Train ``model`` for one pass over ``loader``; ``epoch`` is 0-based (messages say epoch + 1).
+
+    ``loss_fn(model, batch) -> (mean loss, samples in the batch)`` moves the batch to the device
+    and runs the forward pass (under :func:`autocast` where it wants mixed precision). A NaN
+    loss on any rank stops all ranks (:func:`check_finite_all`) before the optimiser step. The
+    returned ``lr_next`` is the current lr (the caller steps the scheduler)."""
+    scaler = scaler or GradScaler("cpu", enabled=False)
+    model.train()
+    lr = optimizer.param_groups[0]["lr"]
+    t0 = time.perf_counter()
+    total, seen = 0.0, 0
+    for step, batch in enumerate(loader):
+        loss, n = loss_fn(model, batch)
+        check_finite_all(loss, ctx, f"epoch {epoch + 1} step {step + 1}")
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
+        if ema is not None:
+            ema.update_parameters(unwrap(model))
+        value = loss.item()
+        total += value * n
+        seen += n
+        if progress is not None:
+            progress.step(epoch, value)
+    seconds = time.perf_counter() - t0
+    sums = all_reduce_sum(torch.tensor([total, seen], dtype=torch.float64), ctx)
+    return EpochStats(sums[0].item() / max(sums[1].item(), 1), int(sums[1].item()), seconds, lr,
+                      optimizer.param_groups[0]["lr"])
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a task (segmentation, pose) gives the shared loop; everything else is the engine's.
+
+    ``loss``: see :func:`train_one_epoch`. ``evaluate(eval_model) -> {split: {name: value}}``
+    runs on EVERY rank after each epoch (return ``{}`` where a rank has nothing; it may
+    all-reduce). ``train_metrics(stats) -> {name: value}``: the task's names for the "train"
+    row. ``best(metrics) -> {"score": s, "criterion": text, ...}`` ranks epochs (higher is
+    better; best.pt is written when it improves); None: no best epoch. ``on_epoch(epoch,
+    metrics)`` runs on the main rank after logging and before the epoch's checkpoint."""
+
+    loss: LossFn
+    evaluate: Callable[[nn.Module], dict] = lambda model: {}
+    train_metrics: Callable[[EpochStats], dict] = lambda s: {"loss": s.loss, "samples": s.samples,
+                                                             "seconds": s.seconds, "lr": s.lr}
+    best: Callable[[dict], dict] | None = None
+    on_epoch: Callable[[int, dict], None] | None = None
+
+
+def fit(task: Task, state: TrainState, loader, ctx: DistContext, *, epochs: int, start: int = 0,
+        checkpointer: Checkpointer, logger: MetricLogger, progress: Progress | None = None,
+        best: dict | None = None) -> dict | None:
+    """Train epochs ``start..epochs-1``: per epoch set the loader's epoch, :func:`train_one_epoch`,
+    step the scheduler, evaluate, log every split at step = completed epochs, track the best
+    epoch, checkpoint, report progress, and wait for every rank. Returns the best entry
+    (``{"epoch", "score", "criterion", ...}``, or ``best`` unchanged without ``task.best``)."""
+    for epoch in range(start, epochs):
+        set_epoch(loader, epoch)
+        stats = train_one_epoch(state.model, task.loss, loader, state.optimizer, ctx, epoch, scaler=state.scaler,
+                                ema=state.ema, progress=progress)
+        if state.scheduler is not None:
+            state.scheduler.step()
+            stats = replace(stats, lr_next=state.optimizer.param_groups[0]["lr"])
+        metrics = {"train": task.train_metrics(stats), **task.evaluate(state.eval_model)}
+        for split, values in metrics.items():
+            if values:
+                logger.log(epoch + 1, split, values)
+        improved = False
+        if task.best is not None:
+            entry = {"epoch": epoch + 1, **task.best(metrics)}
+            improved = best is None or entry["score"] > best["score"]
+            best = entry if improved else best
+        if task.on_epoch is not None and ctx.is_main:
+            task.on_epoch(epoch, metrics)
+        checkpointer.save(state, epoch + 1, metrics, best, improved)
+        if progress is not None:
+            progress.epoch_done(epoch, metrics)
+        barrier(ctx)
+    return best

@@ -11,7 +11,6 @@ leak the test set into model selection.
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -45,7 +44,7 @@ class TrainConfig:
     device: str = "auto"
     threads: int = 0  # torch CPU threads; 0 keeps torch's default
     max_train_frames: int = 0  # 0 = all; >0 subsamples the training set evenly (quick runs)
-    channels_last: bool = True  # NHWC: ~1.45x faster CrossInfoMobileNet training on CPU (depthwise convs)
+    channels_last: bool = True  # NHWC: faster CrossInfoMobileNet training on CPU (depthwise convs; ADR 0006)
     model_kwargs: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -151,127 +150,144 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
 
     ``resume``: continue from ``OUT/last.pt`` when present (the config must match). Without
     ``resume`` or ``force`` an existing run folder is refused. Returns the eval summary dict.
-    Under torchrun it runs as DistributedDataParallel, the global batch split across the ranks.
+    Under torchrun it runs as DistributedDataParallel, the global batch split across the ranks;
+    a NaN loss on any rank stops every rank with the same error.
     """
     from hpe_train.pose.shards import open_dataset_dir
 
     out = Path(cfg.out)
     if cfg.epochs < 1 or cfg.batch_size < 1:
         raise ConfigError("--epochs and --batch-size must be positive")
-    last = out / "last.pt"
     if (out / DONE).exists() and not force:
         if resume:
             log(f"{out}: already finished (done.json); nothing to do")
             return json.loads((out / "eval.json").read_text())
         raise ConfigError(f"{out}: a finished run is there; pass --force to retrain or choose another --out")
-    if last.exists() and not (resume or force):
+    if (out / "last.pt").exists() and not (resume or force):
         raise ConfigError(f"{out}: holds a checkpoint; pass --resume to continue it or --force to start over")
 
     shards = open_dataset_dir(cfg.data)
-    tr_names, te_names = split_subjects(list(shards), cfg.test_subjects, cfg.train_subjects)
+    names = split_subjects(list(shards), cfg.test_subjects, cfg.train_subjects)
     _check_model(cfg.model)
     # torch is imported only now, so bad options and data fail within a fraction of a second.
+    from hpe_train import engine
+
+    ctx = engine.setup_distributed(cfg.device)
+    try:
+        return _train(cfg, ctx, shards, names, resume and not force, progress, log)
+    finally:
+        engine.cleanup_distributed(ctx)
+
+
+def _train(cfg: TrainConfig, ctx, shards: dict, names: tuple[list[str], list[str]], resume: bool, progress: bool,
+           log) -> dict | None:
     import torch
 
     from glovelabel.atomic import write_json
     from hpe_train import engine
-    from hpe_train.pose.baseline import MeanPose
     from hpe_train.pose.dataset import PoseCropDataset
+
+    out, (tr_names, te_names) = Path(cfg.out), names
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    engine.seed_everything(cfg.seed)
+    train_ds = PoseCropDataset([shards[s] for s in tr_names], augment=cfg.augment, cube_mm=cfg.cube_mm,
+                               seed=cfg.seed)
+    test_ds = PoseCropDataset([shards[s] for s in te_names], augment=False, cube_mm=cfg.cube_mm)
+    fit_ds = _subsample(train_ds, cfg.max_train_frames)
+    state = _make_state(cfg, ctx)
+    ckpt = engine.Checkpointer(out, cfg.to_dict(), is_main=ctx.is_main, keep_best=False)
+    resumed = resume and ckpt.last.exists()
+    start = _resume(cfg, state, ckpt, ctx, log) if resumed else 0
+    if not resumed and ctx.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        for p in (out / DONE, out / "eval.json", out / "eval.npz"):
+            p.unlink(missing_ok=True)
+    if ctx.is_main:
+        write_json(out / "config.json", {"tool_version": __version__, **cfg.to_dict(),
+                                         "train_subject_list": tr_names, "test_subject_list": te_names})
+    logger = engine.MetricLogger(out, enabled=ctx.is_main, resume_step=start if start else None)
+    # --batch-size is the global batch (thesis: 128 = 2 GPUs x 64): each rank takes its share.
+    loader = engine.make_loader(fit_ds, max(1, cfg.batch_size // ctx.world_size), shuffle=True, ctx=ctx,
+                                workers=cfg.workers, seed=cfg.seed, drop_last=len(fit_ds) > cfg.batch_size)
+    with engine.Progress(progress and ctx.is_main, cfg.epochs, start, len(loader)) as bar:
+        engine.fit(_task(cfg, ctx, test_ds, log), state, loader, ctx, epochs=cfg.epochs, start=start,
+                   checkpointer=ckpt, logger=logger, progress=bar)
+    logger.close()
+    summary = None
+    if ctx.is_main:
+        summary = _final_eval(cfg, state.model, ctx, train_ds, test_ds, tr_names, te_names)
+        log(f"test {','.join(te_names)}: network {summary['network']['mean_error_mm']:.2f} mm, "
+            f"mean-pose baseline {summary['baseline']['mean_error_mm']:.2f} mm")
+    engine.barrier(ctx)
+    return summary
+
+
+def _make_state(cfg: TrainConfig, ctx):
+    import torch
+
+    from hpe_train import engine
+
+    # channels_last (NHWC) is the faster layout for the depthwise convolutions on CPU (ADR 0006).
+    fmt = torch.channels_last if cfg.channels_last else torch.contiguous_format
+    model = engine.wrap_model(_model_for(cfg).to(memory_format=fmt), ctx)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
+    return engine.TrainState(model, opt, sched, engine.make_scaler(ctx))
+
+
+def _resume(cfg: TrainConfig, state, ckpt, ctx, log) -> int:
+    """Load last.pt into ``state`` after checking it was saved with the same options; returns its epoch."""
+    payload = ckpt.resume(state, map_location=ctx.device)
+    old = TrainConfig.from_dict(payload["config"])
+    diff = [k for k in cfg.__dataclass_fields__ if k not in _RESUME_FREE and getattr(old, k) != getattr(cfg, k)]
+    if diff:
+        raise ConfigError(f"{ckpt.last}: saved with different {', '.join(diff)}; use the same options "
+                          f"or --force to start over")
+    start = int(payload["epoch"])
+    log(f"resuming {cfg.out} after epoch {start}")
+    return start
+
+
+def _task(cfg: TrainConfig, ctx, test_ds, log):
+    """Joint + heatmap loss; after each epoch the test subjects' mean joint error (main rank)."""
+    import torch
+
+    from hpe_train import engine
     from hpe_train.pose.evaluate import PoseMetrics
     from hpe_train.pose.heatmaps import make_heatmaps_torch
     from hpe_train.pose.loss import pose_loss
 
-    ctx = engine.setup_distributed(cfg.device)
-    try:
-        if cfg.threads:
-            torch.set_num_threads(cfg.threads)
-        engine.seed_everything(cfg.seed)
-        train_ds = PoseCropDataset([shards[s] for s in tr_names], augment=cfg.augment, cube_mm=cfg.cube_mm,
-                                   seed=cfg.seed)
-        test_ds = PoseCropDataset([shards[s] for s in te_names], augment=False, cube_mm=cfg.cube_mm)
-        fit_ds = _subsample(train_ds, cfg.max_train_frames)
-        net = _model_for(cfg)
-        fmt = torch.channels_last if cfg.channels_last else torch.contiguous_format
-        model = engine.wrap_model(net.to(memory_format=fmt), ctx)
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
-        scaler = engine.make_scaler(ctx)
-        start = 0
-        if last.exists() and resume and not force:
-            payload = engine.load_checkpoint(last, model=model, optimizer=opt, scheduler=sched, scaler=scaler,
-                                             map_location=ctx.device)
-            old = TrainConfig.from_dict(payload["config"])
-            diff = [k for k in cfg.__dataclass_fields__ if k not in _RESUME_FREE
-                    and getattr(old, k) != getattr(cfg, k)]
-            if diff:
-                raise ConfigError(f"{last}: saved with different {', '.join(diff)}; use the same options "
-                                  f"or --force to start over")
-            start = int(payload["epoch"])
-            log(f"resuming {out} after epoch {start}")
-        elif ctx.is_main:
-            out.mkdir(parents=True, exist_ok=True)
-            for p in (out / DONE, out / "eval.json", out / "eval.npz"):
-                p.unlink(missing_ok=True)
-        if ctx.is_main:
-            write_json(out / "config.json", {"tool_version": __version__, **cfg.to_dict(),
-                                             "train_subject_list": tr_names, "test_subject_list": te_names})
-        logger = engine.MetricLogger(out, enabled=ctx.is_main, resume_step=start if start else None)
-        # --batch-size is the global batch (thesis: 128 = 2 GPUs x 64): each rank takes its share.
-        per_rank = max(1, cfg.batch_size // ctx.world_size)
-        loader = engine.make_loader(fit_ds, per_rank, shuffle=True, ctx=ctx, workers=cfg.workers,
-                                    seed=cfg.seed, drop_last=len(fit_ds) > cfg.batch_size)
-        for epoch in range(start, cfg.epochs):
-            engine.set_epoch(loader, epoch)
-            model.train()
-            t0 = time.perf_counter()
-            sums = torch.zeros(2, dtype=torch.float64)
-            batches = engine.iter_batches_progress(loader, len(loader), f"epoch {epoch + 1}/{cfg.epochs}",
-                                                   enabled=progress and ctx.is_main)
-            for step, b in enumerate(batches):
-                x = b["depth"].to(ctx.device, non_blocking=True).contiguous(memory_format=fmt)
-                with engine.autocast(ctx):
-                    y = model(x)
-                loss, _ = pose_loss(y, b["joints"].to(ctx.device), make_heatmaps_torch(b["crop_px"].to(ctx.device)),
-                                    cfg.heatmap_weight)
-                engine.check_finite(loss, f"epoch {epoch + 1} step {step}")
-                opt.zero_grad(set_to_none=True)
-                scaler.scale(loss).backward()
-                scaler.step(opt)
-                scaler.update()
-                sums += torch.tensor([float(loss.detach()) * len(x), len(x)], dtype=torch.float64)
-            sched.step()
-            engine.all_reduce_sum(sums, ctx)
-            train_loss = float(sums[0] / max(sums[1], 1))
-            secs = time.perf_counter() - t0
-            metrics = {"loss": train_loss, "lr": opt.param_groups[0]["lr"], "epoch_s": secs,
-                       "samples": int(sums[1])}
-            if ctx.is_main:
-                pr = predict(model, test_ds, ctx)
-                m = PoseMetrics()
-                m.update(pr["pred_mm"], pr["gt_mm"])
-                test = {"mean_error_mm": m.compute()["mean_error_mm"]}
-                logger.log(epoch + 1, "train", metrics)
-                logger.log(epoch + 1, "test", test)
-                log(f"epoch {epoch + 1}/{cfg.epochs}: loss {train_loss:.5f}, test error "
-                    f"{test['mean_error_mm']:.2f} mm, {secs:.0f} s")
-                engine.save_checkpoint(last, model=model, optimizer=opt, scheduler=sched, scaler=scaler,
-                                       epoch=epoch + 1, config=cfg.to_dict(), metrics={**metrics, **test})
-            engine.barrier(ctx)
-        logger.close()
-        summary = None
-        if ctx.is_main:
-            summary = _final_eval(cfg, model, ctx, train_ds, test_ds, tr_names, te_names, MeanPose)
-            log(f"test {','.join(te_names)}: network {summary['network']['mean_error_mm']:.2f} mm, "
-                f"mean-pose baseline {summary['baseline']['mean_error_mm']:.2f} mm")
-        engine.barrier(ctx)
-        return summary
-    finally:
-        model = net = opt = None  # see engine.cleanup_distributed: no live DDP reducer at exit
-        engine.cleanup_distributed(ctx)
+    fmt = torch.channels_last if cfg.channels_last else torch.contiguous_format
+
+    def loss(model, b):
+        x = b["depth"].to(ctx.device, non_blocking=True).contiguous(memory_format=fmt)
+        with engine.autocast(ctx):
+            y = model(x)
+        heat = make_heatmaps_torch(b["crop_px"].to(ctx.device))
+        return pose_loss(y, b["joints"].to(ctx.device), heat, cfg.heatmap_weight)[0], len(x)
+
+    def evaluate(model) -> dict:
+        if not ctx.is_main:
+            return {}
+        pr = predict(model, test_ds, ctx)
+        m = PoseMetrics()
+        m.update(pr["pred_mm"], pr["gt_mm"])
+        return {"test": {"mean_error_mm": m.compute()["mean_error_mm"]}}
+
+    def train_metrics(s) -> dict:  # lr: the one after this epoch's decay step
+        return {"loss": s.loss, "lr": s.lr_next, "epoch_s": s.seconds, "samples": s.samples}
+
+    def on_epoch(epoch: int, metrics: dict) -> None:
+        log(f"epoch {epoch + 1}/{cfg.epochs}: loss {metrics['train']['loss']:.5f}, test error "
+            f"{metrics['test']['mean_error_mm']:.2f} mm, {metrics['train']['epoch_s']:.0f} s")
+
+    return engine.Task(loss=loss, evaluate=evaluate, train_metrics=train_metrics, on_epoch=on_epoch)
 
 
-def _final_eval(cfg, model, ctx, train_ds, test_ds, tr_names, te_names, MeanPose) -> dict:
+def _final_eval(cfg, model, ctx, train_ds, test_ds, tr_names, te_names) -> dict:
     from glovelabel.atomic import atomic_path, write_json
+    from hpe_train.pose.baseline import MeanPose
     from hpe_train.pose.evaluate import PoseMetrics, joint_errors
 
     out = Path(cfg.out)

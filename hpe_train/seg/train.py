@@ -16,7 +16,6 @@ Single process on CUDA (with AMP) or CPU, or DistributedDataParallel under ``tor
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,6 +28,7 @@ from glovelabel.atomic import write_json
 from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
 from glovelabel.errors import ConfigError, TrainingError
 from hpe_train import __version__, engine
+from hpe_train.models.registry import create_model, get_entry
 from hpe_train.seg.augment import AugmentParams
 from hpe_train.seg.dataset import DEFAULT_SIZE, SegDataset, open_shards, select_frames, split_by_recording
 from hpe_train.seg.metrics import SegConfusion
@@ -174,119 +174,35 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
     """Train HandSeg per ``cfg``; returns the summary dict (also written to RUN/summary.json).
 
     Raises TrainingError / InputError / ShardError / ConfigError for anything the user can fix;
-    a NaN loss stops training with last.pt and best.pt left as they were."""
-    from hpe_train.models.registry import create_model, get_entry
-
+    a NaN loss (on any rank) stops training with last.pt and best.pt left as they were."""
     _check_config(cfg)
     if get_entry(cfg.model).task != "seg":
         raise ConfigError(f"model {cfg.model!r} is not a segmentation model")
     ctx = engine.setup_distributed(cfg.device)
     try:
-        return _train(cfg, ctx, resume, force, progress, create_model)
+        return _train(cfg, ctx, resume, force, progress)
     finally:
         engine.cleanup_distributed(ctx)
 
 
-def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
+def _train(cfg: TrainConfig, ctx: engine.DistContext, resume: bool, force: bool, progress: bool) -> dict:
     out = _prepare_run_dir(cfg, resume, force) if ctx.is_main else Path(cfg.out)
     engine.barrier(ctx)
     shards, train_ds, val_ds, split = build_datasets(cfg)
     engine.seed_everything(cfg.seed)
-    model = create_model(cfg.model)
-    model = engine.wrap_model(model, ctx)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas))
-    scaler = engine.make_scaler(ctx)
-    # Stepped once per epoch; its state travels in the checkpoint, so resume keeps the curve.
-    sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs) if cfg.lr_schedule == "cosine"
-             else None)
-    config = cfg.to_dict()
-    config["train_data"] = train_ds.describe()
-    config["val_data"] = val_ds.describe() if val_ds is not None else None
-    config["world_size"] = ctx.world_size
-    weights = parse_class_weights(cfg.class_weights)
-    if weights == "auto":
-        weights = auto_class_weights(train_ds)
-    config["class_weights_used"] = list(weights) if weights else None
-    ema = WeightEMA(engine.unwrap(model), cfg.ema) if cfg.ema > 0 else None
-    start, best = 0, None
-    if resume:
-        ck = engine.load_checkpoint(out / "last.pt", model=ema.model if ema else model, optimizer=opt,
-                                    scheduler=sched, scaler=scaler, map_location=ctx.device)
-        if ema is not None:
-            if "train_model_state" not in ck:
-                raise TrainingError(f"{out / 'last.pt'}: run was trained without --ema; resume it without --ema")
-            engine.unwrap(model).load_state_dict(ck["train_model_state"])
-            ema.steps = int(ck.get("ema_steps", 0))
-        if ck["config"].get("model") != cfg.model:
-            raise TrainingError(f"{out / 'last.pt'}: run was trained as {ck['config'].get('model')!r}, "
-                                f"not {cfg.model!r}")
-        start, best = int(ck["epoch"]), ck.get("best")
-        if start >= cfg.epochs:
-            raise TrainingError(f"{out / 'last.pt'}: already trained {start} epochs; pass a larger --epochs")
+    state = _make_state(cfg, ctx)
+    config, weights = _run_config(cfg, ctx, train_ds, val_ds)
+    ckpt = engine.Checkpointer(out, config, is_main=ctx.is_main)
+    start, best = _resume(cfg, state, ckpt, ctx) if resume else (0, None)
     if ctx.is_main:
         write_json(out / "config.json", config)
     log = engine.MetricLogger(out, enabled=ctx.is_main, resume_step=start if resume else None)
     loader = engine.make_loader(train_ds, cfg.batch_size, shuffle=True, ctx=ctx, workers=cfg.workers,
                                 seed=cfg.seed, drop_last=len(train_ds) >= cfg.batch_size * ctx.world_size)
-    loss_fn = nn.CrossEntropyLoss(weight=torch.tensor(weights, device=ctx.device) if weights else None)
-    show = progress and ctx.is_main
     t_run = time.perf_counter()
-    bar = _Bar(show, cfg.epochs, start, len(loader))
-    with bar:
-        for epoch in range(start, cfg.epochs):
-            engine.set_epoch(loader, epoch)
-            model.train()
-            t0 = time.perf_counter()
-            total, n_seen = 0.0, 0
-            for step, (x, y) in enumerate(loader):
-                x = x.to(ctx.device, non_blocking=True)
-                y = y.to(ctx.device, non_blocking=True)
-                with engine.autocast(ctx):
-                    loss = loss_fn(model(x), y)
-                _check_all_finite(loss, ctx, f"epoch {epoch + 1} step {step + 1}")
-                opt.zero_grad(set_to_none=True)
-                scaler.scale(loss).backward()
-                scaler.step(opt)
-                scaler.update()
-                if ema is not None:
-                    ema.update(engine.unwrap(model))
-                total += loss.item() * len(x)
-                n_seen += len(x)
-                bar.step(epoch, loss.item())
-            dt = time.perf_counter() - t0
-            lr_now = opt.param_groups[0]["lr"]
-            if sched is not None:
-                sched.step()
-            stats = torch.tensor([total, n_seen], dtype=torch.float64)
-            engine.all_reduce_sum(stats, ctx)
-            train_metrics = {"loss": stats[0].item() / max(stats[1].item(), 1), "seconds": dt,
-                             "samples_per_s": stats[1].item() / dt, "lr": lr_now}
-            log.log(epoch + 1, "train", train_metrics)
-            val_metrics = {}
-            if val_ds is not None:
-                scores = validate(ema.model if ema else model, val_ds, ctx, cfg.batch_size, cfg.workers)
-                val_metrics = scores.flat()
-                log.log(epoch + 1, "val", val_metrics)
-            score = val_metrics.get("hand_f1", -train_metrics["loss"])
-            improved = best is None or score > best["score"]
-            if improved:
-                best = {"epoch": epoch + 1, "score": score,
-                        "criterion": "val hand_f1" if val_ds is not None else "-train loss", **val_metrics}
-            if ctx.is_main:
-                metrics = {"train": train_metrics, "val": val_metrics}
-                # with --ema the checkpoint's model_state is the averaged weights (what eval and
-                # export load); the optimiser's own weights travel beside them for --resume
-                saved = ema.model if ema else model
-                extra = {"train_model_state": engine.unwrap(model).state_dict(), "ema_steps": ema.steps} if ema \
-                    else None
-                engine.save_checkpoint(out / "last.pt", model=saved, optimizer=opt, scheduler=sched, scaler=scaler,
-                                       epoch=epoch + 1, config=config, metrics=metrics, best=best, extra=extra)
-                if improved:
-                    engine.save_checkpoint(out / "best.pt", model=saved, optimizer=opt, scheduler=sched,
-                                           scaler=scaler, epoch=epoch + 1, config=config, metrics=metrics, best=best,
-                                           extra=extra)
-            bar.epoch_done(epoch, train_metrics["loss"], val_metrics.get("hand_f1"))
-            engine.barrier(ctx)
+    with _Bar(progress and ctx.is_main, cfg.epochs, start, len(loader)) as bar:
+        best = engine.fit(_task(cfg, ctx, val_ds, weights), state, loader, ctx, epochs=cfg.epochs, start=start,
+                          checkpointer=ckpt, logger=log, progress=bar, best=best)
     summary = {"run_dir": str(out), "model": cfg.model, "epochs": cfg.epochs, "resumed_from": start if resume else None,
                "wall_s": time.perf_counter() - t_run, "best": best, "train_data": config["train_data"],
                "val_data": config["val_data"], "val_recordings": list(split.val_recordings),
@@ -298,74 +214,70 @@ def _train(cfg, ctx, resume, force, progress, create_model) -> dict:
     return summary
 
 
-class WeightEMA:
-    """Exponential moving average of a model's weights (beyond the thesis; ``--ema DECAY``).
-
-    After each optimiser step ``ema = d * ema + (1 - d) * weights`` for parameters and float
-    buffers (BatchNorm statistics), integer buffers copied, with the usual warm-up
-    ``d = min(decay, (1 + t) / (10 + t))`` so the first steps do not freeze the random start."""
-
-    def __init__(self, model: nn.Module, decay: float):
-        import copy
-
-        self.model = copy.deepcopy(model).eval()
-        for p in self.model.parameters():
-            p.requires_grad_(False)
-        self.decay = float(decay)
-        self.steps = 0
-
-    @torch.no_grad()
-    def update(self, model: nn.Module) -> None:
-        self.steps += 1
-        d = min(self.decay, (1 + self.steps) / (10 + self.steps))
-        src = model.state_dict()
-        for k, v in self.model.state_dict().items():
-            if v.dtype.is_floating_point:
-                v.lerp_(src[k].detach(), 1.0 - d)
-            else:
-                v.copy_(src[k])
+def _make_state(cfg: TrainConfig, ctx: engine.DistContext) -> engine.TrainState:
+    model = engine.wrap_model(create_model(cfg.model), ctx)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas))
+    scaler = engine.make_scaler(ctx)
+    # Stepped once per epoch; its state travels in the checkpoint, so resume keeps the curve.
+    sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs) if cfg.lr_schedule == "cosine"
+             else None)
+    # --ema: beyond the thesis; checkpoints then hold the averaged weights (see engine.Checkpointer).
+    ema = engine.make_ema(model, cfg.ema) if cfg.ema > 0 else None
+    return engine.TrainState(model, opt, sched, scaler, ema)
 
 
-def _check_all_finite(loss: torch.Tensor, ctx: engine.DistContext, where: str) -> None:
-    # Under DDP every rank must stop together, or the others hang in the next gradient all-reduce.
-    if ctx.world_size > 1:
-        flag = torch.tensor([0.0 if math.isfinite(loss.item()) else 1.0], dtype=torch.float64)
-        engine.all_reduce_sum(flag, ctx)
-        if flag.item() > 0:
-            raise TrainingError(f"NaN loss at {where} (on at least one rank): training stopped and the last "
-                                "good checkpoint was kept (check the data or lower the learning rate)")
-    engine.check_finite(loss, where)
+def _run_config(cfg: TrainConfig, ctx: engine.DistContext, train_ds: SegDataset, val_ds: SegDataset | None):
+    """The config stored in config.json and the checkpoints, and the class weights used (or None)."""
+    config = cfg.to_dict()
+    config["train_data"] = train_ds.describe()
+    config["val_data"] = val_ds.describe() if val_ds is not None else None
+    config["world_size"] = ctx.world_size
+    weights = parse_class_weights(cfg.class_weights)
+    if weights == "auto":
+        weights = auto_class_weights(train_ds)
+    config["class_weights_used"] = list(weights) if weights else None
+    return config, weights
 
 
-class _Bar:
-    """A rich progress bar over all epochs' batches (main rank only)."""
+def _resume(cfg: TrainConfig, state: engine.TrainState, ckpt: engine.Checkpointer,
+            ctx: engine.DistContext) -> tuple[int, dict | None]:
+    ck = ckpt.resume(state, map_location=ctx.device)
+    if ck["config"].get("model") != cfg.model:
+        raise TrainingError(f"{ckpt.last}: run was trained as {ck['config'].get('model')!r}, not {cfg.model!r}")
+    start = int(ck["epoch"])
+    if start >= cfg.epochs:
+        raise TrainingError(f"{ckpt.last}: already trained {start} epochs; pass a larger --epochs")
+    return start, ck.get("best")
 
-    def __init__(self, enabled: bool, epochs: int, start: int, steps: int):
-        self.enabled, self.epochs, self.start, self.steps = enabled, epochs, start, steps
-        self.prog = None
 
-    def __enter__(self):
-        if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-                TimeRemainingColumn
+def _task(cfg: TrainConfig, ctx: engine.DistContext, val_ds: SegDataset | None, weights) -> engine.Task:
+    """Per-pixel cross-entropy, validation hand F1 (best.pt) or, without validation data, -loss."""
+    loss_fn = nn.CrossEntropyLoss(weight=torch.tensor(weights, device=ctx.device) if weights else None)
 
-            self.prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                 TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"))
-            self.prog.__enter__()
-            self.task = self.prog.add_task("train", total=(self.epochs - self.start) * self.steps,
-                                           info="")
-        return self
+    def loss(model: nn.Module, batch) -> tuple[torch.Tensor, int]:
+        x, y = (t.to(ctx.device, non_blocking=True) for t in batch)
+        with engine.autocast(ctx):
+            return loss_fn(model(x), y), len(x)
 
-    def step(self, epoch: int, loss: float) -> None:
-        if self.prog:
-            self.prog.update(self.task, advance=1, description=f"epoch {epoch + 1}/{self.epochs}",
-                             info=f"loss {loss:.4f}")
+    def evaluate(model: nn.Module) -> dict:
+        return {"val": validate(model, val_ds, ctx, cfg.batch_size, cfg.workers).flat() if val_ds is not None
+                else {}}
 
-    def epoch_done(self, epoch: int, loss: float, f1: float | None) -> None:
-        if self.prog:
-            f1s = f"  val hand F1 {f1:.4f}" if f1 is not None else ""
-            self.prog.console.print(f"epoch {epoch + 1}/{self.epochs}: train loss {loss:.4f}{f1s}")
+    def best(metrics: dict) -> dict:
+        if metrics["val"]:
+            return {"score": metrics["val"]["hand_f1"], "criterion": "val hand_f1", **metrics["val"]}
+        return {"score": -metrics["train"]["loss"], "criterion": "-train loss"}
 
-    def __exit__(self, *exc):
-        if self.prog:
-            self.prog.__exit__(*exc)
+    def train_metrics(s: engine.EpochStats) -> dict:
+        return {"loss": s.loss, "seconds": s.seconds, "samples_per_s": s.samples / s.seconds, "lr": s.lr}
+
+    return engine.Task(loss=loss, evaluate=evaluate, train_metrics=train_metrics, best=best)
+
+
+class _Bar(engine.Progress):
+    """The progress bar, with a line per epoch: train loss and validation hand F1."""
+
+    def summary(self, epoch: int, metrics: dict) -> str:
+        f1 = metrics["val"].get("hand_f1")
+        f1s = f"  val hand F1 {f1:.4f}" if f1 is not None else ""
+        return f"epoch {epoch + 1}/{self.epochs}: train loss {metrics['train']['loss']:.4f}{f1s}"
