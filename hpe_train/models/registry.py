@@ -2,6 +2,11 @@
 
 Each entry records the default input shape (C, H, W) so ``hpe-train profile`` and the tests
 can build, count and run every registered model without knowing its family.
+
+The family modules (handseg, crossinfonet, crossinfomobilenet) call :func:`register_model`
+when imported, and the package ``hpe_train.models`` imports them all; Python runs the package
+``__init__`` before any of its submodules, so importing this module fills the registry too.
+This module imports nothing of the package (no import circle).
 """
 
 from __future__ import annotations
@@ -33,18 +38,12 @@ def register_model(name: str, builder: Callable, input_shape: tuple[int, int, in
     _REGISTRY[name] = ModelEntry(name, builder, tuple(input_shape), task, dict(kwargs), description)
 
 
-def _ensure_loaded() -> None:
-    import hpe_train.models  # noqa: F401  (importing the package registers every family)
-
-
 def list_models(task: str | None = None) -> list[str]:
     """Registered names (optionally only those of ``task``), in registration order."""
-    _ensure_loaded()
     return [n for n, e in _REGISTRY.items() if task is None or e.task == task]
 
 
 def get_entry(name: str) -> ModelEntry:
-    _ensure_loaded()
     try:
         return _REGISTRY[name]
     except KeyError:

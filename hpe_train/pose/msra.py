@@ -319,12 +319,41 @@ def import_msra(root: str | os.PathLike, out_dir: str | os.PathLike, subjects: l
     first shard is written; each shard is written to a temporary file and renamed. Existing
     shards are only replaced with ``force``.
     """
-    from glovelabel.atomic import atomic_path
-    from glovelabel.camera import depth_to_uint16
-    from hpe_train.pose.preprocess import CUBE_MM, center_of_mass
-    from hpe_train.pose.shards import PoseShardWriter, validate_shard, write_manifest
+    from hpe_train.pose.shards import validate_shard, write_manifest
 
     root, out_dir = Path(root), Path(out_dir)
+    subjects = _check_import_args(root, out_dir, subjects, force, y_convention)
+    scanned: dict[str, list[GestureFolder]] = {}
+    fits: dict[str, YFit] = {}
+    for s in subjects:  # subject by subject: the first bad subject is the one reported
+        scanned[s] = scan_subject(root, s)
+        fits[s] = _subject_y_fit(root, s, scanned[s], y_convention)
+    _check_gestures(root, subjects, scanned)
+    conventions = sorted({f.convention for f in fits.values()})
+    for c in conventions:
+        log(f"y convention: {c}" + ("" if len(conventions) == 1 else
+                                    f" ({', '.join(s for s, f in fits.items() if f.convention == c)})"))
+
+    total = sum(len(g.bins) for fs in scanned.values() for g in fs)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  disable=not progress, transient=False) as bar:
+        task = bar.add_task("import", total=total)
+        for s in subjects:
+            bar.update(task, description=f"import {s}")
+            written.append(_write_subject(root, out_dir / f"{s}.h5", s, scanned[s], fits[s],
+                                          lambda: bar.advance(task)))
+    infos = [validate_shard(p) for p in sorted(out_dir.glob("*.h5"))]
+    write_manifest(out_dir, infos, {"source": str(root.resolve())})
+    return ImportResult(tuple(written), tuple(fits.items()), total)
+
+
+def _check_import_args(root: Path, out_dir: Path, subjects: list[str] | None, force: bool,
+                       y_convention: str) -> list[str]:
+    """The subjects to import (default: all); raises before anything is read or written."""
     available = list_subjects(root)
     if subjects:
         for s in subjects:
@@ -340,22 +369,25 @@ def import_msra(root: str | os.PathLike, out_dir: str | os.PathLike, subjects: l
         for s in subjects:
             if (out_dir / f"{s}.h5").exists():
                 raise InputError(out_dir / f"{s}.h5", "already exists; pass --force to overwrite")
+    return subjects
 
-    scanned: dict[str, list[GestureFolder]] = {}
-    fits: dict[str, YFit] = {}
-    for s in subjects:
-        scanned[s] = scan_subject(root, s)
-        depths, joints = sample_for_y_check(scanned[s])
-        fit = detect_y_convention(depths, joints, where=root / s)
-        if fit.convention == "ambiguous":
-            if y_convention == "auto":
-                raise InputError(root / s, f"cannot tell the y convention: both fit ({fit.err_up_px:.1f} px up / "
-                                           f"{fit.err_down_px:.1f} px down); pass --y-convention up|down")
-            fit = YFit(y_convention, fit.err_up_px, fit.err_down_px, fit.frames)
-        if y_convention != "auto" and fit.convention != y_convention:
-            raise InputError(root / s, f"--y-convention {y_convention} contradicts the data, which fits "
-                                       f"y {fit.convention} ({fit.err_up_px:.1f} px up / {fit.err_down_px:.1f} px down)")
-        fits[s] = fit
+
+def _subject_y_fit(root: Path, s: str, folders: list[GestureFolder], y_convention: str) -> YFit:
+    """The y sign of subject ``s``: detected, or ``y_convention`` where the data cannot tell."""
+    depths, joints = sample_for_y_check(folders)
+    fit = detect_y_convention(depths, joints, where=root / s)
+    if fit.convention == "ambiguous":
+        if y_convention == "auto":
+            raise InputError(root / s, f"cannot tell the y convention: both fit ({fit.err_up_px:.1f} px up / "
+                                       f"{fit.err_down_px:.1f} px down); pass --y-convention up|down")
+        fit = YFit(y_convention, fit.err_up_px, fit.err_down_px, fit.frames)
+    if y_convention != "auto" and fit.convention != y_convention:
+        raise InputError(root / s, f"--y-convention {y_convention} contradicts the data, which fits "
+                                   f"y {fit.convention} ({fit.err_up_px:.1f} px up / {fit.err_down_px:.1f} px down)")
+    return fit
+
+
+def _check_gestures(root: Path, subjects: list[str], scanned: dict[str, list[GestureFolder]]) -> None:
     # A subject lacking a gesture the others have is almost always an incomplete copy.
     sets = {s: {g.gesture for g in fs} for s, fs in scanned.items()}
     union = set().union(*sets.values())
@@ -364,44 +396,34 @@ def import_msra(root: str | os.PathLike, out_dir: str | os.PathLike, subjects: l
         if missing:
             has = next(o for o in subjects if missing[0] in sets[o])
             raise InputError(root / s / missing[0], f"gesture folder missing (present for {has})")
-    conventions = sorted({f.convention for f in fits.values()})
-    for c in conventions:
-        log(f"y convention: {c}" + ("" if len(conventions) == 1 else
-                                    f" ({', '.join(s for s, f in fits.items() if f.convention == c)})"))
 
-    total = sum(len(g.bins) for fs in scanned.values() for g in fs)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  disable=not progress, transient=False) as bar:
-        task = bar.add_task("import", total=total)
-        for s in subjects:
-            folders, fit = scanned[s], fits[s]
-            n = sum(len(g.bins) for g in folders)
-            bar.update(task, description=f"import {s}")
-            dst = out_dir / f"{s}.h5"
-            params = {"root": str(root.resolve()), "subject": s, "y_fit_up_px": fit.err_up_px,
-                      "y_fit_down_px": fit.err_down_px, "com_cube_mm": CUBE_MM}
-            with atomic_path(dst, suffix=".h5.tmp") as tmp:
-                with PoseShardWriter(tmp, n, intrinsics=MSRA_INTRINSICS, subject=s, gesture_names=GESTURES,
-                                     joint_names=JOINT_NAMES, y_convention_source=fit.convention,
-                                     source=f"MSRA15 {root.resolve() / s}", params=params) as w:
-                    i = 0
-                    for gf in folders:
-                        gid = GESTURES.index(gf.gesture)
-                        joints = canonical_joints(gf.joints_raw, fit.convention)
-                        for k, b in enumerate(gf.bins):
-                            d = read_depth_bin(b)
-                            com = center_of_mass(d, MSRA_INTRINSICS)
-                            if com is None:  # an empty frame: fall back to the joints' centroid
-                                com = joints[k].mean(0)
-                            raw = depth_to_uint16(np.where(d > 0, d / 1000.0, np.nan).astype(np.float32))
-                            w.write(i, raw, joints[k], com, gid, k)
-                            i += 1
-                            bar.advance(task)
-            written.append(dst)
-    infos = [validate_shard(p) for p in sorted(out_dir.glob("*.h5"))]
-    write_manifest(out_dir, infos, {"source": str(root.resolve())})
-    return ImportResult(tuple(written), tuple(fits.items()), total)
+def _write_subject(root: Path, dst: Path, s: str, folders: list[GestureFolder], fit: YFit, advance) -> Path:
+    """Write subject ``s``'s shard atomically to ``dst`` (depth as uint16 mm, canonical joints, the
+    CoM); ``advance()`` is called once per frame."""
+    from glovelabel.atomic import atomic_path
+    from glovelabel.camera import depth_to_uint16
+    from hpe_train.pose.preprocess import CUBE_MM, center_of_mass
+    from hpe_train.pose.shards import PoseShardWriter
+
+    n = sum(len(g.bins) for g in folders)
+    params = {"root": str(root.resolve()), "subject": s, "y_fit_up_px": fit.err_up_px,
+              "y_fit_down_px": fit.err_down_px, "com_cube_mm": CUBE_MM}
+    with atomic_path(dst, suffix=".h5.tmp") as tmp:
+        with PoseShardWriter(tmp, n, intrinsics=MSRA_INTRINSICS, subject=s, gesture_names=GESTURES,
+                             joint_names=JOINT_NAMES, y_convention_source=fit.convention,
+                             source=f"MSRA15 {root.resolve() / s}", params=params) as w:
+            i = 0
+            for gf in folders:
+                gid = GESTURES.index(gf.gesture)
+                joints = canonical_joints(gf.joints_raw, fit.convention)
+                for k, b in enumerate(gf.bins):
+                    d = read_depth_bin(b)
+                    com = center_of_mass(d, MSRA_INTRINSICS)
+                    if com is None:  # an empty frame: fall back to the joints' centroid
+                        com = joints[k].mean(0)
+                    raw = depth_to_uint16(np.where(d > 0, d / 1000.0, np.nan).astype(np.float32))
+                    w.write(i, raw, joints[k], com, gid, k)
+                    i += 1
+                    advance()
+    return dst
