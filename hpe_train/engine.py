@@ -18,17 +18,16 @@ It covers what every trainer here needs and nothing model-specific:
 
 Typical use (``seg/train.py`` and ``pose/train.py`` do this)::
 
-    ctx = setup_distributed()
-    model = wrap_model(model, ctx)
-    state = TrainState(model, optimizer, scheduler, make_scaler(ctx))
-    ckpt = Checkpointer(run_dir, config, is_main=ctx.is_main)
-    start = int(ckpt.resume(state, ctx.device)["epoch"]) if resuming else 0
-    loader = make_loader(ds, 32, shuffle=True, ctx=ctx, workers=2, seed=seed)
-    task = Task(loss=lambda model, batch: (loss, batch_size), evaluate=lambda model: {"val": {...}})
-    with Progress(ctx.is_main, epochs, start, len(loader)) as bar:
-        best = fit(task, state, loader, ctx, epochs=epochs, start=start, checkpointer=ckpt,
-                   logger=MetricLogger(run_dir, enabled=ctx.is_main), progress=bar)
-    cleanup_distributed(ctx)
+    with distributed(device) as ctx:                 # torchrun env -> DDP, cleaned up on exit
+        model = wrap_model(model, ctx)
+        state = TrainState(model, optimizer, scheduler, make_scaler(ctx))
+        ckpt = Checkpointer(run_dir, config, is_main=ctx.is_main)
+        start = int(ckpt.resume(state, ctx.device)["epoch"]) if resuming else 0
+        loader = make_loader(ds, 32, shuffle=True, ctx=ctx, workers=2, seed=seed)
+        task = Task(loss=lambda model, batch: (loss, batch_size), evaluate=lambda model: {"val": {...}})
+        with Progress(ctx.is_main, epochs, start, len(loader)) as bar:
+            best = fit(task, state, loader, ctx, epochs=epochs, start=start, checkpointer=ckpt,
+                       logger=MetricLogger(run_dir, enabled=ctx.is_main), progress=bar)
 """
 
 from __future__ import annotations
@@ -42,9 +41,10 @@ import os
 import platform
 import random
 import time
+import traceback
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -121,6 +121,22 @@ def cleanup_distributed(ctx: DistContext) -> None:
             gc.collect()  # DDP objects sit in reference cycles: free the unreachable ones now
             dist.barrier()  # no rank tears down its gloo pairs while another still uses them
             dist.destroy_process_group()
+
+
+@contextlib.contextmanager
+def distributed(device: str = "auto") -> Iterator[DistContext]:
+    """``with distributed(device) as ctx:`` :func:`setup_distributed` on entry and
+    :func:`cleanup_distributed` on exit, also when training raised (e.g. a NaN loss on every
+    rank). Before cleaning up after an error it drops the local variables of the frames the
+    error passed through, so no DDP model stays alive in the traceback (see cleanup_distributed)."""
+    ctx = setup_distributed(device)
+    try:
+        yield ctx
+    except BaseException as e:
+        traceback.clear_frames(e.__traceback__)
+        raise
+    finally:
+        cleanup_distributed(ctx)
 
 
 def barrier(ctx: DistContext) -> None:
@@ -450,7 +466,7 @@ def check_finite_all(loss: torch.Tensor, ctx: DistContext, where: str) -> None:
 class Progress:
     """A rich progress bar over every batch of epochs ``start..epochs-1`` (``steps`` batches
     each); a no-op when not ``enabled`` (pass ``progress and ctx.is_main``: other ranks stay
-    silent). Rich draws no live bar when the output is not a terminal.
+    silent). Rich does not animate the bar when the output is not a terminal.
 
     :func:`fit` calls :meth:`step` after every batch and :meth:`epoch_done` after each epoch's
     checkpoints; subclasses override :meth:`summary` for a line per epoch above the bar."""

@@ -172,11 +172,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
     # torch is imported only now, so bad options and data fail within a fraction of a second.
     from hpe_train import engine
 
-    ctx = engine.setup_distributed(cfg.device)
-    try:
+    with engine.distributed(cfg.device) as ctx:
         return _train(cfg, ctx, shards, names, resume and not force, progress, log)
-    finally:
-        engine.cleanup_distributed(ctx)
 
 
 def _train(cfg: TrainConfig, ctx, shards: dict, names: tuple[list[str], list[str]], resume: bool, progress: bool,

@@ -178,11 +178,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, force: bool = False, progre
     _check_config(cfg)
     if get_entry(cfg.model).task != "seg":
         raise ConfigError(f"model {cfg.model!r} is not a segmentation model")
-    ctx = engine.setup_distributed(cfg.device)
-    try:
+    with engine.distributed(cfg.device) as ctx:
         return _train(cfg, ctx, resume, force, progress)
-    finally:
-        engine.cleanup_distributed(ctx)
 
 
 def _train(cfg: TrainConfig, ctx: engine.DistContext, resume: bool, force: bool, progress: bool) -> dict:
