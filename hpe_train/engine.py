@@ -53,9 +53,7 @@ from torch import nn
 from glovelabel.atomic import atomic_path, write_text
 from glovelabel.errors import TrainingError
 from hpe_train import __version__
-
-CHECKPOINT_FORMAT = "hpe_train.checkpoint"
-CHECKPOINT_VERSION = 1
+from hpe_train.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, read_checkpoint
 
 GradScaler = torch.amp.GradScaler
 
@@ -321,21 +319,7 @@ def load_checkpoint(path: str | os.PathLike, *, model: nn.Module | None = None,
     Raises TrainingError naming the file when it is missing, not a checkpoint, or saved for a
     different model (missing / unexpected keys or shape mismatch)."""
     path = Path(path)
-    if not path.is_file():
-        raise TrainingError(f"{path}: no such checkpoint file")
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # pickle / zip errors of many kinds: all mean "not a readable checkpoint"
-        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
-        # torch's weights-only message puts the useful line ("Unsupported global ...") in the middle.
-        detail = next((ln for ln in lines if "error:" in ln.lower()), lines[-1] if lines else "no detail")
-        raise TrainingError(f"{path}: not a readable hpe_train checkpoint ({type(e).__name__}: "
-                            f"{detail[:200]})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise TrainingError(f"{path}: not an hpe_train checkpoint (no '{CHECKPOINT_FORMAT}' format tag)")
-    if int(payload.get("format_version", 0)) > CHECKPOINT_VERSION:
-        raise TrainingError(f"{path}: checkpoint format version {payload['format_version']} is newer than "
-                            f"this tool supports ({CHECKPOINT_VERSION}); upgrade hpe_train")
+    payload = read_checkpoint(path, map_location=map_location)
     if model is not None:
         try:
             unwrap(model).load_state_dict(payload["model_state"], strict=True)

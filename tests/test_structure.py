@@ -3,7 +3,8 @@
 - no import circles between modules, counting imports inside functions too;
 - no function over 80 lines (a nested function counts in its parent) unless the line right
   above its ``def`` (or first decorator) is a comment ``# long: <why>``;
-- ``hpe_train.infer`` (runtime) and ``hpe_train.fit`` import no training code.
+- ``hpe_train.infer`` (runtime), ``hpe_train.fit`` and ``hpe_train.checkpoint`` import no
+  training code.
 """
 
 from __future__ import annotations
@@ -120,7 +121,7 @@ def test_no_long_functions():
     assert long == []
 
 
-@pytest.mark.parametrize("package", ["hpe_train.infer", "hpe_train.fit"])
+@pytest.mark.parametrize("package", ["hpe_train.infer", "hpe_train.fit", "hpe_train.checkpoint"])
 def test_runtime_packages_import_no_training_code(package):
     mods = _modules()
     graph = import_graph(mods)

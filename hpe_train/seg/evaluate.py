@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from glovelabel.errors import TrainingError
 from hpe_train import __version__, engine
+from hpe_train.checkpoint import load_model as load_task_model
 from hpe_train.seg.dataset import SegDataset, open_shards, select_frames
 from hpe_train.seg.metrics import SegConfusion, SegScores, component_vote, keep_largest_components
 
@@ -43,19 +43,9 @@ class EvalResult:
 
 
 def load_model(checkpoint: str | Path, device: torch.device | str = "cpu"):
-    """Rebuild the model a checkpoint was trained as and load its weights; returns (model, payload)."""
-    from hpe_train.models.registry import create_model
-
-    payload = engine.load_checkpoint(checkpoint, map_location="cpu", restore_rng=False)
-    name = payload.get("config", {}).get("model")
-    if not name:
-        raise TrainingError(f"{checkpoint}: checkpoint config names no model")
-    model = create_model(name)
-    try:
-        model.load_state_dict(payload["model_state"])
-    except RuntimeError as e:
-        raise TrainingError(f"{checkpoint}: weights do not fit {name}: {' '.join(str(e).split())[:200]}") from None
-    return model.to(device).eval(), payload
+    """Rebuild the HandSeg model a checkpoint was trained as and load its weights; returns
+    (model, payload). A pose checkpoint is refused with one line."""
+    return load_task_model(checkpoint, "seg", device)
 
 
 def predict_probs(model: torch.nn.Module, x: torch.Tensor, tta_flip: bool = False) -> torch.Tensor:
