@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -27,6 +28,7 @@ from glovelabel.synth import (
     sdf_penalty,
     theta_from,
 )
+from glovelabel.masks import fill_holes
 from glovelabel.synth.hand import DUMMY_CONE, hand_sdf_candidates, sd_round_cone
 
 INTR = Intrinsics(237.5, 237.5, 159.5, 119.5, 320, 240)  # a 640x480 Kinect-like camera at half size
@@ -264,9 +266,8 @@ def test_no_pixel_misses_a_hand_its_ray_passes_through():
     m = r.labels == 2
     geom = hand_geometry(th, side="right")
     # Every unlabelled pixel enclosed by the hand or touching it: sample its ray densely.
-    from scipy import ndimage
-
-    check = (ndimage.binary_fill_holes(m) | ndimage.binary_dilation(m, iterations=2)) & ~m
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    check = (fill_holes(m).astype(bool) | cv2.dilate(m.astype(np.uint8), cross, iterations=2).astype(bool)) & ~m
     ci, cj = np.nonzero(check)
     assert len(ci) > 500
     zj = geom.joints[:, 2]
