@@ -88,6 +88,8 @@ class FitConfig:
     scale_grid: tuple[float, ...] = field(default_factory=_scale_grid)
     largest_component: bool = True
     k_cand: int = 3
+    #: Threads per penalty evaluation (1 or 2: the particles split in halves); see docs/fit.md.
+    threads: int = 1
     seed: int = 0
 
     @classmethod
@@ -156,7 +158,7 @@ class PSOEstimator:
             dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3)
             sil = Silhouette(dist, intr.fx, intr.fy, intr.cx, intr.cy, side == "right")
         return Objective(self.model, to_model_space(points, side, scale), cfg.weights,
-                         prev=prev, silhouette=sil, k_cand=cfg.k_cand)
+                         prev=prev, silhouette=sil, k_cand=cfg.k_cand, threads=cfg.threads)
 
     def _start_from_cloud(self, pts_model: np.ndarray) -> np.ndarray:
         """Rest pose with the palm's centre behind the cloud's mean (§4.5's first-frame start)."""

@@ -32,6 +32,9 @@ from glovelabel.synth.hand import TIP_INSET, base_frames, palm_xyz
 _LIM = np.asarray(JOINT_LIMITS_DEG, dtype=np.float64).reshape(20, 2)
 _LO = np.deg2rad(np.concatenate([[ROTATION_RANGE_DEG[0]] * 3, _LIM[:, 0]]))
 _SPAN = np.deg2rad(np.concatenate([[ROTATION_RANGE_DEG[1] - ROTATION_RANGE_DEG[0]] * 3, _LIM[:, 1] - _LIM[:, 0]]))
+#: Radians of theta[k] = 0 and per unit of theta[k], k = 3..25, indexed by theta's index (0..2 unused).
+ANGLE_LO = np.r_[np.zeros(3), _LO]
+ANGLE_SPAN = np.r_[np.zeros(3), _SPAN]
 
 #: Cone ``3 f + s`` belongs to finger ``f``; the finger of each of the 20 articulation parameters.
 CONE_FINGER = np.repeat(np.arange(5), 3)
@@ -44,22 +47,30 @@ def clip_thetas(thetas: np.ndarray) -> np.ndarray:
     return t
 
 
-def _rx(a: np.ndarray) -> np.ndarray:
+def _axis_rotation(a: np.ndarray, i: int, j: int, sign: float) -> np.ndarray:
+    # Filling a preallocated (..., 3, 3) array: np.stack of nine planes costs several times more
+    # on the small arrays PSO evaluates per iteration.
     c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([o, z, z, z, c, -s, z, s, c], axis=-1).reshape(a.shape + (3, 3))
+    out = np.zeros(a.shape + (3, 3))
+    k = 3 - i - j
+    out[..., k, k] = 1.0
+    out[..., i, i] = c
+    out[..., j, j] = c
+    out[..., i, j] = -sign * s
+    out[..., j, i] = sign * s
+    return out
+
+
+def _rx(a: np.ndarray) -> np.ndarray:
+    return _axis_rotation(a, 1, 2, 1.0)
 
 
 def _ry(a: np.ndarray) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([c, z, s, z, o, z, -s, z, c], axis=-1).reshape(a.shape + (3, 3))
+    return _axis_rotation(a, 0, 2, -1.0)
 
 
 def _rz(a: np.ndarray) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([c, -s, z, s, c, z, z, z, o], axis=-1).reshape(a.shape + (3, 3))
+    return _axis_rotation(a, 0, 1, 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +116,29 @@ class FitModel:
         ang = _LO[:3] + thetas[:, 3:6] * _SPAN[:3]
         return _rz(ang[:, 2]) @ _ry(ang[:, 1]) @ _rx(ang[:, 0]) @ R_CANON
 
+    def chain(self, angles: np.ndarray, fingers) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Forward kinematics of some fingers: ``angles`` (P, F, 4) radians of the fingers
+        ``fingers`` (F indices). Returns canonical metres: joints (P, F, 4, 3) (base to tip),
+        cone starts ``a`` and ends ``b`` (P, F, 3, 3).
+
+        Closed form of hand.py's rotation chain (abduction about the palmar axis n, then
+        flexions about the abducted lateral axis): all three flexions share that axis, so
+        segment k points along ``cos(s_k) u + sin(s_k) n`` with ``u`` the abducted distal axis
+        and ``s_k`` the summed flexion up to k (far fewer array operations than 3x3 products)."""
+        f = np.asarray(fingers, dtype=np.intp)
+        F = self.frames[f]                                                  # (F, 3, 3) columns l, d, n
+        ab = angles[..., 1, None]
+        u = np.sin(ab) * F[None, :, :, 0] + np.cos(ab) * F[None, :, :, 1]   # (P, F, 3)
+        s = np.cumsum(angles[..., [0, 2, 3]], axis=-1)[..., None]           # (P, F, 3, 1)
+        dirs = np.cos(s) * u[..., None, :] + np.sin(s) * F[None, :, None, :, 2]
+        L = self.lengths[f][None, :, :, None]
+        joints = np.empty(dirs.shape[:2] + (4, 3))
+        joints[..., 0, :] = self.base[f][None]
+        joints[..., 1:, :] = self.base[f][None, :, None] + np.cumsum(dirs * L, axis=-2)
+        b = joints[..., 1:, :].copy()
+        b[..., 2, :] -= dirs[..., 2, :] * self.inset[f][None, :, None]
+        return joints, joints[..., :3, :], b
+
     def pose(self, thetas, rotation: np.ndarray | None = None) -> Posed:
         """Forward kinematics of (P, 26) parameters (clipped first), as in ``hand_geometry``.
 
@@ -113,37 +147,31 @@ class FitModel:
         t = clip_thetas(thetas)
         P = len(t)
         fing = (_LO[3:] + t[:, 6:] * _SPAN[3:]).reshape(P, 5, 4)
-        # Abduction about the palmar axis, then flexion about the abducted lateral axis.
-        R0 = self.frames[None] @ _rz(-fing[..., 1]) @ _rx(fing[..., 0])
-        R1 = R0 @ _rx(fing[..., 2])
-        R2 = R1 @ _rx(fing[..., 3])
-        L = self.lengths
-        j0 = np.broadcast_to(self.base[None], (P, 5, 3))
-        j1 = j0 + R0[..., :, 1] * L[None, :, 0, None]
-        j2 = j1 + R1[..., :, 1] * L[None, :, 1, None]
-        j3 = j2 + R2[..., :, 1] * L[None, :, 2, None]
+        jf, a, b = self.chain(fing, range(5))
         joints = np.zeros((P, 21, 3))
-        joints[:, 1:] = np.stack([j0, j1, j2, j3], axis=2).reshape(P, 20, 3)
-        a = np.stack([j0, j1, j2], axis=2).reshape(P, 15, 3)
-        end3 = j3 - R2[..., :, 1] * self.inset[None, :, None]
-        b = np.stack([j1, j2, end3], axis=2).reshape(P, 15, 3)
+        joints[:, 1:] = jf.reshape(P, 20, 3)
+        a, b = a.reshape(P, 15, 3), b.reshape(P, 15, 3)
         R = self.rotation(t) if rotation is None else rotation
         return Posed(t, t[:, :3].copy(), R, joints, a, b, self._cone_params(a, b))
+
+    def cone_table(self, a: np.ndarray, b: np.ndarray, cones) -> np.ndarray:
+        """(12, P, M) float32 constants of cones ``cones`` (M indices) with ends (P, M, 3)."""
+        c = np.asarray(cones, dtype=np.intp)
+        ba = b - a
+        l2 = np.einsum("pci,pci->pc", ba, ba)
+        rr = self.ra[c] - self.rb[c]
+        P, M = l2.shape
+        out = np.empty((12, P, M), dtype=np.float32)
+        out[0:3] = np.moveaxis(a, 2, 0)
+        out[3:6] = np.moveaxis(ba, 2, 0)
+        out[6], out[7], out[8], out[9] = l2, rr, l2 - rr * rr, 1.0 / l2
+        out[10], out[11] = self.ra[c], self.rb[c]
+        return out
 
     def _cone_params(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         P = len(a)
         out = np.empty((12, P, N_CONES + 1), dtype=np.float32)
-        ba = b - a
-        l2 = np.einsum("pci,pci->pc", ba, ba)
-        rr = self.ra - self.rb
-        out[0:3, :, :N_CONES] = np.moveaxis(a, 2, 0)
-        out[3:6, :, :N_CONES] = np.moveaxis(ba, 2, 0)
-        out[6, :, :N_CONES] = l2
-        out[7, :, :N_CONES] = rr
-        out[8, :, :N_CONES] = l2 - rr * rr
-        out[9, :, :N_CONES] = 1.0 / l2
-        out[10, :, :N_CONES] = self.ra
-        out[11, :, :N_CONES] = self.rb
+        out[:, :, :N_CONES] = self.cone_table(a, b, range(N_CONES))
         # The padding cone sits a kilometre away so it never wins a min (as in hand.py).
         out[:, :, N_CONES] = np.array([1e3, 1e3, 1e3, 0.01, 0.01, 0.01, 3e-4, 0, 3e-4, 1 / 3e-4, 1e-3, 1e-3])[:, None]
         return out

@@ -83,3 +83,35 @@ def test_extra_terms():
     crossed[11] = 1.0                                       # and the middle finger towards the index
     b = obj.breakdown(crossed)
     assert b["intersection"] > 0 and b["smooth"] > 0
+
+
+def test_stage_evaluators_with_every_term_match_the_exact_penalty(clean_frame):
+    """Rigid, finger and full stages (extra terms on, silhouette, previous frame): equal to the
+    exact penalty at the start, never below it nearby, and the same on two threads."""
+    import cv2
+
+    from hpe_train.fit.cloud import hand_cloud
+    from hpe_train.fit.penalty import FingerStage, FullStage, RigidStage, Silhouette
+    depth, mask, intr = clean_frame
+    pts = hand_cloud(depth, mask, intr).points
+    sil = Silhouette(cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3),
+                     intr.fx, intr.fy, intr.cx, intr.cy, False)
+    theta = rest_pose(pts.mean(axis=0) + [0.0, 0.05, 0.01])
+    theta[6:] = 0.4
+    obj = Objective(FitModel(), pts, Weights(intersection=1.0, smooth=2.0, silhouette=0.5), prev=theta + 0.02,
+                    silhouette=sil)
+    rng = np.random.default_rng(3)
+    for idx, kind in (((0, 1, 2), RigidStage), ((3, 4, 5), RigidStage), ((14, 15, 16, 17), FingerStage),
+                      (tuple(range(26)), FullStage)):
+        ev = obj.stage(theta, idx)
+        assert type(ev) is kind
+        th = np.repeat(theta[None], 9, axis=0)
+        th[1:, list(idx)] += rng.uniform(-0.03, 0.03, (8, len(idx)))
+        exact, fast = obj(th), ev(th)
+        assert fast[0] == pytest.approx(exact[0], abs=1e-4)
+        assert np.all(fast >= exact - 1e-4)
+        obj.threads = 2
+        np.testing.assert_allclose(ev(th), fast, rtol=0, atol=1e-9)
+        obj.threads = 1
+    b = obj.breakdown(theta)
+    assert b["smooth"] > 0 and b["silhouette"] >= 0
