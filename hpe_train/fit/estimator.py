@@ -63,7 +63,7 @@ class HandEstimate:
 
 
 def _scale_grid() -> tuple[float, ...]:
-    return tuple(float(s) for s in np.round(np.arange(0.84, 1.205, 0.04), 3))
+    return tuple(float(s) for s in np.round(np.arange(0.76, 1.325, 0.04), 3))
 
 
 @dataclass(frozen=True)
@@ -85,6 +85,9 @@ class FitConfig:
     #: The hand's scale (1 = the default model); None = estimated over ``scale_frames``.
     scale: float | None = None
     scale_frames: int = 3
+    #: Weight of the silhouette term in the scale search's criterion (data term + this x mm
+    #: outside the silhouette): the data term alone favours a too large hand (docs/fit.md).
+    scale_silhouette: float = 3.0
     scale_grid: tuple[float, ...] = field(default_factory=_scale_grid)
     largest_component: bool = True
     k_cand: int = 3
@@ -151,10 +154,10 @@ class PSOEstimator:
         theta, obj, info = self._fit(cloud.points, mask, intrinsics, side, rng)
         return self._result(theta, obj, cloud, intrinsics, side, info)
 
-    def _objective(self, points, mask, intr, side, scale, prev) -> Objective:
+    def _objective(self, points, mask, intr, side, scale, prev, silhouette: bool = False) -> Objective:
         cfg = self.config
         sil = None
-        if cfg.weights.silhouette:
+        if cfg.weights.silhouette or silhouette:
             dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3)
             sil = Silhouette(dist, intr.fx, intr.fy, intr.cx, intr.cy, side == "right")
         return Objective(self.model, to_model_space(points, side, scale), cfg.weights,
@@ -195,14 +198,18 @@ class PSOEstimator:
 
     def _estimate_scale(self, points, mask, intr, side, theta, scale, prev):
         """Grid search of the hand's scale: at each candidate the fit is refined by LM and the
-        one with the smallest data term is kept; the sequence's scale is the median so far."""
+        one with the smallest data term plus ``scale_silhouette`` x its silhouette term is kept
+        (the data term only sees the cloud: a larger hand covers more of it and is never
+        penalised for reaching beyond it); the sequence's scale is the median so far."""
         best = (np.inf, scale, theta)
+        w_sil = self.config.scale_silhouette
         for s in self.config.scale_grid:
             t = theta.copy()
             t[:3] *= scale / s
-            obj = self._objective(points, mask, intr, side, s, None)
+            obj = self._objective(points, mask, intr, side, s, None, silhouette=w_sil > 0)
             t, _ = refine(obj, t, 3)
-            d = obj.breakdown(t)["data"]
+            b = obj.breakdown(t)
+            d = b["data"] + w_sil * b["silhouette"]
             if d < best[0]:
                 best = (d, s, t)
         self._scales.setdefault(side, []).append(best[1])

@@ -71,11 +71,17 @@ def test_scale_is_estimated_per_sequence(true_theta):
     from tests.hpe_train.fit.conftest import INTR
     shape = HandShape.default().scaled(1.12)
     r = render(Scene(hands=(HandInstance(theta=tuple(true_theta), shape=shape),)), INTR, want_color=False)
-    cfg = FitConfig(schedule=thesis_schedule(iterations=5, all_iterations=0), scale_frames=1)
-    est = PSOEstimator(cfg)
-    est.estimate(r.depth, r.labels == 1, INTR, "left")
-    # Coarse: the grid search trades scale against pose, and overshoots on this frame.
-    assert 1.04 <= est.scale("left") <= 1.2
+    found = {}
+    for w in (0.0, 3.0):
+        cfg = FitConfig(schedule=thesis_schedule(iterations=5, all_iterations=0), scale_frames=1, scale_silhouette=w)
+        est = PSOEstimator(cfg)
+        est.estimate(r.depth, r.labels == 1, INTR, "left")
+        found[w] = est.scale("left")
+    # Coarse on one frame after a 5-iteration fit: the data term alone overshoots (a larger
+    # hand covers more of the cloud); the silhouette in the criterion pulls it down, here below
+    # the truth (docs/fit.md measures both on the benchmark's sequences).
+    assert 1.12 <= found[0.0] <= 1.28
+    assert 0.85 <= found[3.0] < found[0.0]
 
 
 @pytest.mark.parametrize("case, reason", [
