@@ -17,9 +17,9 @@ def test_status_parsing_and_shard_name():
 
 
 def test_meta_round_trip(tmp_path):
-    p = write_shard(tmp_path / "s.h5", make_frames(2))
+    want = make_meta()  # the same meta is written and expected (its `created` is set once, here)
+    p = write_shard(tmp_path / "s.h5", make_frames(2), shard_meta=want)
     m = open_shard(p).meta
-    want = make_meta()
     for name in ("recording_id", "subject_id", "source_file", "source_sha256", "intrinsics", "depth_unit_m",
                  "depth_range_m", "colour_model", "params", "tool_version", "created", "height", "width",
                  "segment_index", "source_frame_range"):
