@@ -2,7 +2,8 @@
 
 The depth camera is a separate camera: every depth pixel is unprojected with the depth
 camera's Brown-Conrady model, moved into the colour camera with the factory extrinsics and
-projected into the colour image, keeping the nearest surface where several land (z-buffer).
+projected into the colour image, keeping the nearest surface where several land (z-buffer;
+``glovelabel/readers/registration.py``, shared with the RealSense reader).
 
 Calibration facts (Azure Kinect SDK, ``calibration.json`` attachment):
 - ``ModelParameters`` = cx, cy, fx, fy, k1, k2, k3, k4, k5, k6, codx, cody, p2, p1 (note p2
@@ -28,18 +29,16 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from glovelabel.camera import Intrinsics
 from glovelabel.errors import ConfigError, RecordingError
-from glovelabel.readers.base import check_registration, color_to_grid
 from glovelabel.readers.av_util import frame_gray16, frame_rgb, pix_fmt, stream_tags
+from glovelabel.readers.base import check_registration
 from glovelabel.readers.container import ContainerRecording
+from glovelabel.readers.registration import CameraModel, DepthRegistration, depth_rays
 
 #: depth mode -> (binned sensor resolution, crop offset, output resolution), pixels (SDK table).
 DEPTH_MODES: dict[str, tuple[tuple[int, int], tuple[int, int], tuple[int, int]]] = {
@@ -62,26 +61,6 @@ COLOR_MODES: dict[str, tuple[tuple[int, int], tuple[int, int], tuple[int, int]]]
 _RAY_CACHE: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
 #: SDK default when a calibration's MetricRadius is 0 (about a 120 degree field of view).
 DEFAULT_METRIC_RADIUS = 1.7
-
-
-@dataclass(frozen=True)
-class CameraModel:
-    """One camera in a recorded mode: pixel K (origin at the centre of the top-left pixel),
-    OpenCV distortion (k1, k2, p1, p2, k3, k4, k5, k6), size in pixels, metric radius
-    (normalised image plane), and R, t (metres) from depth-camera to this camera's frame."""
-
-    K: np.ndarray
-    dist: np.ndarray
-    width: int
-    height: int
-    metric_radius: float
-    R: np.ndarray
-    t: np.ndarray
-
-    @property
-    def intrinsics(self) -> Intrinsics:
-        """The pinhole part (pixels at ``width`` x ``height``), distortion left out."""
-        return Intrinsics.from_K(self.K, self.width, self.height)
 
 
 def _raw_camera(path: Path, cal: dict, location: str) -> dict:
@@ -148,136 +127,6 @@ def kinect_cameras(path: Path, calibration_json: str | bytes, depth_mode: str, c
         raise RecordingError(path, f"colour sensor {sw}x{sh} is neither 4:3 nor 16:9")
     color = mode_camera(c_raw, *COLOR_MODES[res], pre=pre)
     return depth, color
-
-
-def distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """OpenCV rational + tangential distortion of Nx2 normalised points (z = 1 plane);
-    ``dist`` = (k1, k2, p1, p2, k3, k4, k5, k6). Same model as the K4A Brown-Conrady."""
-    k1, k2, p1, p2, k3, k4, k5, k6 = dist
-    x, y = xy[:, 0], xy[:, 1]
-    r2 = x * x + y * y
-    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([xd, yd], axis=1)
-
-
-def depth_rays(depth: CameraModel) -> tuple[np.ndarray, np.ndarray]:
-    """(float32 (H*W)x2 rays on the z = 1 plane, bool validity) for every depth pixel."""
-    import cv2
-
-    jj, ii = np.meshgrid(np.arange(depth.width, dtype=np.float64), np.arange(depth.height, dtype=np.float64))
-    uv = np.stack([jj.ravel(), ii.ravel()], axis=-1)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12)
-    xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), depth.K, depth.dist, None, None, None, crit).reshape(-1, 2)
-    # Fixed-point undistortion can stall or find a wrong root near the rim: keep a ray
-    # only if it projects back onto its pixel and lies inside the calibrated radius.
-    d = distort(xy, depth.dist)
-    back = np.stack([depth.K[0, 0] * d[:, 0] + depth.K[0, 2], depth.K[1, 1] * d[:, 1] + depth.K[1, 2]], axis=1)
-    ok = (np.linalg.norm(back - uv, axis=1) < 0.05) & ((xy ** 2).sum(axis=1) < depth.metric_radius ** 2)
-    return xy.astype(np.float32), ok
-
-
-class KinectRegistration:
-    """Reprojects Kinect depth (uint16 mm on the depth grid) onto a colour-camera grid.
-
-    ``undistort``: True = ideal pinhole colour camera (colour image undistorted too);
-    False = the recorded distorted colour image. ``out_size`` = (width, height) of the
-    output grid, a scaled copy of the colour mode's grid.
-    """
-
-    def __init__(self, depth: CameraModel, color: CameraModel, out_size: tuple[int, int], undistort: bool = True,
-                 rays: tuple[np.ndarray, np.ndarray] | None = None):
-        import cv2
-
-        self.depth_cam, self.color_cam, self.undistort = depth, color, undistort
-        self.out_w, self.out_h = out_size
-        self.scale = self.out_w / color.width
-        self.out_intrinsics = color.intrinsics.resized(self.out_w, self.out_h)
-        self.rays, self.ray_ok = rays if rays is not None else depth_rays(depth)
-        self.t = color.t.astype(np.float32)
-        ray3 = np.concatenate([self.rays, np.ones((len(self.rays), 1), np.float32)], axis=1)
-        self.rotated_rays = [np.ascontiguousarray(c, dtype=np.float32) for c in (ray3 @ color.R.T.astype(np.float32)).T]
-        # Splat footprint (pixels per side): one depth pixel covers this many output pixels.
-        ratio = self.out_intrinsics.fx / depth.K[0, 0]
-        self.footprint = max(1, math.ceil(ratio - 0.05))
-        if undistort:
-            K_out = self.out_intrinsics.K
-            self.map1, self.map2 = cv2.initUndistortRectifyMap(color.K, color.dist, None, K_out,
-                                                               (self.out_w, self.out_h), cv2.CV_16SC2)
-
-    def to_color(self, pixel_index: np.ndarray, z_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Depth pixels (flat indices on the depth grid) at depth ``z_m`` (metres) ->
-        (u, v) in output-grid pixels and z in metres in the colour camera."""
-        # X_c = R (z * ray) + t = z * (R ray) + t, with R ray precomputed per depth pixel.
-        rr = self.rotated_rays
-        xc = rr[0][pixel_index] * z_m + self.t[0]
-        yc = rr[1][pixel_index] * z_m + self.t[1]
-        zc = rr[2][pixel_index] * z_m + self.t[2]
-        if self.undistort:
-            K = self.out_intrinsics
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv = np.float32(1.0) / zc
-                u = np.float32(K.fx) * xc * inv + np.float32(K.cx)
-                v = np.float32(K.fy) * yc * inv + np.float32(K.cy)
-            return u, v, zc
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xy = np.stack([xc / zc, yc / zc], axis=1).astype(np.float64)
-        bad = ~((xy ** 2).sum(axis=1) < self.color_cam.metric_radius ** 2)
-        d = distort(xy, self.color_cam.dist)
-        K = self.color_cam.K
-        # Resampling a grid by s maps pixel centres as (u + 0.5) * s - 0.5.
-        u = ((K[0, 0] * d[:, 0] + K[0, 2]) + 0.5) * self.scale - 0.5
-        v = ((K[1, 1] * d[:, 1] + K[1, 2]) + 0.5) * self.scale - 0.5
-        u[bad] = np.nan
-        return u.astype(np.float32), v.astype(np.float32), zc
-
-    def register(self, raw_mm: np.ndarray) -> np.ndarray:
-        """uint16 depth (mm, 0 invalid) on the depth grid -> float32 metres, NaN holes, on the
-        output grid; where several depth pixels land on one pixel the nearest wins."""
-        flat = raw_mm.reshape(-1)
-        idx = np.flatnonzero((flat > 0) & self.ray_ok)
-        z = flat[idx].astype(np.float32) * np.float32(0.001)
-        u, v, zc = self.to_color(idx, z)
-        k = self.footprint
-        w, h = self.out_w, self.out_h
-        # Range check before the integer cast: far-off projections must not wrap around.
-        ok = (zc > 0) & (u > -k) & (u < w + k) & (v > -k) & (v < h + k)
-        u, v, zc = u[ok], v[ok], zc[ok]
-        # The k x k pixels whose centres lie within k/2 of the point on each axis: even k
-        # starts at floor(u) - (k/2 - 1), odd k is centred on the nearest pixel.
-        if k % 2 == 0:
-            base_u = np.floor(u).astype(np.int32) - (k // 2 - 1)
-            base_v = np.floor(v).astype(np.int32) - (k // 2 - 1)
-        else:
-            base_u = np.rint(u).astype(np.int32) - k // 2
-            base_v = np.rint(v).astype(np.int32) - k // 2
-        # Output pixel (x, y) takes the nearest point whose footprint covers it, i.e. whose base
-        # pixel lies in [x-k+1, x] x [y-k+1, y]: one z-buffer of base pixels (kept from -(k-1) on,
-        # at an offset of k-1), then a k x k minimum filter (cv2.erode) over it. The same minima
-        # as splatting every point k*k times, for one scatter instead of k*k.
-        m = k - 1
-        W, H = w + m, h + m
-        bu, bv = base_u + m, base_v + m
-        inside = (bu >= 0) & (bu < W) & (bv >= 0) & (bv < H)
-        base = np.full(W * H, np.inf, dtype=np.float32)
-        np.minimum.at(base, bv[inside] * W + bu[inside], zc[inside])
-        base = base.reshape(H, W)
-        if k > 1:
-            import cv2
-
-            base = cv2.erode(base, np.ones((k, k), np.uint8), anchor=(0, 0))
-        buf = np.ascontiguousarray(base[:h, :w])
-        buf[np.isinf(buf)] = np.nan
-        return buf
-
-    def color(self, rgb: np.ndarray) -> np.ndarray:
-        """The recorded colour image on the output grid (undistorted if ``undistort``)."""
-        import cv2
-
-        if self.undistort:
-            return cv2.remap(rgb, self.map1, self.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        return color_to_grid(rgb, self.out_w, self.out_h)
 
 
 class KinectRecording(ContainerRecording):
@@ -350,7 +199,7 @@ class KinectRecording(ContainerRecording):
                     _RAY_CACHE.pop(next(iter(_RAY_CACHE)))
                 _RAY_CACHE[key] = depth_rays(self.depth_cam)
             self._rays = _RAY_CACHE[key]
-        self._reg = KinectRegistration(self.depth_cam, self.color_cam, out, undistort=self._undistort, rays=self._rays)
+        self._reg = DepthRegistration(self.depth_cam, self.color_cam, out, undistort=self._undistort, rays=self._rays)
         self.intrinsics = self._reg.out_intrinsics
         self.source_info["registration"] = (
             f"depth reprojected into the {'undistorted' if self._undistort else 'recorded (distorted)'} colour "
