@@ -14,7 +14,8 @@ import typer
 
 from glovelabel.cliutil import command
 
-REC_HELP = "RGBD recording: .mov/.mkv/.mp4 container, Record3D .r3d, or a frame folder."
+REC_HELP = ("RGBD recording: .mov/.mkv/.mp4 container, RealSense .bag or ROS 2 bag folder, Record3D .r3d, or a "
+            "frame folder.")
 RECORDING = typer.Argument(..., help=REC_HELP)
 
 # Opening the recording (seed and ingest).
@@ -22,6 +23,10 @@ INTRINSICS = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy override (pixe
 DEPTH_SCALE = typer.Option(None, "--depth-scale", help="Raw depth units per metre (1000 = mm).")
 INTRINSICS_FILE = typer.Option(None, "--intrinsics-file",
                                help="Intrinsics JSON ({fx, fy, cx, cy, width, height}, pixels).")
+COLOR_TOPIC = typer.Option(None, "--color-topic", help="ROS bags: the colour image topic (default: the RealSense "
+                           "layout's).")
+DEPTH_TOPIC = typer.Option(None, "--depth-topic", help="ROS bags: the depth image topic (default: the RealSense "
+                           "layout's; aligned_depth_to_color is used as it is).")
 
 # Colour seeding (seed and ingest).
 LEFT_RECT = typer.Option(None, "--left", help="LEFT glove rectangle X,Y,W,H for GrabCut seeding (pixels of the "
@@ -85,6 +90,8 @@ def seed(
     intrinsics: Optional[str] = INTRINSICS,
     depth_scale: Optional[float] = DEPTH_SCALE,
     intrinsics_file: Optional[Path] = INTRINSICS_FILE,
+    color_topic: Optional[str] = COLOR_TOPIC,
+    depth_topic: Optional[str] = DEPTH_TOPIC,
     depth_min: float = DEPTH_MIN,
     depth_max: float = DEPTH_MAX,
     force: bool = typer.Option(False, "--force", help="Overwrite an existing model file."),
@@ -102,7 +109,8 @@ def seed(
     if out.exists() and not force:
         raise InputError(out, "already exists (pass --force to overwrite)")
     opts = IngestOptions(intrinsics=intrinsics, depth_scale=depth_scale,
-                         intrinsics_file=str(intrinsics_file) if intrinsics_file else None)
+                         intrinsics_file=str(intrinsics_file) if intrinsics_file else None,
+                         color_topic=color_topic, depth_topic=depth_topic)
     with open_recording_for(recording, opts) as rec:
         model = build_model(recording, rec, spec, params, typer.echo)
     model.save(out)
@@ -132,6 +140,8 @@ def ingest(
     intrinsics: Optional[str] = INTRINSICS,
     depth_scale: Optional[float] = DEPTH_SCALE,
     intrinsics_file: Optional[Path] = INTRINSICS_FILE,
+    color_topic: Optional[str] = COLOR_TOPIC,
+    depth_topic: Optional[str] = DEPTH_TOPIC,
     color_format: str = typer.Option("jpeg", "--color-format", help="Colour stored for review: jpeg, raw, none."),
     min_confidence: int = typer.Option(0, "--min-confidence", help="Record3D .r3d: treat depth below this "
                                        "confidence (0 low, 1 medium, 2 high) as invalid; 0 keeps all."),
@@ -164,7 +174,8 @@ def ingest(
                          shard_frames=shard_frames, subject_id=subject, recording_id=recording_id, force=force,
                          intrinsics=intrinsics, depth_scale=depth_scale, color_format=color_format,
                          intrinsics_file=str(intrinsics_file) if intrinsics_file else None,
-                         min_confidence=min_confidence, label=params, threads=not serial, workers=workers)
+                         min_confidence=min_confidence, color_topic=color_topic, depth_topic=depth_topic,
+                         label=params, threads=not serial, workers=workers)
     res = run_ingest(recording, opts, spec, progress=progress, log=lambda s: typer.echo(s, err=True))
     _report(res)
 

@@ -67,6 +67,8 @@ class IngestOptions:
     depth_scale: float | None = None  #: raw depth units per metre override (e.g. 1000 for mm)
     intrinsics_file: str | None = None
     min_confidence: int = 0  #: Record3D .r3d: depth below this confidence (0..2) is invalid (0 keeps all)
+    color_topic: str | None = None  #: ROS bags: the colour image topic (None: the RealSense layout's)
+    depth_topic: str | None = None  #: ROS bags: the depth image topic
     color_format: str = "jpeg"  #: colour stored for review: jpeg, raw or none
     compression: str = "deflate"  #: lossless filter of depth/labels (see glovelabel.shards)
     depth_unit_m: float = 0.001  #: metres per stored uint16 depth step
@@ -153,6 +155,9 @@ def shard_params(opts: IngestOptions, model: ColourModel) -> dict:
          "depth_scale_override": opts.depth_scale}
     if opts.min_confidence:  # only when set: shards made before the option existed still resume
         d["min_confidence"] = opts.min_confidence
+    for key in ("color_topic", "depth_topic"):  # another topic is another source: no resuming across
+        if getattr(opts, key) is not None:
+            d[key] = getattr(opts, key)
     return json.loads(json.dumps(d, sort_keys=True))
 
 

@@ -21,7 +21,8 @@ def open_recording_for(path: str | os.PathLike, opts: IngestOptions) -> Recordin
     if p.is_file() and p.stat().st_size == 0:
         raise RecordingError(p, "empty file, not a recording")
     return open_recording(p, intrinsics=opts.intrinsics, depth_scale=opts.depth_scale,
-                          intrinsics_file=opts.intrinsics_file, min_confidence=opts.min_confidence)
+                          intrinsics_file=opts.intrinsics_file, min_confidence=opts.min_confidence,
+                          color_topic=opts.color_topic, depth_topic=opts.depth_topic)
 
 
 def source_sha256(path: str | os.PathLike, cancel: threading.Event | None = None) -> str:

@@ -10,7 +10,8 @@ Consumers with threads of their own pass ``ReadOptions`` to ``frames()`` (raw pa
 instead of RGB / metres, deferred conversion: see ``glovelabel.readers.base.ReadOptions``).
 
 Formats: generic colour + gray16 depth containers (.mov/.mp4/.mkv), Azure Kinect .mkv
-(depth reprojected into the colour camera), Record3D .r3d and RGBD .mp4, frame folders
+(depth reprojected into the colour camera), Intel RealSense ROS bags (RealSense Viewer
+``.bag``, realsense-ros ROS 1 / ROS 2 bags), Record3D .r3d and RGBD .mp4, frame folders
 (colour + 16-bit depth PNGs, TUM RGB-D lists). See docs/formats/readers.md.
 """
 
@@ -39,7 +40,8 @@ __all__ = ["Frame", "PendingFrame", "ReadOptions", "Recording", "DecodeStats", "
 def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | None = None,
                    depth_scale: float | None = None, intrinsics_file: str | os.PathLike | None = None,
                    registration: str = "auto", scale: float = 1.0, prefetch: int | None = None,
-                   min_confidence: int = 0) -> Recording:
+                   min_confidence: int = 0, color_topic: str | None = None,
+                   depth_topic: str | None = None) -> Recording:
     """Open an RGBD recording of any supported format; raises RecordingError if it cannot.
 
     ``intrinsics``: "fx,fy,cx,cy" (pixels at colour resolution) or an Intrinsics, used only
@@ -52,6 +54,8 @@ def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | No
     ``prefetch``: frames decoded ahead in a background thread by reads that do not say
     (``ReadOptions.prefetch``; default 4; 0 = none).
     ``min_confidence``: Record3D .r3d only: depth below this confidence (0..2) becomes invalid.
+    ``color_topic`` / ``depth_topic``: ROS bags only: the image topics to read (default: the
+    RealSense layout's).
     """
     path = Path(path)
     if not path.exists():
@@ -62,7 +66,8 @@ def open_recording(path: str | os.PathLike, *, intrinsics: Intrinsics | str | No
         raise RecordingError(path, f"prefetch must be >= 0, got {prefetch}")
     ifile = Path(intrinsics_file) if intrinsics_file is not None else None
     rec = open_path(path, intrinsics=intrinsics, depth_scale=depth_scale, intrinsics_file=ifile,
-                    registration=registration, min_confidence=min_confidence)
+                    registration=registration, min_confidence=min_confidence, color_topic=color_topic,
+                    depth_topic=depth_topic)
     if scale != 1.0:
         rec.set_scale(scale)
     if prefetch is not None:

@@ -1,9 +1,11 @@
 """Which reader opens a path: the one place formats are told apart (DESIGN §3).
 
-A folder is a frame folder; a ``.r3d`` (or any zip) is Record3D; a container suffix (or
-none) is opened with PyAV and is Azure Kinect when its tracks carry the K4A tags, Record3D
-RGBD mp4 when it has one non-gray16 video stream and a trailing ``intrinsicMatrix``, else a
-generic colour + gray16 depth container.
+A folder holding ``metadata.yaml`` is a ROS 2 bag, any other folder a frame folder; a
+``.bag`` (or a file starting ``#ROSBAG``) is a ROS 1 bag, a ``.db3`` / ``.mcap`` the ROS 2 bag
+folder around it; a ``.r3d`` (or any zip) is Record3D; a container suffix (or none) is opened
+with PyAV and is Azure Kinect when its tracks carry the K4A tags, Record3D RGBD mp4 when it has
+one non-gray16 video stream and a trailing ``intrinsicMatrix``, else a generic colour + gray16
+depth container. Bags are RealSense recordings (``glovelabel/readers/rosbag/``).
 """
 
 from __future__ import annotations
@@ -11,17 +13,26 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from glovelabel.errors import RecordingError
+from glovelabel.errors import ConfigError, RecordingError
 from glovelabel.readers.av_util import GRAY16, open_av, pix_fmt, stream_tags
 from glovelabel.readers.base import Recording
 
 CONTAINER_SUFFIXES = (".mov", ".mp4", ".mkv", ".m4v", ".avi")
+BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 _ZIP_MAGIC = b"PK\x03\x04"
 
 
-def open_path(path: Path, *, min_confidence: int = 0, **kw: Any) -> Recording:
+def open_path(path: Path, *, min_confidence: int = 0, color_topic: str | None = None,
+              depth_topic: str | None = None, **kw: Any) -> Recording:
     """The reader for ``path`` (an existing file or folder), opened with the reader keywords
-    ``kw`` (intrinsics, depth_scale, intrinsics_file, registration); RecordingError if none fits."""
+    ``kw`` (intrinsics, depth_scale, intrinsics_file, registration); RecordingError if none fits.
+    ``color_topic`` / ``depth_topic`` choose a bag's image topics (ConfigError for other formats)."""
+    if _is_bag(path):
+        from glovelabel.readers.rosbag.recording import BagRecording
+
+        return BagRecording(path, color_topic=color_topic, depth_topic=depth_topic, **kw)
+    if color_topic is not None or depth_topic is not None:
+        raise ConfigError(f"{path}: --color-topic / --depth-topic apply to ROS bags only")
     if path.is_dir():
         from glovelabel.readers.folder import FolderRecording
 
@@ -42,7 +53,22 @@ def open_path(path: Path, *, min_confidence: int = 0, **kw: Any) -> Recording:
     if suffix in CONTAINER_SUFFIXES or suffix == "":
         return open_container(path, **kw)
     raise RecordingError(path, f"unknown recording type {suffix!r} (expected a folder, .r3d, "
-                         f"{', '.join(CONTAINER_SUFFIXES)})")
+                         f"{', '.join(CONTAINER_SUFFIXES + BAG_SUFFIXES)})")
+
+
+def _is_bag(path: Path) -> bool:
+    """A ROS 2 bag folder, a ``.bag`` / ``.db3`` / ``.mcap`` file, or a file with the ROS 1 magic."""
+    from glovelabel.readers.rosbag import ROS1_MAGIC, is_ros2_bag_dir
+
+    if path.is_dir():
+        return is_ros2_bag_dir(path)
+    if path.suffix.lower() in BAG_SUFFIXES:
+        return True
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(ROS1_MAGIC)) == ROS1_MAGIC
+    except OSError:
+        return False
 
 
 def open_container(path: Path, *, intrinsics=None, depth_scale: float | None = None,

@@ -80,3 +80,225 @@ def container_factory(tmp_path):
         return write_rgbd_container(tmp_path / name, [c for c, _ in frames], depths, **kw)
 
     return make
+
+
+# -- RealSense bags, written with rosbags' writers ------------------------------------------
+#: depth camera (pinhole, like a D4xx depth stream) and colour camera of the bag tests
+RS_DEPTH_K = (52.0, 52.0, 31.5, 23.5)
+RS_COLOR_K = (70.0, 70.5, 40.0, 29.0)
+RS_DEPTH_SIZE, RS_COLOR_SIZE = (64, 48), (80, 60)
+#: depth -> colour: a few degrees about y and a 5 cm baseline (X_c = R X_d + t, metres)
+_ANG = np.deg2rad(3.0)
+RS_R = np.array([[np.cos(_ANG), 0, np.sin(_ANG)], [0, 1, 0], [-np.sin(_ANG), 0, np.cos(_ANG)]])
+RS_T = np.array([-0.05, 0.002, 0.001])
+BOX_Z, WALL_Z = 0.6, 1.0
+BOX_RGB, WALL_RGB = (230, 40, 40), (30, 60, 200)
+
+
+def box_rect(i: int) -> tuple[float, float, float, float]:
+    """x0, x1, y0, y1 (metres, depth-camera frame, at z = BOX_Z) of the box in frame ``i``."""
+    return -0.12 + 0.01 * i, 0.04 + 0.01 * i, -0.09, 0.07
+
+
+def rs_depth_m(i: int) -> np.ndarray:
+    """Depth (metres) the pinhole depth camera sees in frame ``i``: the box before a wall."""
+    fx, fy, cx, cy = RS_DEPTH_K
+    w, h = RS_DEPTH_SIZE
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    x, y = (jj - cx) / fx * BOX_Z, (ii - cy) / fy * BOX_Z
+    x0, x1, y0, y1 = box_rect(i)
+    return np.where((x >= x0) & (x < x1) & (y >= y0) & (y < y1), BOX_Z, WALL_Z)
+
+
+def rs_color(i: int) -> np.ndarray:
+    """Colour the colour camera sees in frame ``i`` (ray cast against the box, independent of
+    the reader's registration): box pixels BOX_RGB, the wall WALL_RGB."""
+    fx, fy, cx, cy = RS_COLOR_K
+    w, h = RS_COLOR_SIZE
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack([(jj - cx) / fx, (ii - cy) / fy, np.ones_like(jj, float)], -1)  # colour frame
+    rd = rays @ RS_R  # R^T r for each ray: the direction in the depth frame
+    od = -RS_R.T @ RS_T  # the colour camera's centre in the depth frame
+    s = (BOX_Z - od[2]) / rd[..., 2]
+    p = od + s[..., None] * rd
+    x0, x1, y0, y1 = box_rect(i)
+    hit = (p[..., 0] >= x0) & (p[..., 0] < x1) & (p[..., 1] >= y0) & (p[..., 1] < y1)
+    out = np.empty((h, w, 3), np.uint8)
+    out[:] = WALL_RGB
+    out[hit] = BOX_RGB
+    return out
+
+
+def _quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    w = np.sqrt(max(1e-12, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    return ((R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w), w)
+
+
+class BagWriter:
+    """rosbags writer for one ROS 1 bag or ROS 2 folder, serialising with a matching typestore."""
+
+    def __init__(self, path: Path, ros2: bool = False, storage: str = "sqlite3"):
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        self.ros2 = ros2
+        self.ts = get_typestore(Stores.LATEST if ros2 else Stores.ROS1_NOETIC)
+        self.ts.register(get_types_from_msg("uint32 fps\nstring encoding\nbool is_recommended\n",
+                                            "realsense_msgs/msg/StreamInfo"))
+        self.ts.register(get_types_from_msg("float64[9] rotation\nfloat64[3] translation\n",
+                                            "realsense2_camera_msgs/msg/Extrinsics"))
+        if ros2:
+            from rosbags.rosbag2 import StoragePlugin, Writer
+
+            plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+            self.w = Writer(path, version=9, storage_plugin=plugin)
+        else:
+            from rosbags.rosbag1 import Writer
+
+            self.w = Writer(path)
+        self.conns: dict[str, object] = {}
+        self.T = self.ts.types
+
+    def __enter__(self):
+        self.w.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.w.close()
+
+    def write(self, topic: str, msg, t_ns: int) -> None:
+        typ = msg.__msgtype__
+        if topic not in self.conns:
+            self.conns[topic] = self.w.add_connection(topic, typ, typestore=self.ts)
+        data = self.ts.serialize_cdr(msg, typ) if self.ros2 else self.ts.serialize_ros1(msg, typ)
+        self.w.write(self.conns[topic], t_ns, data)
+
+    def header(self, t: float, frame: str = "0"):
+        sec = int(t)
+        stamp = self.T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9)))
+        if self.ros2:
+            return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
+        return self.T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame)
+
+    def image(self, t: float, arr: np.ndarray, encoding: str, frame: str = "0"):
+        h, w = arr.shape[:2]
+        data = np.ascontiguousarray(arr).view(np.uint8).reshape(-1)
+        return self.T["sensor_msgs/msg/Image"](header=self.header(t, frame), height=h, width=w, encoding=encoding,
+                                               is_bigendian=0, step=data.size // h, data=data)
+
+    def camera_info(self, K4, size, model: str, D=(0, 0, 0, 0, 0), frame: str = "0"):
+        fx, fy, cx, cy = K4
+        K = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], float)
+        roi = self.T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        kw = dict(header=self.header(0.0, frame), height=size[1], width=size[0], distortion_model=model,
+                  binning_x=0, binning_y=0, roi=roi)
+        arrays = {"D": np.array(D, float), "K": K, "R": np.eye(3).reshape(-1), "P": np.zeros(12)}
+        kw.update({k.lower() if self.ros2 else k: v for k, v in arrays.items()})
+        return self.T["sensor_msgs/msg/CameraInfo"](**kw)
+
+    def transform(self, R: np.ndarray, t: np.ndarray):
+        x, y, z, w = _quaternion(R)
+        return self.T["geometry_msgs/msg/Transform"](
+            translation=self.T["geometry_msgs/msg/Vector3"](x=float(t[0]), y=float(t[1]), z=float(t[2])),
+            rotation=self.T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w))
+
+
+def frame_times(n: int, fps: float = 30.0, t0: float = 1000.0, drift: float = 0.0, offset: float = 0.0):
+    """Stamps of ``n`` frames: ``t0 + offset + k / fps`` plus ``drift`` seconds per frame."""
+    return [t0 + offset + k / fps + drift * k for k in range(n)]
+
+
+# long: the librealsense layout is many small topics, written in the recorder's order
+def write_librealsense_bag(path: Path, n: int = 6, *, unit: float = 0.0001, drop_depth: tuple[int, ...] = (),
+                           drop_color: tuple[int, ...] = (), depth_drift: float = 0.0, depth_offset: float = 0.002,
+                           option_style: str = "option", color_encoding: str = "rgb8", with_tf: bool = True,
+                           with_depth: bool = True) -> Path:
+    """A RealSense Viewer-style ROS 1 bag (file version 3): depth on sensor_0 in ``unit``
+    metres per step, colour (``color_encoding``) on sensor_1, depth -> colour RS_R, RS_T."""
+    with BagWriter(path) as b:
+        T = b.T
+        b.write("/file_version", T["std_msgs/msg/UInt32"](data=3), 0)
+        b.write("/device_0/info", T["diagnostic_msgs/msg/KeyValue"](key="Name", value="Intel RealSense D435"), 0)
+        b.write("/device_0/sensor_0/info", T["diagnostic_msgs/msg/KeyValue"](key="Name", value="Stereo Module"), 0)
+        if option_style == "option":
+            b.write("/device_0/sensor_0/option/Depth Units/value", T["std_msgs/msg/Float32"](data=unit), 0)
+        elif option_style == "property":
+            b.write("/device_0/sensor_0/property",
+                    T["diagnostic_msgs/msg/KeyValue"](key="Depth Units", value=f"{unit:.6f}"), 0)
+        streams = [("/device_0/sensor_1/Color_0", RS_COLOR_K, RS_COLOR_SIZE, "Inverse Brown Conrady", RS_R, RS_T)]
+        if with_depth:
+            streams.insert(0, ("/device_0/sensor_0/Depth_0", RS_DEPTH_K, RS_DEPTH_SIZE, "Brown Conrady", np.eye(3),
+                               np.zeros(3)))
+        for prefix, K, size, model, R, t in streams:
+            b.write(prefix + "/info", T["realsense_msgs/msg/StreamInfo"](fps=30, encoding="x", is_recommended=True), 0)
+            b.write(prefix + "/info/camera_info", b.camera_info(K, size, model), 0)
+            if with_tf:
+                b.write(prefix + "/tf/0", b.transform(R, t), 0)
+        tc = frame_times(n)
+        td = frame_times(n, drift=depth_drift, offset=depth_offset)
+        for k in range(n):
+            if k not in drop_color:
+                b.write("/device_0/sensor_1/Color_0/image/data", b.image(tc[k], _encode_color(rs_color(k), color_encoding),
+                                                                         color_encoding), int((tc[k] - 999) * 1e9))
+            if with_depth and k not in drop_depth:
+                raw = np.round(rs_depth_m(k) / unit).astype(np.uint16)
+                b.write("/device_0/sensor_0/Depth_0/image/data", b.image(td[k], raw, "mono16"),
+                        int((td[k] - 999) * 1e9) + 1000)
+    return path
+
+
+def _encode_color(rgb: np.ndarray, encoding: str) -> np.ndarray:
+    if encoding == "bgr8":
+        return rgb[..., ::-1]
+    if encoding == "rgb8":
+        return rgb
+    return rgb[..., 0]  # anything else: one plane, for "unknown encoding" tests
+
+
+def write_realsense_ros2_bag(path: Path, n: int = 6, *, aligned: bool = False, storage: str = "sqlite3",
+                             ns: str = "/camera/camera", drop_depth: tuple[int, ...] = (),
+                             depth_drift: float = 0.0, with_extrinsics: bool = True) -> Path:
+    """A realsense-ros ROS 2 bag folder: rgb8 colour, 16UC1 mm depth (aligned: on the colour
+    grid, made by an independent per-pixel ray cast), camera_info beside each, extrinsics."""
+    with BagWriter(path, ros2=True, storage=storage) as b:
+        cf = "camera_color_optical_frame"
+        b.write(f"{ns}/color/camera_info", b.camera_info(RS_COLOR_K, RS_COLOR_SIZE, "plumb_bob", frame=cf), 1)
+        if aligned:
+            b.write(f"{ns}/aligned_depth_to_color/camera_info",
+                    b.camera_info(RS_COLOR_K, RS_COLOR_SIZE, "plumb_bob", frame=cf), 1)
+        else:
+            b.write(f"{ns}/depth/camera_info", b.camera_info(RS_DEPTH_K, RS_DEPTH_SIZE, "plumb_bob",
+                                                             frame="camera_depth_optical_frame"), 1)
+        if with_extrinsics:
+            ex = b.T["realsense2_camera_msgs/msg/Extrinsics"](rotation=RS_R.T.reshape(-1).copy(),
+                                                               translation=RS_T.copy())
+            b.write(f"{ns}/extrinsics/depth_to_color", ex, 1)
+        tc, td = frame_times(n), frame_times(n, drift=depth_drift, offset=0.001)
+        for k in range(n):
+            b.write(f"{ns}/color/image_raw", b.image(tc[k], rs_color(k), "rgb8", cf), int(tc[k] * 1e9) + 3_000_000)
+            if k in drop_depth:
+                continue
+            if aligned:
+                d = np.round(aligned_depth_m(k) * 1000).astype(np.uint16)
+                b.write(f"{ns}/aligned_depth_to_color/image_raw", b.image(td[k], d, "16UC1", cf),
+                        int(td[k] * 1e9) + 4_000_000)
+            else:
+                d = np.round(rs_depth_m(k) * 1000).astype(np.uint16)
+                b.write(f"{ns}/depth/image_rect_raw", b.image(td[k], d, "16UC1", "camera_depth_optical_frame"),
+                        int(td[k] * 1e9) + 4_000_000)
+    return path
+
+
+def aligned_depth_m(i: int) -> np.ndarray:
+    """Depth (metres, colour-camera z) of frame ``i`` on the colour grid, by ray casting the box
+    and the wall (z_d = WALL_Z) from the colour camera: what an aligned depth stream holds."""
+    fx, fy, cx, cy = RS_COLOR_K
+    w, h = RS_COLOR_SIZE
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack([(jj - cx) / fx, (ii - cy) / fy, np.ones_like(jj, float)], -1)
+    rd, od = rays @ RS_R, -RS_R.T @ RS_T
+    x0, x1, y0, y1 = box_rect(i)
+    s_box = (BOX_Z - od[2]) / rd[..., 2]
+    p = od + s_box[..., None] * rd
+    hit = (p[..., 0] >= x0) & (p[..., 0] < x1) & (p[..., 1] >= y0) & (p[..., 1] < y1)
+    s_wall = (WALL_Z - od[2]) / rd[..., 2]
+    return np.where(hit, s_box, s_wall)  # s is the colour-frame z (rays have z = 1)
