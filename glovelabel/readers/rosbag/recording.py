@@ -85,6 +85,11 @@ class BagRecording(Recording):
             self._aligned = layout.aligned_by_name or (
                 layout.kind != "librealsense" and cinfo is not None and dinfo is not None and bool(str(cinfo.header.frame_id))
                 and str(cinfo.header.frame_id) == str(dinfo.header.frame_id))
+            # Without calibration to register with, same-sized streams are taken as aligned (as
+            # the container reader does); the source info says so.
+            self._assumed_aligned = (not self._aligned and (cinfo is None or dinfo is None)
+                                     and rgb0.shape[:2] == depth0.shape)
+            self._aligned = self._aligned or self._assumed_aligned
             self._use_log_time = self._stamps_unusable(bag, layout)
             self.fps = self._fps(bag, layout)
             self._t0 = self._first_colour_time(bag)
@@ -244,7 +249,8 @@ class BagRecording(Recording):
             self._maps = undistort_maps(cam, self.intrinsics.K, (w, h))
         self.source_info.update({
             "intrinsics_source": "recording (camera_info)" if cam else src,
-            "registration": "depth aligned to colour by the recorder" + (
+            "registration": ("same-sized colour and depth without camera_info, taken as aligned"
+                             if self._assumed_aligned else "depth aligned to colour by the recorder") + (
                 "; both undistorted" if self._maps is not None else ""),
         })
         if cam is not None:
