@@ -107,3 +107,34 @@ def parse_unit(value) -> float | None:
     except (TypeError, ValueError):
         return None
     return v if 0 < v < 1 else None
+
+
+def tf_chain(edges: list[tuple[str, str, np.ndarray, np.ndarray]], src: str,
+             dst: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(R, t) with X_dst = R X_src + t through a tf tree, or None when the frames do not connect.
+
+    ``edges``: (parent, child, R, t) of ``TransformStamped`` messages, X_parent = R X_child + t."""
+    graph: dict[str, list[tuple[str, np.ndarray, np.ndarray]]] = {}
+    for parent, child, R, t in edges:
+        graph.setdefault(child, []).append((parent, R, t))  # child coords -> parent coords
+        graph.setdefault(parent, []).append((child, R.T, -R.T @ t))  # and back
+    seen = {src: (np.eye(3), np.zeros(3))}
+    todo = [src]
+    while todo:
+        frame = todo.pop(0)
+        R0, t0 = seen[frame]
+        for nxt, R, t in graph.get(frame, []):
+            if nxt not in seen:
+                seen[nxt] = (R @ R0, R @ t0 + t)
+                todo.append(nxt)
+    return seen.get(dst)
+
+
+def tf_static_edges(msgs: list) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """The (parent, child, R, t) of every transform in ``tf2_msgs/TFMessage`` messages."""
+    out = []
+    for m in msgs:
+        for ts in getattr(m, "transforms", []):
+            R, t = transform_rt(ts.transform)
+            out.append((str(ts.header.frame_id).lstrip("/"), str(ts.child_frame_id).lstrip("/"), R, t))
+    return out

@@ -93,7 +93,7 @@ class BagRecording(Recording):
             self._use_log_time = self._stamps_unusable(bag, layout)
             self.fps = self._fps(bag, layout)
             self._t0 = self._first_colour_time(bag)
-            extr = None if self._aligned else self._extrinsics(bag, layout)
+            extr = None if self._aligned else self._extrinsics(bag, layout, cinfo, dinfo)
         ch, cw = rgb0.shape[:2]
         self.source_info.update({
             "layout": layout.kind, "bag": "ROS 2" if self._is2 else "ROS 1",
@@ -171,7 +171,7 @@ class BagRecording(Recording):
         (sc, lc), (sd, ld) = firsts[layout.color_topic], firsts[layout.depth_topic]
         return sc == 0 or sd == 0 or abs(sc - sd) > 1.0 + abs(lc - ld)
 
-    def _extrinsics(self, bag: Bag, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    def _extrinsics(self, bag: Bag, layout: Layout, cinfo, dinfo) -> tuple[np.ndarray, np.ndarray]:
         if layout.kind == "librealsense":
             tfs = {}
             for topic in (layout.depth_topic, layout.color_topic):
@@ -189,10 +189,20 @@ class BagRecording(Recording):
             cal.check_rotation(self.path, "depth-to-colour extrinsics", R)
             return R, t
         msg = bag.first(layout.extrinsics_topic)
-        if msg is None:
+        if msg is not None:
+            self.source_info["extrinsics_source"] = layout.extrinsics_topic
+            return cal.extrinsics_msg_rt(self.path, layout.extrinsics_topic, msg)
+        rt = None
+        if "/tf_static" in bag.topics and cinfo is not None and dinfo is not None:
+            frames = [str(m.header.frame_id).lstrip("/") for m in (dinfo, cinfo)]
+            rt = cal.tf_chain(cal.tf_static_edges(bag.messages("/tf_static")), *frames)
+            self.source_info["extrinsics_source"] = f"/tf_static ({frames[0]} -> {frames[1]})"
+        if rt is None:
             raise RecordingError(self.path, f"depth {layout.depth_topic} is not aligned to colour and the bag has no "
-                                 "extrinsics/depth_to_color topic: record it too, or record aligned_depth_to_color")
-        return cal.extrinsics_msg_rt(self.path, layout.extrinsics_topic, msg)
+                                 "extrinsics/depth_to_color topic nor a /tf_static linking the two cameras' frames: "
+                                 "record them too, or record aligned_depth_to_color")
+        cal.check_rotation(self.path, "/tf_static depth-to-colour", rt[0])
+        return rt
 
     def _first_colour_time(self, bag: Bag) -> float:
         for _, t_log, raw in bag.raw_messages([self._layout.color_topic]):

@@ -254,37 +254,54 @@ def _encode_color(rgb: np.ndarray, encoding: str) -> np.ndarray:
     return rgb[..., 0]  # anything else: one plane, for "unknown encoding" tests
 
 
-def write_realsense_ros2_bag(path: Path, n: int = 6, *, aligned: bool = False, storage: str = "sqlite3",
-                             ns: str = "/camera/camera", drop_depth: tuple[int, ...] = (),
-                             depth_drift: float = 0.0, with_extrinsics: bool = True) -> Path:
-    """A realsense-ros ROS 2 bag folder: rgb8 colour, 16UC1 mm depth (aligned: on the colour
-    grid, made by an independent per-pixel ray cast), camera_info beside each, extrinsics."""
-    with BagWriter(path, ros2=True, storage=storage) as b:
-        cf = "camera_color_optical_frame"
+# long: one writer for the realsense-ros variants (ROS 1 / 2, storage, aligned, compressed, tf)
+def write_realsense_ros_bag(path: Path, n: int = 6, *, ros2: bool = True, aligned: bool = False,
+                            storage: str = "sqlite3", ns: str = "/camera/camera", drop_depth: tuple[int, ...] = (),
+                            depth_drift: float = 0.0, extrinsics: str = "topic", compressed: bool = False) -> Path:
+    """A realsense-ros bag (ROS 2 folder, or ROS 1 ``.bag`` with ``ros2=False``): rgb8 colour,
+    16UC1 mm depth (aligned: on the colour grid, made by an independent per-pixel ray cast),
+    camera_info beside each, depth -> colour as the ``extrinsics/depth_to_color`` topic
+    (``extrinsics="topic"``), a /tf_static tree (``"tf"``) or not at all (``"none"``);
+    ``compressed``: PNG ``/compressed`` colour and ``/compressedDepth`` depth instead of raw."""
+    import cv2
+
+    cf, df = "camera_color_optical_frame", "camera_depth_optical_frame"
+    with BagWriter(path, ros2=ros2, storage=storage) as b:
+        T = b.T
         b.write(f"{ns}/color/camera_info", b.camera_info(RS_COLOR_K, RS_COLOR_SIZE, "plumb_bob", frame=cf), 1)
-        if aligned:
-            b.write(f"{ns}/aligned_depth_to_color/camera_info",
-                    b.camera_info(RS_COLOR_K, RS_COLOR_SIZE, "plumb_bob", frame=cf), 1)
-        else:
-            b.write(f"{ns}/depth/camera_info", b.camera_info(RS_DEPTH_K, RS_DEPTH_SIZE, "plumb_bob",
-                                                             frame="camera_depth_optical_frame"), 1)
-        if with_extrinsics:
-            ex = b.T["realsense2_camera_msgs/msg/Extrinsics"](rotation=RS_R.T.reshape(-1).copy(),
-                                                               translation=RS_T.copy())
-            b.write(f"{ns}/extrinsics/depth_to_color", ex, 1)
+        dtopic = f"{ns}/aligned_depth_to_color" if aligned else f"{ns}/depth"
+        dK, dsize, dframe = (RS_COLOR_K, RS_COLOR_SIZE, cf) if aligned else (RS_DEPTH_K, RS_DEPTH_SIZE, df)
+        b.write(f"{dtopic}/camera_info", b.camera_info(dK, dsize, "plumb_bob", frame=dframe), 1)
+        if extrinsics == "topic":
+            b.write(f"{ns}/extrinsics/depth_to_color", T["realsense2_camera_msgs/msg/Extrinsics"](
+                rotation=RS_R.T.reshape(-1).copy(), translation=RS_T.copy()), 1)
+        elif extrinsics == "tf":  # camera_link -> both optical frames, as the wrapper publishes them
+            r_opt = np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+            links = [(df, r_opt, np.zeros(3)), (cf, r_opt @ RS_R.T, -r_opt @ RS_R.T @ RS_T)]
+            tfs = [T["geometry_msgs/msg/TransformStamped"](header=b.header(0.0, "camera_link"), child_frame_id=c,
+                                                          transform=b.transform(R, t)) for c, R, t in links]
+            b.write("/tf_static", T["tf2_msgs/msg/TFMessage"](transforms=tfs), 1)
         tc, td = frame_times(n), frame_times(n, drift=depth_drift, offset=0.001)
         for k in range(n):
-            b.write(f"{ns}/color/image_raw", b.image(tc[k], rs_color(k), "rgb8", cf), int(tc[k] * 1e9) + 3_000_000)
+            rgb = rs_color(k)
+            if compressed:
+                png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].reshape(-1)
+                msg = T["sensor_msgs/msg/CompressedImage"](header=b.header(tc[k], cf), format="rgb8; png compressed "
+                                                           "bgr8", data=png)
+                b.write(f"{ns}/color/image_raw/compressed", msg, int(tc[k] * 1e9) + 3_000_000)
+            else:
+                b.write(f"{ns}/color/image_raw", b.image(tc[k], rgb, "rgb8", cf), int(tc[k] * 1e9) + 3_000_000)
             if k in drop_depth:
                 continue
-            if aligned:
-                d = np.round(aligned_depth_m(k) * 1000).astype(np.uint16)
-                b.write(f"{ns}/aligned_depth_to_color/image_raw", b.image(td[k], d, "16UC1", cf),
-                        int(td[k] * 1e9) + 4_000_000)
+            d = np.round((aligned_depth_m(k) if aligned else rs_depth_m(k)) * 1000).astype(np.uint16)
+            image = f"{dtopic}/image_raw" if aligned else f"{dtopic}/image_rect_raw"
+            if compressed:
+                data = np.concatenate([np.zeros(12, np.uint8), cv2.imencode(".png", d)[1].reshape(-1)])
+                msg = T["sensor_msgs/msg/CompressedImage"](header=b.header(td[k], dframe),
+                                                           format="16UC1; compressedDepth png", data=data)
+                b.write(image + "/compressedDepth", msg, int(td[k] * 1e9) + 4_000_000)
             else:
-                d = np.round(rs_depth_m(k) * 1000).astype(np.uint16)
-                b.write(f"{ns}/depth/image_rect_raw", b.image(td[k], d, "16UC1", "camera_depth_optical_frame"),
-                        int(td[k] * 1e9) + 4_000_000)
+                b.write(image, b.image(td[k], d, "16UC1", dframe), int(td[k] * 1e9) + 4_000_000)
     return path
 
 

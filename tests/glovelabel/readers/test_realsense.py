@@ -30,7 +30,7 @@ from .conftest import (
     rs_color,
     rs_depth_m,
     write_librealsense_bag,
-    write_realsense_ros2_bag,
+    write_realsense_ros_bag,
 )
 
 
@@ -94,7 +94,7 @@ def test_librealsense_version2_property_and_bgr(tmp_path):
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
 def test_realsense_ros2_registered(tmp_path, storage):
-    path = write_realsense_ros2_bag(tmp_path / "ros2", n=5, storage=storage)
+    path = write_realsense_ros_bag(tmp_path / "ros2", n=5, storage=storage)
     with open_recording(path) as rec:
         assert rec.source_info["layout"] == "realsense-ros" and rec.source_info["bag"] == "ROS 2"
         assert rec.fps == pytest.approx(30.0, rel=1e-3)
@@ -107,8 +107,25 @@ def test_realsense_ros2_registered(tmp_path, storage):
         assert rec.n_frames == 5
 
 
+@pytest.mark.parametrize("variant", ["ros1", "tf_static", "compressed"])
+def test_realsense_ros_variants(tmp_path, variant):
+    # rosbag record of the ROS 1 wrapper; extrinsics only in /tf_static; image_transport's
+    # compressed (PNG) colour and compressedDepth depth instead of the raw topics
+    kw = {"ros1": dict(ros2=False), "tf_static": dict(extrinsics="tf"), "compressed": dict(compressed=True)}[variant]
+    path = write_realsense_ros_bag(tmp_path / ("take.bag" if variant == "ros1" else "take"), n=4, **kw)
+    with open_recording(path) as rec:
+        assert rec.source_info["bag"] == ("ROS 1" if variant == "ros1" else "ROS 2")
+        np.testing.assert_allclose(rec.source_info["depth_to_color_R"], RS_R, atol=1e-9)
+        np.testing.assert_allclose(rec.source_info["depth_to_color_t_m"], RS_T, atol=1e-9)
+        if variant == "tf_static":
+            assert rec.source_info["extrinsics_source"].startswith("/tf_static")
+        if variant == "compressed":
+            assert rec.source_info["depth_encoding"] == "16UC1; compressedDepth png"
+        _check_registered(list(rec.frames()))
+
+
 def test_realsense_ros2_aligned_passes_through(tmp_path):
-    path = write_realsense_ros2_bag(tmp_path / "al", n=4, aligned=True, storage="mcap")
+    path = write_realsense_ros_bag(tmp_path / "al", n=4, aligned=True, storage="mcap")
     with open_recording(path) as rec:
         assert "aligned" in rec.source_info["registration"]
         assert rec.source_info["depth_topic"].endswith("aligned_depth_to_color/image_raw")
@@ -131,8 +148,8 @@ def test_dropped_frames_and_drift_on_one_stream(tmp_path):
         assert [f.index for f in frames] == [0, 1, 3, 4, 6, 7, 8, 9]
         assert rec.source_info["unpaired_color"] == 2 and rec.source_info["unpaired_depth"] == 0
     _check_registered(frames)
-    # colour losing a frame: the depth frame is left over, indices count colour messages
-    path = write_realsense_ros2_bag(tmp_path / "cdrop", n=6, drop_depth=(0,), depth_drift=-0.002)
+    # depth losing its first frame, its clock drifting the other way: colour 0 goes unpaired
+    path = write_realsense_ros_bag(tmp_path / "cdrop", n=6, drop_depth=(0,), depth_drift=-0.002)
     with open_recording(path) as rec:
         assert [f.index for f in rec.frames()] == [1, 2, 3, 4, 5]
         assert rec.source_info["unpaired_color"] == 1
@@ -175,7 +192,7 @@ def test_scale_registers_onto_smaller_grid(tmp_path):
 
 
 def test_chosen_topics_and_unrecognised_layout(tmp_path):
-    path = write_realsense_ros2_bag(tmp_path / "odd", n=3, ns="/rig/cam_a", aligned=True)
+    path = write_realsense_ros_bag(tmp_path / "odd", n=3, ns="/rig/cam_a", aligned=True)
     with open_recording(path) as rec:  # the namespace does not matter to the layout
         assert rec.source_info["layout"] == "realsense-ros"
     with pytest.raises(RecordingError, match="is not an image topic"):
@@ -184,7 +201,7 @@ def test_chosen_topics_and_unrecognised_layout(tmp_path):
                         depth_topic="/rig/cam_a/aligned_depth_to_color/image_raw") as rec:
         assert rec.n_frames == 3
     # a bag whose topics follow neither layout: one line listing its image topics
-    odd = write_realsense_ros2_bag(tmp_path / "odd2", n=2, ns="/x", aligned=True)
+    odd = write_realsense_ros_bag(tmp_path / "odd2", n=2, ns="/x", aligned=True)
     renamed = tmp_path / "renamed"
     _rename_topics(odd, renamed, {"/x/color/image_raw": "/left/rgb", "/x/aligned_depth_to_color/image_raw": "/left/z"})
     with pytest.raises(RecordingError, match=r"image topics: /left/rgb \(2 msgs\), /left/z \(2 msgs\)\); choose "
@@ -223,7 +240,7 @@ def test_bad_bags_one_clear_line(tmp_path):
     notf = write_librealsense_bag(tmp_path / "notf.bag", n=2, with_tf=False)
     with pytest.raises(RecordingError, match="no extrinsics"):
         open_recording(notf)
-    noext = write_realsense_ros2_bag(tmp_path / "noext", n=2, with_extrinsics=False)
+    noext = write_realsense_ros_bag(tmp_path / "noext", n=2, extrinsics="none")
     with pytest.raises(RecordingError, match="extrinsics/depth_to_color"):
         open_recording(noext)
     fake = tmp_path / "fake.bag"
