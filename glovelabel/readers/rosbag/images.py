@@ -47,7 +47,8 @@ def _pixels(msg, channels: int, dtype) -> np.ndarray:
         raise ImageError(f"{w}x{h} image with step {step} needs {step * h} bytes, message has {data.size}")
     rows = data[: step * h].reshape(h, step) if data.size >= step * h else \
         np.lib.stride_tricks.as_strided(data, (h, row), (step, 1))
-    px = np.ascontiguousarray(rows[:, :row]).view(np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<"))
+    # a copy, always: the frame must be writable and must not pin the bag's message buffer
+    px = np.array(rows[:, :row], copy=True).view(np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<"))
     px = px.astype(dtype, copy=False)
     return px.reshape(h, w, channels) if channels > 1 else px.reshape(h, w)
 
@@ -72,7 +73,7 @@ def color_rgb(msg) -> np.ndarray:
         return cv2.cvtColor(px, code)
     px = _pixels(msg, ch, np.uint8)
     if enc == "rgb8":
-        return px  # _pixels made a contiguous copy already
+        return px  # _pixels made a copy already
     if enc in ("bgr8", "8uc3"):  # 8UC3 carries no order; cv_bridge treats it as BGR
         return cv2.cvtColor(px, cv2.COLOR_BGR2RGB)
     if enc == "rgba8":

@@ -305,3 +305,43 @@ def test_cli_ingest_and_info_on_a_bag(tmp_path):
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], r.stderr
+
+
+def test_image_messages_to_arrays():
+    from types import SimpleNamespace
+
+    import cv2
+
+    from glovelabel.readers.rosbag.images import ImageError, color_rgb, depth_array
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 255, (5, 7, 3), dtype=np.uint8)
+
+    def msg(arr, enc, pad=0, big=False):
+        h = arr.shape[0]
+        body = arr.astype(arr.dtype.newbyteorder(">") if big else arr.dtype).view(np.uint8).reshape(h, -1)
+        rows = np.concatenate([body, np.zeros((h, pad), np.uint8)], axis=1)  # padded rows (step > width)
+        return SimpleNamespace(height=h, width=arr.shape[1], encoding=enc, is_bigendian=int(big),
+                               step=rows.shape[1], data=rows.reshape(-1))
+
+    out = color_rgb(msg(rgb, "rgb8", pad=3))
+    np.testing.assert_array_equal(out, rgb)
+    assert out.flags.writeable
+    np.testing.assert_array_equal(color_rgb(msg(rgb[..., ::-1].copy(), "bgr8")), rgb)
+    np.testing.assert_array_equal(color_rgb(msg(rgb[..., 0].copy(), "mono8")), np.repeat(rgb[..., :1], 3, axis=2))
+    rgb6 = rgb[:, :6]
+    uyvy = cv2.cvtColor(cv2.cvtColor(rgb6, cv2.COLOR_RGB2YUV), cv2.COLOR_RGB2BGR)  # any bytes will do
+    packed = uyvy[..., :2].copy()
+    np.testing.assert_array_equal(color_rgb(msg(packed, "yuv422")), cv2.cvtColor(packed, cv2.COLOR_YUV2RGB_UYVY))
+    d = rng.integers(0, 5000, (5, 7)).astype(np.uint16)
+    np.testing.assert_array_equal(depth_array(msg(d, "16UC1", pad=2, big=True)), d)
+    f = np.where(d > 100, d / 1000, 0).astype(np.float32)
+    got = depth_array(msg(f, "32FC1"))
+    np.testing.assert_array_equal(np.isnan(got), f == 0)
+    np.testing.assert_allclose(got[f > 0], f[f > 0])
+    with pytest.raises(ImageError, match="unsupported depth encoding 'rgb8'"):
+        depth_array(msg(rgb, "rgb8"))
+    short = msg(d, "16UC1")
+    short.data = short.data[:-3]
+    with pytest.raises(ImageError, match="needs 70 bytes"):
+        depth_array(short)
