@@ -110,13 +110,17 @@ def rs_depth_m(i: int) -> np.ndarray:
     return np.where((x >= x0) & (x < x1) & (y >= y0) & (y < y1), BOX_Z, WALL_Z)
 
 
-def rs_color(i: int) -> np.ndarray:
+def rs_color(i: int, dist=None) -> np.ndarray:
     """Colour the colour camera sees in frame ``i`` (ray cast against the box, independent of
-    the reader's registration): box pixels BOX_RGB, the wall WALL_RGB."""
+    the reader's registration): box pixels BOX_RGB, the wall WALL_RGB. ``dist`` = (k1, k2, p1,
+    p2, k3): the image a lens with librealsense's (Modified / Inverse) Brown-Conrady records."""
     fx, fy, cx, cy = RS_COLOR_K
     w, h = RS_COLOR_SIZE
     jj, ii = np.meshgrid(np.arange(w), np.arange(h))
-    rays = np.stack([(jj - cx) / fx, (ii - cy) / fy, np.ones_like(jj, float)], -1)  # colour frame
+    x, y = (jj - cx) / fx, (ii - cy) / fy
+    if dist is not None:
+        x, y = undistort_rs(x, y, dist)
+    rays = np.stack([x, y, np.ones_like(x, float)], -1)  # colour frame
     rd = rays @ RS_R  # R^T r for each ray: the direction in the depth frame
     od = -RS_R.T @ RS_T  # the colour camera's centre in the depth frame
     s = (BOX_Z - od[2]) / rd[..., 2]
@@ -127,6 +131,45 @@ def rs_color(i: int) -> np.ndarray:
     out[:] = WALL_RGB
     out[hit] = BOX_RGB
     return out
+
+
+def ramp_image(dist=None) -> np.ndarray:
+    """A colour image whose red and green encode the undistorted normalised x and y of each
+    pixel (128 + 150 x, 128 + 150 y), as a lens with ``dist`` (see :func:`rs_color`) records it."""
+    fx, fy, cx, cy = RS_COLOR_K
+    w, h = RS_COLOR_SIZE
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    x, y = (jj - cx) / fx, (ii - cy) / fy
+    if dist is not None:
+        x, y = undistort_rs(x, y, dist)
+    out = np.zeros((h, w, 3), np.uint8)
+    out[..., 0] = np.clip(np.rint(128 + 150 * x), 0, 255)
+    out[..., 1] = np.clip(np.rint(128 + 150 * y), 0, 255)
+    out[..., 2] = 90
+    return out
+
+
+def distort_rs(x, y, c):
+    """rs2_project_point_to_pixel's Modified / Inverse Brown-Conrady on normalised coordinates."""
+    r2 = x * x + y * y
+    f = 1 + c[0] * r2 + c[1] * r2 * r2 + c[4] * r2 ** 3
+    x, y = x * f, y * f
+    return x + 2 * c[2] * x * y + c[3] * (r2 + 2 * x * x), y + 2 * c[3] * x * y + c[2] * (r2 + 2 * y * y)
+
+
+def undistort_rs(xd, yd, c):
+    """Inverse of :func:`distort_rs` by Newton steps with a numerical Jacobian."""
+    x, y = np.array(xd, float), np.array(yd, float)
+    for _ in range(20):
+        fx0, fy0 = distort_rs(x, y, c)
+        e = 1e-7
+        ax, ay = distort_rs(x + e, y, c)
+        bx, by = distort_rs(x, y + e, c)
+        j11, j21, j12, j22 = (ax - fx0) / e, (ay - fy0) / e, (bx - fx0) / e, (by - fy0) / e
+        det = j11 * j22 - j12 * j21
+        rx, ry = fx0 - xd, fy0 - yd
+        x, y = x - (j22 * rx - j12 * ry) / det, y - (-j21 * rx + j11 * ry) / det
+    return x, y
 
 
 def _quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
@@ -211,9 +254,11 @@ def frame_times(n: int, fps: float = 30.0, t0: float = 1000.0, drift: float = 0.
 def write_librealsense_bag(path: Path, n: int = 6, *, unit: float = 0.0001, drop_depth: tuple[int, ...] = (),
                            drop_color: tuple[int, ...] = (), depth_drift: float = 0.0, depth_offset: float = 0.002,
                            option_style: str = "option", color_encoding: str = "rgb8", with_tf: bool = True,
-                           with_depth: bool = True) -> Path:
+                           with_depth: bool = True, color_dist=None, color_fn=None) -> Path:
     """A RealSense Viewer-style ROS 1 bag (file version 3): depth on sensor_0 in ``unit``
-    metres per step, colour (``color_encoding``) on sensor_1, depth -> colour RS_R, RS_T."""
+    metres per step, colour (``color_encoding``) on sensor_1, depth -> colour RS_R, RS_T;
+    ``color_dist``: the colour lens' Inverse Brown-Conrady coefficients (default none);
+    ``color_fn(k)``: the recorded colour image of frame k instead of the scene's."""
     with BagWriter(path) as b:
         T = b.T
         b.write("/file_version", T["std_msgs/msg/UInt32"](data=3), 0)
@@ -225,20 +270,23 @@ def write_librealsense_bag(path: Path, n: int = 6, *, unit: float = 0.0001, drop
             b.write("/device_0/sensor_0/property",
                     T["diagnostic_msgs/msg/KeyValue"](key="Depth Units", value=f"{unit:.6f}"), 0)
         streams = [("/device_0/sensor_1/Color_0", RS_COLOR_K, RS_COLOR_SIZE, "Inverse Brown Conrady", RS_R, RS_T)]
+        cdist = (0, 0, 0, 0, 0) if color_dist is None else tuple(color_dist)
         if with_depth:
             streams.insert(0, ("/device_0/sensor_0/Depth_0", RS_DEPTH_K, RS_DEPTH_SIZE, "Brown Conrady", np.eye(3),
                                np.zeros(3)))
         for prefix, K, size, model, R, t in streams:
             b.write(prefix + "/info", T["realsense_msgs/msg/StreamInfo"](fps=30, encoding="x", is_recommended=True), 0)
-            b.write(prefix + "/info/camera_info", b.camera_info(K, size, model), 0)
+            b.write(prefix + "/info/camera_info", b.camera_info(K, size, model, D=cdist if "Color" in prefix
+                                                                else (0, 0, 0, 0, 0)), 0)
             if with_tf:
                 b.write(prefix + "/tf/0", b.transform(R, t), 0)
         tc = frame_times(n)
         td = frame_times(n, drift=depth_drift, offset=depth_offset)
         for k in range(n):
             if k not in drop_color:
-                b.write("/device_0/sensor_1/Color_0/image/data", b.image(tc[k], _encode_color(rs_color(k), color_encoding),
-                                                                         color_encoding), int((tc[k] - 999) * 1e9))
+                rgb = _encode_color(rs_color(k, color_dist) if color_fn is None else color_fn(k), color_encoding)
+                b.write("/device_0/sensor_1/Color_0/image/data", b.image(tc[k], rgb, color_encoding),
+                        int((tc[k] - 999) * 1e9))
             if with_depth and k not in drop_depth:
                 raw = np.round(rs_depth_m(k) / unit).astype(np.uint16)
                 b.write("/device_0/sensor_0/Depth_0/image/data", b.image(td[k], raw, "mono16"),

@@ -27,6 +27,8 @@ from .conftest import (
     RS_T,
     WALL_Z,
     aligned_depth_m,
+    distort_rs,
+    ramp_image,
     rs_color,
     rs_depth_m,
     write_librealsense_bag,
@@ -82,6 +84,41 @@ def test_librealsense_bag_registered_against_independent_reprojection(tmp_path):
     assert [f.index for f in frames] == list(range(6))
     np.testing.assert_allclose([f.timestamp for f in frames], np.arange(6) / 30, atol=1e-6)
     _check_registered(frames)
+
+
+def test_distorted_colour_lens_undistorted_or_kept(tmp_path):
+    # an Inverse Brown-Conrady colour lens (strong radial distortion): auto gives the ideal
+    # pinhole colour camera (colour resampled, depth projected with a pinhole); color-raw keeps
+    # the recorded image and projects depth through the lens
+    dist = (0.45, -0.2, 0.004, -0.006, 0.1)
+    path = write_librealsense_bag(tmp_path / "lens.bag", n=2, color_dist=dist, color_fn=lambda k: ramp_image(dist))
+    w, h = RS_COLOR_SIZE
+    with open_recording(path) as rec:
+        assert rec.source_info["color_lens"] == "rs-modified" and "undistorted" in rec.source_info["registration"]
+        f = list(rec.frames())[1]
+    # each output pixel holds the colour of its own pinhole ray (the ramp), up to interpolation
+    # (where that ray falls inside the recorded image, a pixel from its border)
+    want, raw = ramp_image().astype(int), ramp_image(dist).astype(int)
+    fx, fy, cx, cy = RS_COLOR_K
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    xd, yd = distort_rs((jj - cx) / fx, (ii - cy) / fy, dist)
+    inner = (fx * xd + cx > 1) & (fx * xd + cx < w - 2) & (fy * yd + cy > 1) & (fy * yd + cy < h - 2)
+    assert inner.mean() > 0.7
+    err, err_raw = np.abs(f.color.astype(int) - want)[inner][:, :2], np.abs(raw - want)[inner][:, :2]
+    assert err.max() <= 1 and err_raw.max() >= 8, (err.max(), err_raw.max())
+    u, v, z = _reproject(rs_depth_m(1))
+    ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+    inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    assert np.median(np.abs(f.depth[vi[inside], ui[inside]] - z[inside])) < 1e-3
+    with open_recording(path, registration="color-raw") as rec:
+        assert "distorted" in rec.source_info["registration"]
+        g = list(rec.frames())[1]
+    np.testing.assert_array_equal(g.color, ramp_image(dist))
+    xd, yd = distort_rs((u - cx) / fx, (v - cy) / fy, dist)
+    ud, vd = np.rint(fx * xd + cx).astype(int), np.rint(fy * yd + cy).astype(int)
+    inside = (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
+    got = g.depth[vd[inside], ud[inside]]
+    assert np.isfinite(got).mean() > 0.99 and np.nanmedian(np.abs(got - z[inside])) < 1e-3
 
 
 def test_librealsense_version2_property_and_bgr(tmp_path):
