@@ -6,7 +6,9 @@ message on one line and exit with code 2, without a traceback.
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 
 
 class GloveLabelError(Exception):
@@ -39,3 +41,33 @@ class ConfigError(GloveLabelError):
 
 class TrainingError(GloveLabelError):
     """Training cannot proceed (no data, NaN loss, mismatched resolution, ...)."""
+
+
+#: short reasons for the OS errors a user meets when writing (what the one-line message says)
+_ERRNO_REASONS = {
+    errno.EACCES: "permission denied", errno.EPERM: "operation not permitted", errno.EROFS: "read-only file system",
+    errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
+    errno.ENOTDIR: "a path component is not a directory", errno.EISDIR: "is a directory",
+    errno.ENOENT: "no such file or directory", errno.EEXIST: "already exists", errno.EIO: "input/output error",
+    errno.ENAMETOOLONG: "file name too long",
+}
+
+
+def os_error_reason(e: OSError) -> str:
+    """A short reason for an OS error, also for HDF5's (h5py raises OSError with errno None
+    and the C errno inside the message text, ``errno = 28``)."""
+    code = e.errno
+    if code is None:
+        m = re.search(r"errno = (\d+)", str(e))
+        code = int(m.group(1)) if m else None
+    if code in _ERRNO_REASONS:
+        return _ERRNO_REASONS[code]
+    text = " ".join(str(e.strerror or e).split())
+    return text[:160] or type(e).__name__
+
+
+def os_error_message(e: OSError, path: str | os.PathLike | None = None) -> str:
+    """``"<file>: <reason>"`` for an OS error (the file the error names, else ``path``)."""
+    where = e.filename if e.filename is not None else path
+    reason = os_error_reason(e)
+    return reason if where is None else f"{os.fspath(where)}: {reason}"

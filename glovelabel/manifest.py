@@ -34,6 +34,8 @@ from glovelabel.shards import (
     read_manifest,
     shards_in_folder,
 )
+from glovelabel.shards.complete import incomplete_error, set_problems
+from glovelabel.shards.integrity import shard_pin
 
 __all__ = ["MANIFEST_NAME", "MANIFEST_SCHEMA", "MANIFEST_VERSION", "build_manifest", "expand_shard_paths",
            "file_sha256", "load_shards", "read_manifest", "shard_summary", "summary_totals", "write_manifest"]
@@ -49,11 +51,15 @@ def file_sha256(path: str | os.PathLike, block: int = 1 << 20) -> str:
 
 
 def build_manifest(shard_paths: Iterable[str | os.PathLike], *, root: str | os.PathLike | None = None,
-                   sha256: bool = False) -> dict:
+                   sha256: bool = False, incomplete: list[str] | None = None) -> dict:
     """Manifest dict for ``shard_paths`` (opened to read their metadata and status).
 
     Paths are stored relative to ``root`` (the manifest's folder) when they lie under it.
-    ``sha256=True`` also hashes every shard file (slow for large datasets).
+    Each entry carries the shard's pin (frame count, source range, metadata and source-index
+    digests: :func:`glovelabel.shards.integrity.shard_pin`), which readers check.
+    ``incomplete``: the problems that make the set incomplete (recorded with ``complete:
+    false``); None or [] means complete. ``sha256=True`` also hashes every shard file (slow for
+    large datasets; it changes with review edits, so readers do not check it).
     """
     root_p = Path(root).resolve() if root is not None else None
     entries = []
@@ -77,6 +83,8 @@ def build_manifest(shard_paths: Iterable[str | os.PathLike], *, root: str | os.P
                 "width": s.width,
                 "status": counts,
             }
+        pin = shard_pin(p)
+        entry.update({k: pin[k] for k in ("source_frame_range", "meta_sha256", "source_index_sha256")})
         if sha256:
             entry["sha256"] = file_sha256(p)
         entries.append(entry)
@@ -89,6 +97,8 @@ def build_manifest(shard_paths: Iterable[str | os.PathLike], *, root: str | os.P
         "schema_version": MANIFEST_VERSION,
         "tool_version": __version__,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "complete": not incomplete,
+        **({"incomplete": list(incomplete)} if incomplete else {}),
         "shards": entries,
         "totals": totals,
         "subjects": sorted({e["subject_id"] for e in entries}),
@@ -96,16 +106,26 @@ def build_manifest(shard_paths: Iterable[str | os.PathLike], *, root: str | os.P
     }
 
 
-def write_manifest(directory: str | os.PathLike, *, sha256: bool = False) -> Path:
-    """Scan ``directory`` (recursively) for shards and write ``directory/manifest.json`` atomically."""
+def write_manifest(directory: str | os.PathLike, *, sha256: bool = False, allow_incomplete: bool = False,
+                   finishing: Iterable[str] = ()) -> Path:
+    """Scan ``directory`` (recursively) for shards and write ``directory/manifest.json`` atomically.
+
+    An incomplete set (an unfinished ingest, a partial file, a live writer:
+    :func:`glovelabel.shards.complete.set_problems`) is refused with IncompleteSetError, or with
+    ``allow_incomplete`` written with ``complete: false`` and its problems. ``finishing``:
+    recording ids whose run is completing now (ingest writes the manifest just before its run
+    record)."""
     d = Path(directory)
     if not d.is_dir():
         raise InputError(d, "not a directory")
     paths = shards_in_folder(d)
     if not paths:
         raise ShardError(d, "no shards (*.h5) found")
+    problems = set_problems([d], paths, finishing=finishing, manifests=False)
+    if problems and not allow_incomplete:
+        raise incomplete_error(problems)
     out = d / MANIFEST_NAME
-    write_json(out, build_manifest(paths, root=d, sha256=sha256))
+    write_json(out, build_manifest(paths, root=d, sha256=sha256, incomplete=problems))
     return out
 
 

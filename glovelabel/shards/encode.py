@@ -11,6 +11,7 @@ import numpy as np
 
 from glovelabel.errors import ShardError
 from glovelabel.shards.codecs import deflate, depth_to_raw, encode_review_jpeg, filter_kwargs
+from glovelabel.shards.integrity import crc32
 from glovelabel.shards.schema import (
     COLOR_FORMATS,
     DEFAULT_COMPRESSION,
@@ -37,6 +38,10 @@ class EncodedFrame:
     status: int
     key: tuple
     color_from_source: bool = False  #: ``color`` is the recording's own JPEG, stored unchanged
+    #: CRC-32 of the ``depth`` / ``labels`` chunk bytes (direct compressions; None: the writer
+    #: computes it, or HDF5's Fletcher-32 filter covers the chunk)
+    depth_crc: int | None = None
+    labels_crc: int | None = None
 
 
 class FrameEncoder:
@@ -83,6 +88,7 @@ class FrameEncoder:
             jpeg = jpeg_pool.submit(encode_review_jpeg, color, color_i420, self.jpeg_quality) \
                 if jpeg_pool is not None else None
         d_chunk, l_chunk = self._chunks(depth_m, labels)
+        crcs = (crc32(d_chunk), crc32(l_chunk)) if self.compression in DIRECT_COMPRESSIONS else (None, None)
         if from_source:
             color = np.frombuffer(color_jpeg, np.uint8)
         elif self.color_format == "jpeg":
@@ -91,7 +97,7 @@ class FrameEncoder:
             else:
                 color = jpeg.result() if wait_jpeg else jpeg
         return EncodedFrame(d_chunk, l_chunk, color, int(source_index), float(timestamp), code, self.key,
-                            from_source)
+                            from_source, *crcs)
 
     def _check_depth_labels(self, depth_m: np.ndarray, labels: np.ndarray, source_index: int,
                             where: Path | str) -> None:

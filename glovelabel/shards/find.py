@@ -4,6 +4,7 @@ An argument is a shard file (taken as given), a folder (every ``*.h5`` beneath i
 recursively; a killed writer's ``*.h5.partial`` never matches, and a stale manifest can never
 hide a shard) or a ``*.json`` manifest (exactly the shards it lists: the way to name a fixed
 dataset). ``glovelabel info|export`` and ``hpe-train seg train|eval --data`` take these.
+Every lookup also checks that the shards form a complete set (:mod:`.complete`).
 """
 
 from __future__ import annotations
@@ -11,9 +12,10 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 from glovelabel.errors import InputError, ShardError
+from glovelabel.shards.complete import incomplete_error, set_problems
 from glovelabel.shards.reader import Shard, open_shard
 from glovelabel.shards.schema import MANIFEST_SCHEMA, MANIFEST_VERSION, PARTIAL_SUFFIX
 
@@ -62,31 +64,44 @@ def _shards_named_by(p: Path) -> list[Path]:
     raise ShardError(p, "no such shard, directory or manifest")
 
 
-def find_shards(paths: Iterable[str | os.PathLike]) -> list[Path]:
+def find_shards(paths: Iterable[str | os.PathLike], *, allow_incomplete: bool = False,
+                on_incomplete: Callable[[list[str]], None] | None = None) -> list[Path]:
     """Shard files named by ``paths`` (files, folders, manifest files; see the module), in the
     order given (a folder's shards sorted by path, a manifest's in its order), each file once
     (the first time it is named).
 
     Raises :class:`ShardError` naming a path that is missing or a folder without shards, or
-    when no shard is named at all; a bad manifest raises :class:`InputError`.
+    when no shard is named at all; a bad manifest raises :class:`InputError`. When the shards
+    are not a complete set (:func:`glovelabel.shards.complete.set_problems`: an unfinished
+    ingest, a partial file, a live writer, pins that disagree) it raises
+    :class:`~glovelabel.shards.complete.IncompleteSetError`, unless ``allow_incomplete``: then
+    ``on_incomplete(problems)`` is told and the shards found are returned.
     """
+    paths = list(map(Path, paths))
     found: dict[Path, Path] = {}
-    for p in map(Path, paths):
+    for p in paths:
         for q in _shards_named_by(p):
             found.setdefault(q.resolve(), q)
     if not found:
         raise ShardError(None, "no shards given")
+    problems = set_problems(paths, found.values())
+    if problems:
+        if not allow_incomplete:
+            raise incomplete_error(problems)
+        if on_incomplete is not None:
+            on_incomplete(problems)
     return list(found.values())
 
 
-def expand_shard_paths(paths_or_dirs: Iterable[str | os.PathLike]) -> list[Path]:
-    """:func:`find_shards`, sorted by path."""
-    return sorted(find_shards(paths_or_dirs), key=lambda q: str(q))
+def expand_shard_paths(paths_or_dirs: Iterable[str | os.PathLike], **kw) -> list[Path]:
+    """:func:`find_shards` (same keywords), sorted by path."""
+    return sorted(find_shards(paths_or_dirs, **kw), key=lambda q: str(q))
 
 
-def load_shards(paths_or_dirs: Iterable[str | os.PathLike] | str | os.PathLike, mode: str = "r") -> list[Shard]:
+def load_shards(paths_or_dirs: Iterable[str | os.PathLike] | str | os.PathLike, mode: str = "r",
+                **kw) -> list[Shard]:
     """Open every shard named by ``paths_or_dirs`` (one path or several; see
-    :func:`expand_shard_paths`)."""
+    :func:`expand_shard_paths`, whose keywords it takes)."""
     if isinstance(paths_or_dirs, (str, os.PathLike)):
         paths_or_dirs = [paths_or_dirs]
-    return [open_shard(p, mode) for p in expand_shard_paths(paths_or_dirs)]
+    return [open_shard(p, mode) for p in expand_shard_paths(paths_or_dirs, **kw)]

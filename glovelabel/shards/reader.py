@@ -5,6 +5,7 @@ completeness marker)."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 from pathlib import Path
 from typing import Iterable
@@ -14,7 +15,8 @@ import numpy as np
 
 from glovelabel.errors import ShardError
 from glovelabel.shards.codecs import decode_jpeg, depth_from_raw
-from glovelabel.shards.schema import SCHEMA, SCHEMA_VERSION, ShardMeta, Status, attr_str
+from glovelabel.shards.integrity import CRC_DATASET, crc32
+from glovelabel.shards.schema import READABLE_VERSIONS, SCHEMA, SCHEMA_VERSION, ShardMeta, Status, attr_str
 
 
 class Shard:
@@ -180,6 +182,7 @@ class Shard:
         if labels.max(initial=0) > 2:
             raise ShardError(self.path, f"frame {i}: label values must be 0, 1 or 2")
         f["labels"][i] = labels
+        _refresh_crc(f, "labels", i)
         f["status"][i] = int(Status.EDITED)
         f.flush()
         if self._status_cache is not None:
@@ -193,6 +196,18 @@ class Shard:
         return out
 
 
+def _refresh_crc(f: h5py.File, name: str, i: int) -> None:
+    """After frame ``i`` of ``name`` was rewritten in place: its CRC-32, where the shard keeps one
+    for that dataset (HDF5 recomputes a Fletcher-32 itself)."""
+    if CRC_DATASET not in f:
+        return
+    crc = f[CRC_DATASET]
+    columns = json.loads(attr_str(crc.attrs.get("columns", "[]")))
+    if name in json.loads(attr_str(crc.attrs.get("covers", "[]"))):
+        _, chunk = f[name].id.read_direct_chunk((i,) + (0,) * (f[name].ndim - 1))
+        crc[i, columns.index(name)] = crc32(chunk)
+
+
 def open_h5(path: Path, mode: str) -> h5py.File:
     """The HDF5 file at ``path``; ShardError with a one-line reason if it cannot be opened."""
     if not path.exists():
@@ -201,8 +216,13 @@ def open_h5(path: Path, mode: str) -> h5py.File:
         return h5py.File(path, mode)
     except OSError as e:
         text = " ".join(str(e).split())
-        if "lock" in text:
+        # HDF5's own phrase for a file lock held elsewhere; other messages contain "lock" too
+        # ("sblock" of a truncated file), which must not read as a lock
+        if "unable to lock file" in text:
             raise ShardError(path, "locked: another process (a writer or reviewer) has it open") from None
+        if "truncated file" in text:
+            raise ShardError(path, "truncated: the file is shorter than its HDF5 header says (a copy or "
+                                   "download that did not finish?)") from None
         if "already open" in text:
             raise ShardError(path, "already open in this process in another mode; close it first") from None
         raise ShardError(path, f"not a readable HDF5 file ({text[:120]})") from None
@@ -217,8 +237,9 @@ def header_problems(f: h5py.File) -> list[str]:
         return [f"wrong schema {schema!r} (expected {SCHEMA!r})" if schema else "no 'schema' attribute: "
                 "not a glovelabel segmentation shard"]
     version = a.get("schema_version")
-    if version is None or int(version) != SCHEMA_VERSION:
-        return [f"unsupported schema_version {version} (this tool reads {SCHEMA_VERSION})"]
+    if version is None or int(version) not in READABLE_VERSIONS:
+        return [f"unsupported schema_version {version} (this tool reads {', '.join(map(str, READABLE_VERSIONS))}; "
+                f"it writes {SCHEMA_VERSION})"]
     if int(a.get("complete", 0)) != 1:
         return ["incomplete shard (writer did not finish; 'complete' attribute is not 1)"]
     return []

@@ -21,7 +21,11 @@ from glovelabel.atomic import json_default
 from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M, Intrinsics
 
 SCHEMA = "glovelabel.seg"
-SCHEMA_VERSION = 1
+#: 2: per-chunk checksums (``crc32`` dataset / Fletcher-32) and the ``meta_sha256`` attribute
+#: (docs/adr/0012-shard-integrity.md); version 1 shards are still read, but validate cannot
+#: vouch for their data
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 PARTIAL_SUFFIX = ".partial"
 #: Lossless filter for depth and labels. ``deflate``: HDF5's standard deflate filter at level 1,
 #: no shuffle, each chunk compressed by the writer itself (ISA-L) and stored with
@@ -42,7 +46,15 @@ CLASS_NAMES = ("background", "left", "right")
 #: :func:`glovelabel.shards.find.read_manifest`).
 MANIFEST_NAME = "manifest.json"
 MANIFEST_SCHEMA = "glovelabel.seg.manifest"
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2
+#: ``<rec>.ingest.json`` beside the shards: the ingest run record (written with ``complete:
+#: false`` before the first shard, ``true`` with every shard's pin after the last)
+RUN_RECORD_SUFFIX = ".ingest.json"
+RUN_RECORD_SCHEMA = "glovelabel.ingest_record"
+#: the ``params`` schema of shards that ingest writes: such a shard needs its run record
+INGEST_PARAMS_SCHEMA = "glovelabel.ingest_params"
+#: lock file of a folder being written (glovelabel.lockfile.OutputLock)
+LOCK_NAME = ".glovelabel.lock"
 
 
 class Status(IntEnum):
@@ -176,6 +188,11 @@ class ShardMeta:
 def shard_name(recording_id: str, segment_index: int) -> str:
     """File name of segment ``segment_index`` of a recording: ``<rec>-<idx:05d>.h5``."""
     return f"{recording_id}-{segment_index:05d}.h5"
+
+
+def run_record_path(out_dir: str | os.PathLike, rid: str) -> Path:
+    """Where ingest records its run of recording ``rid``: ``DIR/<rid>.ingest.json``."""
+    return Path(out_dir) / f"{rid}{RUN_RECORD_SUFFIX}"
 
 
 def partial_path(path: str | os.PathLike) -> Path:

@@ -3,6 +3,7 @@ as one line each, instead of the first one that a reader would raise."""
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 
 from glovelabel.errors import ShardError
 from glovelabel.shards.codecs import is_jpeg
+from glovelabel.shards.integrity import CRC_COLUMNS, CRC_DATASET, crc32, meta_digest
 from glovelabel.shards.reader import header_problems, open_h5
 from glovelabel.shards.schema import COLOR_FORMATS, ShardMeta, Status, attr_str
 
@@ -23,9 +25,12 @@ _SCALAR_DATASETS = {"status": np.uint8, "source_index": np.int64, "timestamp": n
 def validate_shard(path: str | os.PathLike, *, check_data: bool = True) -> list[str]:
     """Problems found in a shard ([] = valid).
 
-    Checks schema name and version, the completeness marker, metadata, dataset presence,
-    shapes, dtypes and one-frame chunking, status codes, JPEG markers and, unless
-    ``check_data=False``, that every depth and label chunk decompresses and labels are in {0,1,2}.
+    Checks schema name and version, the completeness marker, metadata (and its digest),
+    dataset presence, shapes, dtypes and one-frame chunking, status codes, that source frame
+    indices strictly increase, each colour JPEG against its CRC-32 and, unless
+    ``check_data=False``, every depth and label chunk against its CRC-32 (or HDF5's Fletcher-32),
+    that it decompresses and that labels are in {0,1,2}. A set of shards (run record, manifest)
+    is checked by :func:`glovelabel.shards.complete.set_problems`.
     """
     path = Path(path)
     try:
@@ -45,7 +50,7 @@ def _problems(f: h5py.File, check_data: bool) -> list[str]:
     except (KeyError, ValueError, TypeError) as e:
         return [f"malformed metadata ({type(e).__name__}: {e})"]
     h, w = meta.height, meta.width
-    problems = _meta_problems(meta)
+    problems = _meta_problems(meta) + _digest_problems(f)
     n, layout = _frame_layout_problems(f, h, w)
     problems += layout
     if n is None:
@@ -55,9 +60,98 @@ def _problems(f: h5py.File, check_data: bool) -> list[str]:
     problems += _source_index_problems(f, n, meta.source_frame_range)
     problems += _status_problems(f, n)
     problems += _color_problems(f, n, h, w)
+    crc, crc_problems = _crc_table(f, n)
+    problems += crc_problems
+    if crc is not None and "color" in crc:
+        problems += _jpeg_crc_problems(f, n, crc["color"])
     if check_data and _frame_layout_ok(f, n, h, w):
         problems += _chunk_problems(f, n, h, w)
+        if crc is not None:
+            problems += _chunk_crc_problems(f, n, crc)
+        problems += _raw_color_problems(f, n)
     return problems
+
+
+def _digest_problems(f: h5py.File) -> list[str]:
+    """The ``meta_sha256`` attribute against the root attributes it covers (version 2 on)."""
+    if int(f.attrs.get("schema_version", 0)) < 2:
+        return ["schema_version 1 shard: no checksums, so its data cannot be verified (ingest it again "
+                "to get a version 2 shard)"]
+    stored = attr_str(f.attrs.get("meta_sha256", ""))
+    if not stored:
+        return ["no meta_sha256 attribute (the metadata digest)"]
+    if stored != meta_digest(f.attrs):
+        return ["metadata was altered after writing: the root attributes (intrinsics, depth unit, source, "
+                "parameters, ...) do not match meta_sha256"]
+    return []
+
+
+def _crc_table(f: h5py.File, n: int) -> tuple[dict | None, list[str]]:
+    """{column name: (n,) uint32 CRCs} for the columns the ``crc32`` dataset covers, or None
+    (version 1 shard: reported by _digest_problems); problems of the dataset itself."""
+    if int(f.attrs.get("schema_version", 0)) < 2:
+        return None, []
+    if CRC_DATASET not in f:
+        return None, [f"missing dataset '{CRC_DATASET}' (per-chunk checksums)"]
+    d = f[CRC_DATASET]
+    if d.dtype != np.uint32 or d.shape != (n, len(CRC_COLUMNS)):
+        return None, [f"'{CRC_DATASET}' is {d.shape} {d.dtype}, expected ({n}, {len(CRC_COLUMNS)}) uint32"]
+    try:
+        columns = json.loads(attr_str(d.attrs["columns"]))
+        covers = json.loads(attr_str(d.attrs["covers"]))
+        table = d[:]
+        return {c: table[:, columns.index(c)] for c in covers}, []
+    except (KeyError, ValueError, TypeError) as e:
+        return None, [f"'{CRC_DATASET}' has malformed columns/covers attributes ({type(e).__name__})"]
+
+
+def _jpeg_crc_problems(f: h5py.File, n: int, crcs: np.ndarray) -> list[str]:
+    if "color" not in f or h5py.check_vlen_dtype(f["color"].dtype) is None or f["color"].shape != (n,):
+        return []
+    d = f["color"]
+    bad = [i for i in range(n) if crc32(d[i]) != int(crcs[i])]
+    if bad:
+        return [f"{len(bad)} colour JPEG(s) do not match their checksum (first: frame {bad[0]}): "
+                "the bytes changed after writing"]
+    return []
+
+
+def _chunk_crc_problems(f: h5py.File, n: int, crc: dict) -> list[str]:
+    """The stored bytes of every depth / label chunk against its CRC-32."""
+    problems = []
+    for name in ("depth", "labels"):
+        if name not in crc:
+            continue
+        d, want = f[name], crc[name]
+        bad = []
+        for i in range(n):
+            try:
+                _, chunk = d.id.read_direct_chunk((i, 0, 0))
+            except (OSError, KeyError, ValueError):
+                bad.append(i)
+                continue
+            if crc32(chunk) != int(want[i]):
+                bad.append(i)
+        if bad:
+            problems.append(f"{len(bad)} {name} chunk(s) do not match their checksum (first: frame {bad[0]}): "
+                            "the bytes changed after writing")
+    return problems
+
+
+def _raw_color_problems(f: h5py.File, n: int) -> list[str]:
+    """Every raw colour chunk reads (HDF5 checks its Fletcher-32 on the way)."""
+    if attr_str(f.attrs.get("color_format", "")) != "raw" or "color" not in f or f["color"].ndim != 4:
+        return []
+    d = f["color"]
+    buf = np.empty(d.shape[1:], dtype=np.uint8)
+    bad = []
+    for i in range(n):
+        try:
+            d.read_direct(buf, np.s_[i])
+        except OSError:
+            bad.append(i)
+    return [f"{len(bad)} raw colour chunk(s) unreadable or failing their checksum (first: frame {bad[0]})"] \
+        if bad else []
 
 
 def _meta_problems(meta: ShardMeta) -> list[str]:
@@ -67,7 +161,11 @@ def _meta_problems(meta: ShardMeta) -> list[str]:
     if (meta.intrinsics.width, meta.intrinsics.height) != (w, h):
         problems.append(f"intrinsics are for {meta.intrinsics.width}x{meta.intrinsics.height} "
                         f"but frames are {w}x{h}")
-    if not meta.depth_unit_m > 0:
+    k = meta.intrinsics
+    if not all(np.isfinite(v) for v in (k.fx, k.fy, k.cx, k.cy)) or not (k.fx > 0 and k.fy > 0):
+        problems.append(f"intrinsics must be finite with positive focal lengths, got fx={k.fx} fy={k.fy} "
+                        f"cx={k.cx} cy={k.cy}")
+    if not (np.isfinite(meta.depth_unit_m) and meta.depth_unit_m > 0):
         problems.append(f"depth_unit_m must be positive, got {meta.depth_unit_m}")
     lo, hi = meta.depth_range_m
     if not 0 <= lo < hi:
@@ -133,9 +231,16 @@ def _source_index_problems(f: h5py.File, n: int, source_frame_range: tuple[int, 
     if not n or "source_index" not in f or f["source_index"].shape != (n,):
         return []
     si = f["source_index"][:]
+    problems = []
     if si.min() < lo or si.max() >= hi:
-        return [f"source_index spans [{si.min()}, {si.max()}] outside source_frame_range [{lo}, {hi})"]
-    return []
+        problems.append(f"source_index spans [{si.min()}, {si.max()}] outside source_frame_range [{lo}, {hi})")
+    steps = np.diff(si)
+    if steps.size and steps.min() <= 0:
+        k = int(np.flatnonzero(steps <= 0)[0])
+        what = "duplicated" if steps[k] == 0 else "decreases"
+        problems.append(f"source_index is not strictly increasing: frame {k + 1} {what} "
+                        f"({int(si[k])} then {int(si[k + 1])})")
+    return problems
 
 
 def _status_problems(f: h5py.File, n: int) -> list[str]:

@@ -14,10 +14,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from glovelabel.errors import ShardError
+from glovelabel.errors import ShardError, os_error_reason
 from glovelabel.shards.codecs import filter_kwargs
 from glovelabel.shards.encode import EncodedFrame, FrameEncoder
 from glovelabel.shards.flush import BACKGROUND_SYNC, Flusher, fsync_dir
+from glovelabel.shards.integrity import CRC_COLUMNS, CRC_DATASET, crc32, meta_digest
 from glovelabel.shards.schema import (
     CLASS_NAMES,
     COLOR_FORMATS,
@@ -73,15 +74,19 @@ class ShardWriter:
         if not meta.depth_unit_m > 0:
             raise ShardError(self.path, f"depth_unit_m must be positive, got {meta.depth_unit_m}")
         self.tmp_path = partial_path(self.path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        # A stale .partial is the remains of a killed writer: it is never valid, so replace it.
-        self.tmp_path.unlink(missing_ok=True)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            # A stale .partial is the remains of a killed writer: it is never valid, so replace it.
+            self.tmp_path.unlink(missing_ok=True)
+        except OSError as e:
+            raise ShardError(self.path, f"cannot write here ({os_error_reason(e)})") from None
         self.n_frames = 0
         self._cap = 0
         self._closed = False
         # Per-frame scalars are kept in memory and written once in close(): three fewer HDF5
         # calls per frame, and nothing is lost, since an unclosed shard is discarded anyway.
         self._meta_rows: list[tuple[int, int, float]] = []
+        self._crc_rows: list[list[int]] = []  # per frame: CRC-32 of the depth, labels, colour chunk
         # JPEG buffers are written _COLOR_BATCH at a time (one vlen write per batch)
         self._color_rows: list = []
         self._color_at = 0
@@ -91,20 +96,34 @@ class ShardWriter:
         self._wb_bytes = 0
         self.encoder = FrameEncoder(meta.height, meta.width, color_format=color_format, compression=compression,
                                     jpeg_quality=self.jpeg_quality, depth_unit_m=meta.depth_unit_m)
-        self._f = h5py.File(self.tmp_path, "w")
+        try:
+            self._f = h5py.File(self.tmp_path, "w")
+        except OSError as e:
+            self.tmp_path.unlink(missing_ok=True)
+            raise ShardError(self.path, f"cannot create the shard ({os_error_reason(e)})") from None
         try:
             self._create_datasets(filt)
             if BACKGROUND_SYNC:
                 self._flusher = Flusher(os.open(self.tmp_path, os.O_RDONLY))
-        except BaseException:
+        except BaseException as e:
             self._discard()
+            if isinstance(e, OSError):
+                raise self._write_error(e) from None
             raise
+
+    def _write_error(self, e: OSError) -> ShardError:
+        return ShardError(self.path, f"cannot write the shard ({os_error_reason(e)}); nothing was kept "
+                                     f"under this name")
 
     def _create_datasets(self, filt: dict) -> None:
         """Root attributes and the empty, resizable datasets, one frame per chunk."""
         f, meta = self._f, self.meta
         h, w = meta.height, meta.width
         f.attrs["schema"] = SCHEMA
+        # chunks that HDF5's filter pipeline makes carry its Fletcher-32 checksum; the writer's
+        # own (direct) chunks get a CRC-32 in the crc32 dataset instead
+        ffilt = {**filt, "fletcher32": True}
+        direct = self.compression in DIRECT_COMPRESSIONS
         f.attrs["schema_version"] = SCHEMA_VERSION
         f.attrs["complete"] = 0
         f.attrs["color_format"] = self.color_format
@@ -112,12 +131,18 @@ class ShardWriter:
         for k, v in meta.to_attrs().items():
             f.attrs[k] = v
         self._depth = f.create_dataset("depth", (0, h, w), np.uint16, maxshape=(None, h, w),
-                                       chunks=(1, h, w), **filt)
+                                       chunks=(1, h, w), **(filt if direct else ffilt))
         self._depth.attrs["depth_unit_m"] = float(meta.depth_unit_m)
         self._labels = f.create_dataset("labels", (0, h, w), np.uint8, maxshape=(None, h, w),
-                                        chunks=(1, h, w), **filt)
+                                        chunks=(1, h, w), **(filt if direct else ffilt))
         self._labels.attrs["classes"] = json.dumps(list(CLASS_NAMES))
-        self._color = self._create_color(filt)
+        self._color = self._create_color(ffilt)
+        self._crc = f.create_dataset(CRC_DATASET, (0, len(CRC_COLUMNS)), np.uint32, maxshape=(None, len(CRC_COLUMNS)),
+                                     chunks=(4096, len(CRC_COLUMNS)))
+        self._crc.attrs["columns"] = json.dumps(list(CRC_COLUMNS))
+        covers = (["depth", "labels"] if direct else []) + (["color"] if self.color_format == "jpeg" else [])
+        self._crc.attrs["covers"] = json.dumps(covers)
+        self._crc.attrs["algorithm"] = "crc32 (zlib) of each chunk as stored"
         self._status = f.create_dataset("status", (0,), np.uint8, maxshape=(None,), chunks=(4096,))
         self._status.attrs["codes"] = json.dumps({s.label: int(s) for s in Status})
         self._source_index = f.create_dataset("source_index", (0,), np.int64, maxshape=(None,),
@@ -188,19 +213,10 @@ class ShardWriter:
         i = self.n_frames
         if i >= self._cap:
             self._grow(i + 1)
-        if self.compression in DIRECT_COMPRESSIONS:
-            self._depth.id.write_direct_chunk((i, 0, 0), frame.depth)
-            self._labels.id.write_direct_chunk((i, 0, 0), frame.labels)
-        else:
-            self._depth[i] = frame.depth
-            self._labels[i] = frame.labels
-        if self._color is not None:
-            if self.color_format == "jpeg":
-                self._color_rows.append(frame.color)
-                if len(self._color_rows) >= _COLOR_BATCH:
-                    self._flush_color()
-            else:
-                self._color[i] = frame.color
+        try:
+            self._write_frame(i, frame)
+        except OSError as e:
+            raise self._write_error(e) from None
         self._meta_rows.append((frame.status, frame.source_index, frame.timestamp))
         self._n_source_jpeg += frame.color_from_source
         self.n_frames = i + 1
@@ -213,12 +229,32 @@ class ShardWriter:
                 self._wb_bytes = 0
                 self._flusher.request()
 
+    def _write_frame(self, i: int, frame: EncodedFrame) -> None:
+        if self.compression in DIRECT_COMPRESSIONS:
+            self._depth.id.write_direct_chunk((i, 0, 0), frame.depth)
+            self._labels.id.write_direct_chunk((i, 0, 0), frame.labels)
+            self._crc_rows.append([frame.depth_crc if frame.depth_crc is not None else crc32(frame.depth),
+                                   frame.labels_crc if frame.labels_crc is not None else crc32(frame.labels), 0])
+        else:
+            self._depth[i] = frame.depth
+            self._labels[i] = frame.labels
+            self._crc_rows.append([0, 0, 0])
+        if self._color is not None:
+            if self.color_format == "jpeg":
+                self._color_rows.append(frame.color)
+                if len(self._color_rows) >= _COLOR_BATCH:
+                    self._flush_color()
+            else:
+                self._color[i] = frame.color
+
     def _flush_color(self) -> None:
         rows = self._color_rows
         if not rows:
             return
         data = [c.result() if isinstance(c, Future) else c for c in rows]
         i0 = self._color_at
+        for j, c in enumerate(data):
+            self._crc_rows[i0 + j][2] = crc32(c)
         if len({len(c) for c in data}) == 1:
             # h5py turns equal-length rows into a 2-D array it cannot broadcast: row by row
             for j, c in enumerate(data):
@@ -274,8 +310,10 @@ class ShardWriter:
                 os.fsync(fh.fileno())
             os.replace(self.tmp_path, self.path)
             fsync_dir(self.path.parent)
-        except BaseException:
+        except BaseException as e:
             self.tmp_path.unlink(missing_ok=True)
+            if isinstance(e, OSError):
+                raise self._write_error(e) from None
             raise
         return self.path
 
@@ -298,14 +336,19 @@ class ShardWriter:
                 si = np.array([r[1] for r in rows], dtype=np.int64)
                 if tuple(self.meta.source_frame_range) == (0, 0):  # not given: the frames' own range
                     self._f.attrs["source_frame_range"] = np.array([int(si.min()), int(si.max()) + 1])
+                self._crc.resize(n, axis=0)
+                self._crc[:] = np.array(self._crc_rows, dtype=np.uint32).reshape(n, len(CRC_COLUMNS))
             self._shutdown_pool()
             self._stop_flusher()
             self._f.attrs["n_frames"] = n
+            self._f.attrs["meta_sha256"] = meta_digest(self._f.attrs)
             self._f.attrs["complete"] = 1
             self._f.flush()
             self._f.close()
-        except BaseException:
+        except BaseException as e:
             self._discard()
+            if isinstance(e, OSError):
+                raise self._write_error(e) from None
             raise
         self._closed = True
 

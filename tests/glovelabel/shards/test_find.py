@@ -20,7 +20,11 @@ def test_manifest_and_load_shards(tmp_path):
     write_shard(ds / "b.h5", make_frames(2), statuses=[Status.ACCEPTED, Status.REJECTED])
     write_shard(ds / "sub" / "a.h5", make_frames(3))
     partial_path(ds / "c.h5").write_bytes(b"left by a killed ingest")
-    shards = load_shards(ds)
+    # a folder holding a killed writer's partial file is not a complete set
+    with pytest.raises(ShardError, match="incomplete shard set: .*c.h5.partial: a shard still being written"):
+        load_shards(ds)
+    shards = load_shards(ds, allow_incomplete=True)
+    partial_path(ds / "c.h5").unlink()
     assert [s.path.name for s in shards] == ["b.h5", "a.h5"]  # sorted by path: ds/b.h5 < ds/sub/a.h5
     m = build_manifest([s.path for s in shards], root=ds, sha256=True)
     assert [e["file"] for e in m["shards"]] == ["b.h5", "sub/a.h5"]
@@ -54,11 +58,17 @@ def test_find_shards_keeps_the_order_given_and_names_each_file_once(tmp_path):
     z = _named(tmp_path, "z")
     partial_path(tmp_path / "d" / "c.h5").write_bytes(b"left by a killed writer")
     (tmp_path / "d" / "notes.txt").write_text("not a shard")
-    # a folder gives its *.h5 sorted by path (no *.partial); a file given twice comes once, first place
+    # a folder gives its *.h5 sorted by path (no *.partial, but the set is then incomplete); a file
+    # given twice comes once, first place
+    with pytest.raises(ShardError, match="incomplete shard set"):
+        find_shards([z, tmp_path / "d", b])
+    assert find_shards([z, tmp_path / "d", b], allow_incomplete=True) == [z, b, a]
+    partial_path(tmp_path / "d" / "c.h5").unlink()
     assert find_shards([z, tmp_path / "d", b]) == [z, b, a]
     assert find_shards([tmp_path / "d" / ".." / "z.h5", z]) == [tmp_path / "d" / ".." / "z.h5"]
     assert expand_shard_paths([z, tmp_path / "d"]) == [b, a, z]  # sorted by path
     # a file is taken as given: opening it says what is wrong with it
+    partial_path(tmp_path / "d" / "c.h5").write_bytes(b"left by a killed writer")
     assert find_shards([partial_path(tmp_path / "d" / "c.h5")]) == [partial_path(tmp_path / "d" / "c.h5")]
 
 

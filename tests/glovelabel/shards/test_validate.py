@@ -42,11 +42,15 @@ def test_validator_reports_every_broken_part_once(tmp_path):
     problems = validate_shard(p)
     assert problems == [
         "depth_unit_m must be positive, got -1.0",
+        "metadata was altered after writing: the root attributes (intrinsics, depth unit, source, parameters, "
+        "...) do not match meta_sha256",
         "'depth' lacks the depth_unit_m attribute",
         "n_frames attribute 5 != 3 stored frames",
         "missing dataset 'timestamp'",
         "source_index spans [11, 99] outside source_frame_range [10, 30)",
+        "source_index is not strictly increasing: frame 1 decreases (99 then 11)",
         "1 colour image(s) are not JPEG data (first: frame 1)",
+        "1 colour JPEG(s) do not match their checksum (first: frame 1): the bytes changed after writing",
     ]
 
 
