@@ -66,6 +66,8 @@ class Intrinsics:
             fx, fy, cx, cy = (float(v) for v in text.split(","))
         except ValueError:
             raise InputError(None, f"--intrinsics must be fx,fy,cx,cy (four numbers), got {text!r}") from None
+        if not all(np.isfinite(v) for v in (fx, fy, cx, cy)):
+            raise InputError(None, f"--intrinsics: values must be finite numbers, got {text!r}")
         if fx <= 0 or fy <= 0:
             raise InputError(None, f"--intrinsics: focal lengths must be positive, got {text!r}")
         return cls(fx, fy, cx, cy, int(width), int(height))

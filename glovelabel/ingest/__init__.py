@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from glovelabel.errors import InputError
+from glovelabel.errors import InputError, RecordingError
 from glovelabel.ingest.options import (
     PARAMS_SCHEMA,
     IngestOptions,
@@ -45,7 +45,7 @@ from glovelabel.ingest.pipeline import (
 from glovelabel.ingest.plan import Segments, model_path_for, plan_resume
 from glovelabel.ingest.seeding import PROPOSAL_SPAN, build_model, describe_model, proposal_indices
 from glovelabel.ingest.source import SourceHash, open_recording_for, source_sha256
-from glovelabel.ingest.writer import RunWriter, _Progress
+from glovelabel.ingest.writer import RunWriter, _Progress, locked_output
 from glovelabel.label import Labeller
 from glovelabel.shards import depth_to_raw  # noqa: F401  (re-exported: part of this module's API)
 
@@ -72,25 +72,46 @@ def ingest(path: str | os.PathLike, opts: IngestOptions = IngestOptions(), seed:
         out_dir = Path(opts.out_dir) if opts.out_dir else Path.cwd() / f"{rid}.shards"
         if out_dir.exists() and not out_dir.is_dir():
             raise InputError(out_dir, "output path exists and is not a directory")
-        with SourceHash(path) as sha:
+        # one writer per folder: a second ingest into it is refused before it does any work
+        with locked_output(out_dir, f"ingest {path.name}"), SourceHash(path) as sha:
             model = build_model(path, rec, seed, opts.label, log, start=opts.start)
             labeller = start_labeller(Labeller(model, opts.label), rec, adapt=opts.label.adapt)
-            sparams = shard_params(opts, model)
-            plan = plan_resume(out_dir, rid, sparams, sha.result, force=opts.force)
-            if plan.already_complete:
-                return IngestResult(out_dir, rid, plan.kept_shards, plan.complete_frames, 0, 0, plan.first_segment,
-                                    time.perf_counter() - t0, model, model_path_for(out_dir, rid),
-                                    already_complete=True)
-            if plan.first_segment:
-                log(f"resuming: {plan.first_segment} complete shard(s) kept, continuing at shard "
-                    f"{plan.first_segment}")
-            segments = Segments.of(opts, rec.n_frames)
-            skipped0 = rec.n_skipped
-            run = RunWriter(out_dir, rid, path, opts, model, sparams, rec.intrinsics, segments, plan, sha)
-            bar = _Progress(progress, segments.n_selected_from(plan.first_segment), f"ingest {rid}")
-            setup_seconds = time.perf_counter() - t0
-            stream = labelled_frames(rec, FrameLabeller(path, labeller, opts, segments), opts, segments,
-                                     segments.first_source(plan.first_segment))
-            with opencv_single_threaded(opts.threads):
-                n_written = run.write(stream, bar, on_frame)
-            return run.finish(n_written, rec.n_skipped - skipped0, t0, setup_seconds)
+            return _run(path, rec, rid, out_dir, opts, model, labeller, sha, progress, log, on_frame, t0)
+
+
+def _run(path, rec, rid, out_dir, opts, model, labeller, sha, progress, log, on_frame, t0) -> IngestResult:
+    """Steps 3 to 5 of the module docstring, while the output folder's lock is held."""
+    sparams = shard_params(opts, model)
+    plan = plan_resume(out_dir, rid, sparams, sha.result, force=opts.force)
+    if plan.already_complete:
+        return IngestResult(out_dir, rid, plan.kept_shards, plan.complete_frames, 0, 0, plan.first_segment,
+                            time.perf_counter() - t0, model, model_path_for(out_dir, rid),
+                            already_complete=True)
+    if plan.first_segment:
+        log(f"resuming: {plan.first_segment} complete shard(s) kept, continuing at shard "
+            f"{plan.first_segment}")
+    segments = Segments.of(opts, rec.n_frames)
+    skipped0 = rec.n_skipped
+    run = RunWriter(out_dir, rid, path, opts, model, sparams, rec.intrinsics, segments, plan, sha)
+    bar = _Progress(progress, segments.n_selected_from(plan.first_segment), f"ingest {rid}")
+    setup_seconds = time.perf_counter() - t0
+    stream = labelled_frames(rec, FrameLabeller(path, labeller, opts, segments), opts, segments,
+                             segments.first_source(plan.first_segment))
+    with opencv_single_threaded(opts.threads):
+        n_written = run.write(stream, bar, on_frame)
+    truncation = _truncation(path, rec, opts)
+    return run.finish(n_written, rec.n_skipped - skipped0, t0, setup_seconds, truncation)
+
+
+def _truncation(path: Path, rec, opts: IngestOptions) -> str | None:
+    """How the recording fell short of its header (the reader notes it when a read reaches the
+    end), or None. Refused unless ``opts.allow_truncated``: the shards written stay, but the run
+    record still says unfinished, so no reader takes them for the whole recording."""
+    if not rec.source_info.get("truncated"):
+        return None
+    what = rec.source_info.get("truncation") or "the stream ends in an error"
+    if not opts.allow_truncated:
+        raise RecordingError(path, f"truncated recording ({what}); the frames before the cut are written but the "
+                                   "run is left unfinished: pass --allow-truncated to accept them as the whole "
+                                   "recording")
+    return what

@@ -4,6 +4,7 @@ derived from options alone (labelling threads, frames in flight, the shards' par
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -12,8 +13,9 @@ from pathlib import Path
 from glovelabel.colour import ColourModel, ProposalParams, Rect
 from glovelabel.errors import ConfigError
 from glovelabel.label import LabelParams
+from glovelabel.shards.schema import INGEST_PARAMS_SCHEMA
 
-PARAMS_SCHEMA = "glovelabel.ingest_params"
+PARAMS_SCHEMA = INGEST_PARAMS_SCHEMA
 #: Frames in flight between the reading thread and the labelling pool at 640x480 (~2 MB each).
 #: The reading thread also decodes (ReadOptions.busy_consumer), so a shallower queue lets the
 #: pool run dry now and then (measurements: docs/adr/0010-ingest-throughput.md). Larger frames
@@ -73,6 +75,9 @@ class IngestOptions:
     label: LabelParams = field(default_factory=LabelParams)
     threads: bool = True  #: overlap decode / label / write on threads (False: one thread, for tests)
     workers: int | None = None  #: labelling threads (None: one per core, at most 4; 1 with temporal/adapt)
+    #: accept a recording that ends before its header says (its decodable frames become a complete
+    #: run, the run record notes the truncation); otherwise such a run stops unfinished, exit 2
+    allow_truncated: bool = False
 
     def __post_init__(self) -> None:
         if self.start < 0:
@@ -91,6 +96,28 @@ class IngestOptions:
             raise ConfigError(f"--subject must use letters, digits, '_', '.', '-', got {self.subject_id!r}")
         if self.recording_id is not None and not re.fullmatch(r"[A-Za-z0-9_.\-]+", self.recording_id):
             raise ConfigError(f"--recording-id must use letters, digits, '_', '.', '-', got {self.recording_id!r}")
+        if self.intrinsics is not None:
+            check_intrinsics_text(self.intrinsics)
+        if self.depth_scale is not None and not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
+            raise ConfigError(f"--depth-scale must be a positive number of raw depth units per metre, "
+                              f"got {self.depth_scale}")
+        if not (math.isfinite(self.depth_unit_m) and self.depth_unit_m > 0):
+            raise ConfigError(f"depth_unit_m must be positive, got {self.depth_unit_m}")
+
+
+def check_intrinsics_text(text: str) -> tuple[float, float, float, float]:
+    """``--intrinsics fx,fy,cx,cy``: four finite numbers (pixels), fx and fy positive, cx and cy not
+    negative; ConfigError naming the option otherwise."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise ConfigError(f"--intrinsics must be fx,fy,cx,cy (four numbers, pixels), got {text!r}")
+    fx, fy, cx, cy = values
+    if not all(math.isfinite(v) for v in values) or fx <= 0 or fy <= 0 or cx < 0 or cy < 0:
+        raise ConfigError(f"--intrinsics needs finite values, fx and fy positive, cx and cy >= 0, got {text!r}")
+    return values
 
 
 @dataclass(frozen=True)
@@ -109,6 +136,7 @@ class IngestResult:
     model_path: Path
     already_complete: bool = False
     setup_seconds: float = 0.0  #: opening, colour model, hashing: time before the frame loop
+    truncation: str | None = None  #: how the recording fell short of its header (allow_truncated)
 
     @property
     def fps(self) -> float:

@@ -18,6 +18,7 @@ from typing import Callable
 from glovelabel.errors import InputError, ShardError
 from glovelabel.ingest.options import IngestOptions
 from glovelabel.shards import ShardMeta, open_shard
+from glovelabel.shards.schema import run_record_path  # noqa: F401  (where ingest keeps its run record)
 
 
 @dataclass(frozen=True)
@@ -152,11 +153,6 @@ def existing_shards(out_dir: Path, rid: str) -> dict[int, Path]:
         if m:
             out[int(m.group(1))] = p
     return out
-
-
-def run_record_path(out_dir: Path, rid: str) -> Path:
-    """Where ingest records a completed run: ``DIR/<rec>.ingest.json``."""
-    return out_dir / f"{rid}.ingest.json"
 
 
 def model_path_for(out_dir: Path, rid: str) -> Path:

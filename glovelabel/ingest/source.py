@@ -8,7 +8,7 @@ import threading
 from concurrent.futures import CancelledError, ThreadPoolExecutor
 from pathlib import Path
 
-from glovelabel.errors import RecordingError
+from glovelabel.errors import ConfigError, RecordingError
 from glovelabel.ingest.options import IngestOptions
 from glovelabel.readers import Recording, open_recording
 
@@ -20,8 +20,32 @@ def open_recording_for(path: str | os.PathLike, opts: IngestOptions) -> Recordin
         raise RecordingError(p, "no such file or directory")
     if p.is_file() and p.stat().st_size == 0:
         raise RecordingError(p, "empty file, not a recording")
-    return open_recording(p, intrinsics=opts.intrinsics, depth_scale=opts.depth_scale,
-                          intrinsics_file=opts.intrinsics_file, min_confidence=opts.min_confidence)
+    rec = open_recording(p, intrinsics=opts.intrinsics, depth_scale=opts.depth_scale,
+                         intrinsics_file=opts.intrinsics_file, min_confidence=opts.min_confidence)
+    try:
+        check_overrides_apply(p, opts, rec.source_info)
+    except BaseException:
+        rec.close()
+        raise
+    return rec
+
+
+def check_overrides_apply(path: Path, opts: IngestOptions, info: dict) -> None:
+    """ConfigError when ``--intrinsics``, ``--intrinsics-file`` or ``--depth-scale`` was given but
+    the recording's own metadata (or a sidecar file) won, so the option would be ignored while the
+    shards' params record it as used."""
+    src = str(info.get("intrinsics_source", ""))
+    if opts.intrinsics is not None and src != "argument":
+        raise ConfigError(f"--intrinsics cannot apply to {path}: its intrinsics come from {src or 'the recording'}; "
+                          "leave the option out")
+    if opts.intrinsics_file is not None and not src.startswith("sidecar"):
+        raise ConfigError(f"--intrinsics-file cannot apply to {path}: its intrinsics come from "
+                          f"{src or 'the recording'}; leave the option out")
+    if opts.depth_scale is not None:
+        dsrc = info.get("depth_unit_source", info.get("depth_scale_source"))
+        if dsrc != "argument":
+            raise ConfigError(f"--depth-scale cannot apply to {path}: its depth unit comes from "
+                              f"{dsrc or 'the recording format'}; leave the option out")
 
 
 def source_sha256(path: str | os.PathLike, cancel: threading.Event | None = None) -> str:

@@ -9,10 +9,14 @@ are leftovers of an older, longer run removed and the run record + manifest writ
 
 from __future__ import annotations
 
+import contextlib
+import os
+import socket
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -20,11 +24,34 @@ from glovelabel import __version__
 from glovelabel.atomic import write_json
 from glovelabel.camera import Intrinsics
 from glovelabel.colour import ColourModel
-from glovelabel.errors import RecordingError
+from glovelabel.errors import InputError, RecordingError, os_error_reason
 from glovelabel.ingest.options import IngestOptions, IngestResult
 from glovelabel.ingest.plan import ResumePlan, Segments, model_path_for, run_record_path
 from glovelabel.ingest.source import SourceHash
+from glovelabel.lockfile import OutputLock
 from glovelabel.shards import ShardMeta, ShardWriter, open_shard, shard_name
+from glovelabel.shards.integrity import shard_pin
+from glovelabel.shards.schema import LOCK_NAME, RUN_RECORD_SCHEMA
+
+
+@contextlib.contextmanager
+def locked_output(out_dir: Path, purpose: str) -> Iterator[bool]:
+    """Create ``out_dir`` if needed and hold its lock file (one writer per folder: a second
+    ingest into it is refused, naming the first) for the ``with`` body; yields whether the
+    folder was created here. A folder created here and left empty is removed on the way out,
+    so a failed first run leaves nothing behind."""
+    created = not out_dir.exists()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(out_dir, f"cannot create the output folder ({os_error_reason(e)})") from None
+    try:
+        with OutputLock(out_dir / LOCK_NAME, purpose):
+            yield created
+    finally:
+        if created:
+            with contextlib.suppress(OSError):
+                out_dir.rmdir()  # only if empty
 
 
 class ShardSink:
@@ -98,13 +125,22 @@ class RunWriter:
         self.out_dir, self.rid, self.source, self.opts = out_dir, rid, source, opts
         self.model, self.sparams, self.intrinsics, self.segments = model, sparams, intrinsics, segments
         self.plan, self.source_hash = plan, source_hash
-        self.created_dir = not out_dir.exists()
         out_dir.mkdir(parents=True, exist_ok=True)
         self.written: list[Path] = list(plan.kept_shards)
         self.n_kept = 0
         for p in plan.kept_shards:
             with open_shard(p) as sh:
                 self.n_kept += len(sh)
+        self._record_started()
+
+    def _record_started(self) -> None:
+        """The run record says ``complete: false`` before any shard is written, so a run that
+        is killed or fails leaves a folder every reader of shards sees as unfinished."""
+        write_json(run_record_path(self.out_dir, self.rid), {
+            "schema": RUN_RECORD_SCHEMA, "complete": False, "tool_version": __version__,
+            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "pid": os.getpid(),
+            "host": socket.gethostname(), "recording_id": self.rid, "source_file": str(self.source),
+            "params": self.sparams, "shards": [p.name for p in self.written]})
 
     def shard_meta(self, s: int, h: int, w: int) -> ShardMeta:
         """The metadata of segment ``s``'s shard of ``w`` x ``h`` pixel frames (the hash is set when
@@ -136,8 +172,6 @@ class RunWriter:
             sink.close()
         except BaseException:
             sink.discard(sys.exc_info())
-            if self.created_dir and not any(self.out_dir.iterdir()):
-                self.out_dir.rmdir()  # a failed first run leaves no empty folder behind
             raise
         finally:
             stream.close()  # cancels queued frames and joins the label threads
@@ -145,9 +179,13 @@ class RunWriter:
             self.written += sink.written
         return n
 
-    def finish(self, n_written: int, n_skipped: int, t0: float, setup_seconds: float) -> IngestResult:
+    def finish(self, n_written: int, n_skipped: int, t0: float, setup_seconds: float,
+               truncation: str | None = None) -> IngestResult:
         """After :meth:`write` succeeded: remove leftovers of an older run, save the colour model,
-        write the run record and the manifest. RecordingError if nothing was decoded at all."""
+        write the manifest and, last, the run record saying ``complete: true`` with every
+        shard's pin (the commit point of the run). RecordingError if nothing was decoded at all.
+        ``truncation``: how the recording fell short of its header (accepted with
+        ``allow_truncated``), kept in the run record."""
         opts, s0 = self.opts, self.plan.first_segment
         if n_written == 0 and s0 == 0:
             raise RecordingError(self.source, f"no frames decoded in the selected range (start {opts.start}, "
@@ -157,24 +195,27 @@ class RunWriter:
                 p.unlink(missing_ok=True)  # a segment beyond this run's end, left by an older run
         mpath = model_path_for(self.out_dir, self.rid)
         result = IngestResult(self.out_dir, self.rid, tuple(self.written), self.n_kept + n_written, n_written,
-                              n_skipped, s0, time.perf_counter() - t0, self.model, mpath, setup_seconds=setup_seconds)
+                              n_skipped, s0, time.perf_counter() - t0, self.model, mpath, setup_seconds=setup_seconds,
+                              truncation=truncation)
         self.model.save(mpath)
-        write_json(run_record_path(self.out_dir, self.rid), {
-            "schema": "glovelabel.ingest_record", "complete": True, "tool_version": __version__,
+        record = {
+            "schema": RUN_RECORD_SCHEMA, "complete": True, "tool_version": __version__,
             "recording_id": self.rid, "source_file": str(self.source), "source_sha256": self.source_hash.result(),
             "params": self.sparams, "n_shards": len(self.written), "n_frames": result.n_frames,
             "n_skipped_last_run": n_skipped, "subject_id": opts.subject_id,
-            "shards": [p.name for p in self.written]})
-        _write_manifest(self.out_dir)
+            "shards": [{"file": p.name, **shard_pin(p)} for p in self.written]}
+        if truncation:
+            record["source_truncated"] = truncation
+        _write_manifest(self.out_dir, self.rid)
+        write_json(run_record_path(self.out_dir, self.rid), record)
         return result
 
 
-def _write_manifest(out_dir: Path) -> None:
-    try:
-        from glovelabel.manifest import write_manifest
-    except ImportError:  # manifest module not available: the shards are still self-describing
-        return
-    write_manifest(out_dir)
+def _write_manifest(out_dir: Path, rid: str) -> None:
+    from glovelabel.manifest import write_manifest
+
+    # other recordings' unfinished runs in the same folder are recorded in the manifest, not refused
+    write_manifest(out_dir, finishing=[rid], allow_incomplete=True)
 
 
 class _Progress:

@@ -237,11 +237,14 @@ class ContainerRecording(Recording):
             packets = container.demux(cs, ds)
             if plan is not None:
                 packets = plan.until_past(packets, self._color_index, self._depth_index, pairs.tol)
+            seen = [0, None]  # colour frames decoded, the last one's time (s)
             for packet, f in decoded_frames(self, packets, skip, flush=plan is not None):
                 if f.time is None:
                     self.n_skipped += 1
                     continue
                 if packet.stream.index == self._color_index:
+                    seen[0] += 1
+                    seen[1] = float(f.time)
                     pairs.add_colour(f, chosen)
                 else:
                     pairs.add_depth(f)
@@ -251,8 +254,28 @@ class ContainerRecording(Recording):
                 if end is not None and pairs.next_ordinal() >= end:
                     return
             pairs.count_unpaired()
+            if plan is None:
+                self._note_truncation(cs, t0, seen[0] if not seek else None, seen[1])
         finally:
             container.close()
+
+    def _note_truncation(self, cs, t0: float | None, n_colour: int | None, last_s: float | None) -> None:
+        """After a read to the end of the file: mark ``source_info["truncated"]`` when the colour
+        stream stopped short of what its header promises (a frame count, or a duration: a
+        Matroska file cut mid-stream still opens and decodes its first part without an error).
+        ``n_colour``: colour frames decoded from the start (None after a seek)."""
+        promised = int(cs.frames or 0)
+        if n_colour is not None and promised and n_colour < promised:
+            self.source_info["truncated"] = True
+            self.source_info["truncation"] = f"{n_colour} of the {promised} colour frames its header lists decoded"
+            return
+        duration = _stream_duration_s(cs)
+        if duration is None or self.fps is None:
+            return
+        got = 0.0 if last_s is None else last_s - (t0 or 0.0) + 1.0 / self.fps
+        if got < duration - 2.0 / self.fps:
+            self.source_info["truncated"] = True
+            self.source_info["truncation"] = f"frames end at {got:.2f} s of the {duration:.2f} s its header lists"
 
     def _frame_or_pending(self, idx: int, ts: float, cf, df, options: ReadOptions) -> "Frame | PendingFrame":
         if options.defer_convert:
@@ -410,8 +433,9 @@ class GenericContainerRecording(ContainerRecording):
             if registration == "auto" or abs(cw / ch - dw / dh) > 0.01:
                 raise RecordingError(path, f"colour is {cw}x{ch} but depth is {dw}x{dh}: not registered"
                                      + ("" if abs(cw / ch - dw / dh) > 0.01 else
-                                        "; if depth is aligned at lower resolution pass registration "
-                                        "'color' (upsample depth) or 'depth' (downsample colour)"))
+                                        "; if depth is aligned at lower resolution, open it from Python "
+                                        "with open_recording(path, registration='color') (upsample depth) "
+                                        "or 'depth' (downsample colour): the CLI has no option for this"))
         grid = (dw, dh) if registration == "depth" else (cw, ch)
         self._grid = grid
         self._i420_on_grid = pix_fmt(cs) == "yuv420p" and grid == (cw, ch) and cw % 2 == 0 and ch % 2 == 0
@@ -506,3 +530,18 @@ def pick_streams(path: Path, video: list) -> tuple[int, int]:
     if not color:
         raise RecordingError(path, "no colour stream beside the depth stream")
     return color[0].index, d.index
+
+
+def _stream_duration_s(stream) -> float | None:
+    """A stream's duration in seconds from its header: the stream's own duration, or the
+    Matroska ``DURATION`` tag (``HH:MM:SS.nnnnnnnnn``); None when neither is there."""
+    if stream.duration and stream.time_base:
+        return float(stream.duration * stream.time_base)
+    tag = {str(k).lower(): str(v) for k, v in dict(stream.metadata).items()}.get("duration")
+    if not tag:
+        return None
+    try:
+        h, m, sec = tag.split(":")
+        return int(h) * 3600 + int(m) * 60 + float(sec)
+    except ValueError:
+        return None

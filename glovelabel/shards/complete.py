@@ -21,6 +21,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -82,6 +83,8 @@ def lock_holder(folder: Path) -> str | None:
         fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except BlockingIOError:
         holder = read_holder(lock)
+        if holder is not None and holder.pid == os.getpid() and holder.host == socket.gethostname():
+            return None  # this process is the writer (ingest writing its manifest)
         return holder.describe() if holder else "another process"
     finally:
         os.close(fd)  # closing drops a lock taken here

@@ -126,8 +126,10 @@ def test_resume_after_interruption_matches_uninterrupted_run(rec, tmp_path):
     out = tmp_path / "run"
     with pytest.raises(_Kill):
         ingest(path, opts(out), progress=False, on_frame=kill_after(17))
-    # shards 0 and 1 (frames 0..13) are complete, shard 2 was being written: no file looks complete
-    assert sorted(p.name for p in out.iterdir()) == ["gloves-00000.h5", "gloves-00001.h5"]
+    # shards 0 and 1 (frames 0..13) are complete, shard 2 was being written: no file looks complete,
+    # and the run record says the run is unfinished
+    assert sorted(p.name for p in out.iterdir()) == ["gloves-00000.h5", "gloves-00001.h5", "gloves.ingest.json"]
+    assert json.loads((out / "gloves.ingest.json").read_text())["complete"] is False
     res = ingest(path, opts(out), progress=False)
     assert res.n_resumed_shards == 2 and res.n_written == N - 14 and res.n_frames == N
     ref, run = _read_all(tmp_path / "ref"), _read_all(out)
