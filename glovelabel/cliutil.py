@@ -11,7 +11,7 @@ from typing import Callable, TypeVar
 import typer
 from rich.console import Console
 
-from glovelabel.errors import GloveLabelError
+from glovelabel.errors import GloveLabelError, os_error_message
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
@@ -53,7 +53,10 @@ def fail(message: str, code: int = 2) -> typer.Exit:
 def run_app(app: typer.Typer, argv: list[str] | None = None) -> int:
     """Run a typer app; :class:`GloveLabelError` becomes one line and exit code 2.
 
-    Usage errors are handled by typer itself (usage line, exit code 2).
+    So does an OS error no writer turned into one (permission denied, read-only or full disk,
+    a path through a file): the safety net under the writers' own handling, which also
+    removes their temporary files. Usage errors are handled by typer itself (usage line, exit
+    code 2).
     """
     try:
         app(args=argv)
@@ -62,6 +65,9 @@ def run_app(app: typer.Typer, argv: list[str] | None = None) -> int:
         return code if isinstance(code, int) else (0 if code is None else 1)
     except GloveLabelError as e:
         print_error(str(e))
+        return 2
+    except OSError as e:
+        print_error(os_error_message(e))
         return 2
     except KeyboardInterrupt:
         print_error("interrupted")

@@ -11,8 +11,11 @@ identical file names, and HandSeg's label convention 1 = right, 2 = left (swappe
 Names are ``user-<subject>.<n:08d>.png``, ``n`` counting exported frames per subject; the
 mapping back to recordings and frames is in ``DIR/index.csv``.
 
-Every image is written atomically; nothing is written until the whole selection is known to
-be valid, so a bad argument never leaves a half-filled directory.
+Nothing is written until the whole selection is known to be valid, and then everything is
+written into a hidden staging folder beside the output (``.<name>.export-*``) and moved into
+place only once complete, so a bad argument, a full disk or a kill never leaves a half-filled
+output folder (a killed export leaves only the staging folder, which the next export of that
+name removes). One export per output at a time (a lock file ``.<name>.lock`` beside it).
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import csv
 import io
 import os
 import re
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -28,7 +33,8 @@ from typing import Sequence
 import numpy as np
 
 from glovelabel.atomic import write_text
-from glovelabel.errors import InputError
+from glovelabel.errors import InputError, os_error_reason
+from glovelabel.lockfile import OutputLock
 from glovelabel.shards import Shard, Status
 
 FORMATS = ("png", "handseg")
@@ -160,23 +166,60 @@ def export_frames(items: Sequence[ExportItem], out_dir: str | os.PathLike, fmt: 
     """Write ``items`` (from :func:`select_frames`) to ``out_dir`` in format ``fmt``.
 
     Frames are read here (h5py) and encoded and written by ``workers`` threads (OpenCV and
-    file writes release the GIL); every file is renamed into place only when complete.
+    file writes release the GIL) into a staging folder that is moved into place when complete
+    (see the module docstring); an OS error (full disk, permissions) becomes an InputError
+    naming the output, which is left as it was.
     """
+    out = Path(out_dir)
+    check_out_dir(out, force)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(out.parent, f"cannot create the output's folder ({os_error_reason(e)})") from None
+    with OutputLock(out.parent / f".{out.name}.lock", f"export to {out.name}"):
+        for old in out.parent.glob(f".{out.name}.export-*"):
+            shutil.rmtree(old, ignore_errors=True)  # a killed export's staging folder (we hold the lock)
+        try:
+            stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.export-", dir=out.parent))
+        except OSError as e:
+            raise InputError(out.parent, f"cannot write here ({os_error_reason(e)})") from None
+        try:
+            result = _export_into(items, stage, fmt, progress, workers)
+            _move_into_place(stage, out)
+        except OSError as e:
+            raise InputError(out, f"export failed ({os_error_reason(e)}); nothing was written to it") from None
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+    return ExportResult(out, result.format, result.n_frames, result.status_counts)
+
+
+def _move_into_place(stage: Path, out: Path) -> None:
+    """The finished staging folder becomes ``out``: renamed when ``out`` is new or empty, else
+    (``--force`` into a filled folder) file by file, each with one rename."""
+    if out.is_dir() and not any(out.iterdir()):
+        out.rmdir()
+    if not out.exists():
+        os.rename(stage, out)
+        return
+    for src in sorted(q for q in stage.rglob("*") if q.is_file()):
+        dst = out / src.relative_to(stage)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, dst)
+
+
+# long: the writer pool, the bounded look-ahead and the progress bar in one loop
+def _export_into(items: Sequence[ExportItem], out: Path, fmt: str, progress: bool, workers: int) -> ExportResult:
+    """Write every file of the export into the (new, empty) folder ``out``."""
     from concurrent.futures import ThreadPoolExecutor
 
     import cv2
 
-    out = Path(out_dir)
-    check_out_dir(out, force)
     if fmt == "png":
         sub = {"depth": out / "depth", "labels": out / "labels", "color": out / "color"}
     else:
         sub = {"depth": out / "images", "labels": out / "masks"}
     for d in sub.values():
-        try:
-            d.mkdir(parents=True, exist_ok=True)
-        except (FileExistsError, NotADirectoryError, PermissionError) as e:
-            raise InputError(d, f"cannot create output folder ({e.strerror or type(e).__name__})") from None
+        d.mkdir(parents=True, exist_ok=True)
     rows = []
     counts = {s.label: 0 for s in Status}
     from rich.console import Console

@@ -147,6 +147,10 @@ def ingest(
     workers: Optional[int] = typer.Option(None, "--workers", help="Labelling threads (default: one per core, at "
                                           "most 4; 1 with --temporal/--adapt)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    allow_truncated: bool = typer.Option(False, "--allow-truncated", help="Accept a recording that ends before its "
+                                         "header says (cut off mid-stream): its decodable frames become a complete "
+                                         "run and the run record notes the cut. Without it such a run stops "
+                                         "unfinished with exit code 2."),
 ) -> None:
     """Auto-label a coloured-glove RGBD recording (§3.2) into HDF5 shards DIR/<rec>-NNNNN.h5,
     plus the colour model DIR/<rec>.colour.json and a manifest. A rerun after a kill resumes."""
@@ -164,7 +168,8 @@ def ingest(
                          shard_frames=shard_frames, subject_id=subject, recording_id=recording_id, force=force,
                          intrinsics=intrinsics, depth_scale=depth_scale, color_format=color_format,
                          intrinsics_file=str(intrinsics_file) if intrinsics_file else None,
-                         min_confidence=min_confidence, label=params, threads=not serial, workers=workers)
+                         min_confidence=min_confidence, label=params, threads=not serial, workers=workers,
+                         allow_truncated=allow_truncated)
     res = run_ingest(recording, opts, spec, progress=progress, log=lambda s: typer.echo(s, err=True))
     _report(res)
 
@@ -183,6 +188,8 @@ def _report(res) -> None:
     typer.echo(f"wrote {len(res.shards) - res.n_resumed_shards} shard(s) ({res.n_written} frames, "
                f"{res.fps:.0f} frames/s) to {res.out_dir}{resumed}")
     typer.echo(f"undecodable packets skipped: {res.n_skipped}")
+    if res.truncation:
+        typer.echo(f"recording truncated (accepted with --allow-truncated): {res.truncation}")
     typer.echo(f"colour model: {res.model_path}")
 
 

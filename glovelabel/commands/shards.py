@@ -14,6 +14,18 @@ from glovelabel.cliutil import command, fail
 
 SHARDS_ARG = typer.Argument(..., help="Shard files (*.h5), directories of shards, or manifest.json files.",
                             show_default=False)
+ALLOW_INCOMPLETE = typer.Option(False, "--allow-incomplete", help="Use a set of shards that is not complete (an "
+                                "unfinished or killed ingest, a partial file, a live writer, a stale run record or "
+                                "manifest) instead of refusing it; what is missing is printed as a warning.")
+
+
+def _warn_incomplete(problems: list[str]) -> None:
+    from glovelabel.cliutil import err_console
+    from rich.markup import escape
+
+    err_console.print(f"[bold yellow]warning:[/] incomplete shard set ({len(problems)} problem(s)):", markup=True)
+    for q in problems:
+        err_console.print(f"  {escape(q)}", markup=True)
 
 
 def validate(
@@ -24,11 +36,17 @@ def validate(
 ) -> None:
     """Check shards against the glovelabel.seg schema: prints OK or one line per problem.
 
-    Exit code 0 if every shard is valid, 2 otherwise.
+    A folder or manifest is also checked as a set: its run record must say the ingest finished
+    and pin every shard it lists (frame count, source frames, metadata), no partial file or live
+    writer may be there, and a manifest must say complete and match its shards.
+
+    Exit code 0 if every shard is valid and the set complete, 2 otherwise.
     """
     from glovelabel.shards import validate_shard
+    from glovelabel.shards.complete import set_problems
 
     paths = _validate_paths(shards)
+    set_lines = set_problems(shards, paths)
     bad = 0
     for p in paths:
         problems = validate_shard(p, check_data=not quick)
@@ -37,9 +55,13 @@ def validate(
             for q in problems:
                 typer.echo(f"{p}: {q}")
         else:
-            typer.echo(f"{p}: OK")
-    if bad:
-        raise fail(f"{bad} of {len(paths)} shard(s) invalid")
+            typer.echo(f"{p}: OK" if not set_lines else f"{p}: valid shard, in an incomplete set (see below)")
+    for q in set_lines:
+        typer.echo(q)
+    if bad or set_lines:
+        what = [f"{bad} of {len(paths)} shard(s) invalid"] if bad else []
+        what += [f"the set is incomplete ({len(set_lines)} problem(s))"] if set_lines else []
+        raise fail("; ".join(what))
 
 
 def _validate_paths(shards: List[Path]) -> list[Path]:
@@ -49,7 +71,7 @@ def _validate_paths(shards: List[Path]) -> list[Path]:
     for p in shards:
         # Files given by name (a .partial too, reported incomplete) and missing paths are
         # validated as given, so one bad argument does not hide the report on the others.
-        paths += expand_shard_paths([p]) if p.is_dir() or p.suffix == ".json" else [p]
+        paths += expand_shard_paths([p], allow_incomplete=True) if p.is_dir() or p.suffix == ".json" else [p]
     unique: dict[Path, Path] = {}
     for p in paths:
         unique.setdefault(p.resolve(), p)  # de-duplicate, first mention wins
@@ -60,7 +82,10 @@ def info(
     shards: List[Path] = SHARDS_ARG,
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document (per-shard list + totals)."),
 ) -> None:
-    """Summarise shards: frames, review status, class pixel fractions, ids, intrinsics, source."""
+    """Summarise shards: frames, review status, class pixel fractions, ids, intrinsics, source.
+
+    An incomplete set (an unfinished ingest, say) is summarised too, with a warning on stderr
+    naming what is missing; --json then has "complete": false and the problems under "incomplete"."""
     import json
 
     from glovelabel.manifest import load_shards, shard_summary, summary_totals
@@ -68,14 +93,21 @@ def info(
     from rich.console import Console
     from rich.progress import track
 
-    loaded = load_shards(shards)
+    incomplete: list[str] = []
+
+    def note(problems: list[str]) -> None:
+        incomplete.extend(problems)
+        _warn_incomplete(problems)
+
+    loaded = load_shards(shards, allow_incomplete=True, on_incomplete=note)
     # Class fractions decompress every label chunk, which takes a while on big shards: show progress.
     summaries = [shard_summary(s) for s in track(loaded, description="reading labels",
                                                  console=Console(stderr=True), transient=True,
                                                  disable=len(loaded) < 2)]
     totals = summary_totals(summaries)
     if as_json:
-        typer.echo(json.dumps({"shards": summaries, "totals": totals}, indent=2))
+        typer.echo(json.dumps({"shards": summaries, "totals": totals, "complete": not incomplete,
+                               **({"incomplete": incomplete} if incomplete else {})}, indent=2))
         return
     _print_table(summaries, totals)
 
@@ -89,8 +121,12 @@ def export(
     status: str = typer.Option("accepted,edited", "--status", help="Comma-separated review statuses to export "
                                "(unreviewed, accepted, rejected, edited)."),
     force: bool = typer.Option(False, "--force", help="Write into a non-empty directory, overwriting files."),
+    allow_incomplete: bool = ALLOW_INCOMPLETE,
 ) -> None:
-    """Export frames with the chosen review status as PNG images (depth in mm, labels, colour)."""
+    """Export frames with the chosen review status as PNG images (depth in mm, labels, colour).
+
+    The files are written into a hidden folder beside --to and moved into place only when all
+    of them are: a failed export leaves --to as it was."""
     from glovelabel.errors import ConfigError
     from glovelabel.export import FORMATS, export_shards
     from glovelabel.manifest import load_shards
@@ -102,7 +138,7 @@ def export(
         statuses = Status.parse_list(status)
     except ValueError as e:
         raise ConfigError(f"--status: {e}") from None
-    loaded = load_shards(shards)
+    loaded = load_shards(shards, allow_incomplete=allow_incomplete, on_incomplete=_warn_incomplete)
     res = export_shards(loaded, to, fmt, statuses, force=force)
     counts = ", ".join(f"{v} {k}" for k, v in res.status_counts.items() if v)
     typer.echo(f"exported {res.n_frames} frames ({counts}) as {fmt} to {res.out_dir}")
@@ -112,11 +148,18 @@ def manifest(
     directory: Path = typer.Argument(..., help="Directory holding shards (searched recursively).",
                                      show_default=False),
     sha256: bool = typer.Option(False, "--sha256", help="Also record each shard file's SHA-256 (reads all data)."),
+    allow_incomplete: bool = typer.Option(False, "--allow-incomplete", help="Write the manifest of an incomplete "
+                                          "set too, marked \"complete\": false with its problems (readers then "
+                                          "refuse it unless told otherwise)."),
 ) -> None:
-    """Write DIR/manifest.json listing the shards with recording/subject ids and status counts."""
+    """Write DIR/manifest.json listing the shards with recording/subject ids, status counts and
+    each shard's pin (frame count, source frames, metadata digest) that readers check.
+
+    An incomplete set (an unfinished ingest, a partial file, a live writer) is refused unless
+    --allow-incomplete."""
     from glovelabel.manifest import write_manifest
 
-    out = write_manifest(directory, sha256=sha256)
+    out = write_manifest(directory, sha256=sha256, allow_incomplete=allow_incomplete)
     typer.echo(f"wrote {out}")
 
 

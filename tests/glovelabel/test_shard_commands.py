@@ -55,8 +55,12 @@ def test_validate_exit_codes(tmp_path):
             f"np.zeros(({H}, {W}, 3), np.uint8), 0, 0.0); w._f.flush(); os._exit(9)")
     assert subprocess.run([sys.executable, "-c", kill]).returncode == 9
     assert partial_path(tmp_path / "dead.h5").exists() and not (tmp_path / "dead.h5").exists()
+    # a folder holding a killed writer's partial file is not a complete set: never OK (issue 18)
     r = _cli("validate", tmp_path)
-    assert r.returncode == 0, "a directory scan must not pick up the partial file"
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"{good}: valid shard, in an incomplete set" in r.stdout
+    assert "dead.h5.partial: a shard still being written, or left by a killed writer" in r.stdout
+    assert r.stderr.strip() == "error: the set is incomplete (1 problem(s))"
     r = _cli("validate", good, partial_path(tmp_path / "dead.h5"))
     assert r.returncode == 2 and "Traceback" not in r.stderr
     lines = r.stdout.strip().splitlines()
