@@ -14,6 +14,21 @@ import re
 class GloveLabelError(Exception):
     """Base class: a problem the user can fix (bad input, bad arguments)."""
 
+    def __init__(self, *args):
+        if len(args) == 1 and isinstance(args[0], str):
+            args = (worker_message(args[0]),)
+        super().__init__(*args)
+
+
+def worker_message(text: str) -> str:
+    """The error's own line from a message that carries a whole traceback (what torch's
+    DataLoader gives when it re-raises a worker's error in the main process: ``Caught ShardError
+    in DataLoader worker process 0. Original Traceback ...``); other text unchanged."""
+    if "Original Traceback" not in text:
+        return text
+    last = [ln for ln in text.splitlines() if ln.strip()][-1]
+    return re.sub(r"^[\w.]+(Error|Exception): ", "", last.strip())
+
 
 class InputError(GloveLabelError):
     """A file or argument is missing, unreadable or malformed.
@@ -21,7 +36,9 @@ class InputError(GloveLabelError):
     ``InputError(path, "what is wrong")`` renders as ``"path: what is wrong"``.
     """
 
-    def __init__(self, path: str | os.PathLike | None, message: str):
+    def __init__(self, path: str | os.PathLike | None, message: str | None = None):
+        if message is None:  # one argument: the whole message (a DataLoader worker's error re-raised)
+            path, message = None, worker_message(str(path))
         self.path = None if path is None else os.fspath(path)
         self.message = message
         super().__init__(message if self.path is None else f"{self.path}: {message}")

@@ -51,7 +51,7 @@ import torch
 from torch import nn
 
 from glovelabel.atomic import atomic_path, write_text
-from glovelabel.errors import TrainingError
+from glovelabel.errors import TrainingError, os_error_reason
 from hpe_train import __version__
 from hpe_train.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, read_checkpoint
 
@@ -305,8 +305,13 @@ def save_checkpoint(path: str | os.PathLike, *, model: nn.Module, optimizer: tor
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(buf.getvalue())
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(buf.getvalue())
+    except OSError as e:
+        # atomic_path removed its temporary file; the previous checkpoint (if any) is untouched
+        raise TrainingError(f"{path}: cannot write the checkpoint ({os_error_reason(e)}); the previous one, "
+                            "if any, is unchanged") from None
 
 
 def load_checkpoint(path: str | os.PathLike, *, model: nn.Module | None = None,

@@ -12,6 +12,28 @@ from glovelabel.cliutil import command
 seg_app = typer.Typer(help="HandSeg hand segmentation: train, eval, report, compare, export.", no_args_is_help=True)
 
 QUIET = typer.Option(False, "--quiet", help="No progress bar.")
+ALLOW_INCOMPLETE = typer.Option(False, "--allow-incomplete", help="Use a shard set that is not complete (an "
+                                "unfinished or killed ingest, a partial file, a stale run record or manifest) "
+                                "instead of refusing it; a warning names what is missing.")
+
+
+def _run_dir_lock(out: Path, purpose: str):
+    """The lock of a run folder (one writer per run: a second ``seg train --out`` of it is
+    refused, naming the first); held by the main process only (torchrun's other ranks write
+    nothing there), elsewhere a no-op."""
+    import contextlib
+    import os
+
+    from glovelabel.errors import InputError, os_error_reason
+    from glovelabel.lockfile import OutputLock
+
+    if int(os.environ.get("RANK", "0")) != 0:
+        return contextlib.nullcontext()
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(out.parent, f"cannot create the run folder's parent ({os_error_reason(e)})") from None
+    return OutputLock(out.parent / f".{out.name}.lock", purpose)
 
 
 def _parse_wh(text: str, option: str, example: str) -> tuple[int, int]:
@@ -81,6 +103,7 @@ def train(
     device: str = typer.Option("auto", "--device", help="auto (CUDA if present), cpu, cuda or cuda:N."),
     size: str = typer.Option("320x240", "--size", help="Network input WxH in pixels (multiples of 16)."),
     threads: int = typer.Option(0, "--threads", min=0, help="CPU threads for torch (0 = torch's default)."),
+    allow_incomplete: bool = ALLOW_INCOMPLETE,
     quiet: bool = QUIET,
 ) -> None:
     """Train HandSeg on glovelabel shards (Adam, per-pixel cross-entropy); checkpoints every epoch.
@@ -105,8 +128,9 @@ def train(
                       val_fraction=val_fraction, include_unreviewed=include_unreviewed, augment=augment,
                       workers=workers, seed=seed, device=device, size=wh, cache=cache,
                       class_weights=class_weights, lr_schedule=lr_schedule, ema=ema, crop=crop_wh,
-                      augment_params=aug)
-    summary = run_train(cfg, resume=resume, force=force, progress=not quiet)
+                      augment_params=aug, allow_incomplete=allow_incomplete)
+    with _run_dir_lock(out, f"seg train {out.name}"):
+        summary = run_train(cfg, resume=resume, force=force, progress=not quiet)
     best = summary["best"]
     if summary["is_main"]:
         typer.echo(f"trained {summary['model']} for {summary['epochs']} epochs in {summary['wall_s']:.0f} s; "
@@ -135,6 +159,7 @@ def eval_(
                                        "swapped back); twice the network time. Not in the thesis."),
     device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing report in --out."),
+    allow_incomplete: bool = ALLOW_INCOMPLETE,
     quiet: bool = QUIET,
 ) -> None:
     """Evaluate a checkpoint: global confusion matrix, per-class precision / recall / F1 (raw, with
@@ -148,7 +173,8 @@ def eval_(
     check_out_dir(out, "report.json", force)  # refuse before spending time on the evaluation
     res = evaluate(checkpoint, [str(p) for p in data], include_unreviewed=include_unreviewed,
                    batch_size=batch_size, workers=workers, device=device, n_samples=samples,
-                   median_ksize=median, split_fraction=split_fraction, tta_flip=tta_flip, progress=not quiet)
+                   median_ksize=median, split_fraction=split_fraction, tta_flip=tta_flip, progress=not quiet,
+                   allow_incomplete=allow_incomplete)
     write_eval_report(res, out, force=True)
     typer.echo(f"raw argmax:\n{res.raw}\nlargest component per hand:\n{res.post}\n"
                f"component vote:\n{res.vote}\nreport: {out / 'report.md'}")

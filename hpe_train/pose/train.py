@@ -328,10 +328,18 @@ def evaluate_run(run: str | Path, data: str | None = None, subjects: list[str] |
         raise TrainingError(f"{run}: no last.pt checkpoint here")
     import torch
 
-    payload = torch.load(ck, map_location="cpu", weights_only=True)
-    if not isinstance(payload, dict) or "config" not in payload:
-        raise TrainingError(f"{ck}: not an hpe_train checkpoint")
-    cfg = TrainConfig.from_dict(payload["config"])
+    from hpe_train.checkpoint import TASK_NAMES, checkpoint_task, read_checkpoint
+
+    payload = read_checkpoint(ck)
+    task = checkpoint_task(ck, payload)
+    if task != "pose":  # a HandSeg run's checkpoint in a pose run folder: say so, not a KeyError
+        raise TrainingError(f"{ck}: a {TASK_NAMES.get(task, task)} checkpoint ({payload['config']['model']}), "
+                            "not a pose one")
+    try:
+        cfg = TrainConfig.from_dict(payload["config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise TrainingError(f"{ck}: checkpoint config is not a pose training config ({type(e).__name__}: {e})") \
+            from None
     shards = open_dataset_dir(data or cfg.data)
     subjects = subjects or list(cfg.test_subjects)
     for s in subjects:

@@ -12,6 +12,7 @@ both sides) or leave-one-recording / leave-one-subject out.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -20,7 +21,7 @@ import numpy as np
 import torch
 
 from glovelabel.camera import DEPTH_MAX_M, DEPTH_MIN_M
-from glovelabel.errors import TrainingError
+from glovelabel.errors import ShardError, TrainingError
 from glovelabel.shards import Status, find_shards, open_shard
 from hpe_train.seg.augment import AugmentParams, augment_crop, augment_pair
 
@@ -78,22 +79,29 @@ def resize_labels(labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return _nearest(labels, size)
 
 
-def discover_shards(paths: Sequence[str | os.PathLike]) -> list[Path]:
+def discover_shards(paths: Sequence[str | os.PathLike], allow_incomplete: bool = False) -> list[Path]:
     """Shard files named by ``paths`` (``--data``): ``*.h5`` files as given, folders searched
     recursively (``*.partial`` leftovers of killed writers are skipped) and ``manifest.json``
     files (exactly the shards listed), in the order given, each once; see
     :func:`glovelabel.shards.find_shards`. ShardError (an InputError) names a path that is
-    missing or finds nothing; TrainingError when no path is given."""
+    missing or finds nothing, or (unless ``allow_incomplete``: then a warning on stderr) says
+    what makes the set incomplete (an unfinished ingest, say); TrainingError when no path is
+    given."""
     paths = list(paths)
     if not paths:
         raise TrainingError("no shards given (pass --data SHARD.h5, a folder of shards or a manifest.json)")
-    return find_shards(paths)
+    return find_shards(paths, allow_incomplete=allow_incomplete, on_incomplete=_warn_incomplete)
 
 
-def open_shards(paths: Sequence[str | os.PathLike]):
+def _warn_incomplete(problems: list[str]) -> None:
+    print(f"warning: training on an incomplete shard set ({len(problems)} problem(s)): {problems[0]}",
+          file=sys.stderr)
+
+
+def open_shards(paths: Sequence[str | os.PathLike], allow_incomplete: bool = False):
     """Open every shard named by ``paths`` (see :func:`discover_shards`; ShardError names a bad
     file) and check they share one frame size. Returns the list of Shard objects."""
-    shards = [open_shard(p) for p in discover_shards(paths)]
+    shards = [open_shard(p) for p in discover_shards(paths, allow_incomplete)]
     sizes = {(s.width, s.height) for s in shards}
     if len(sizes) > 1:
         first = shards[0]
@@ -180,6 +188,17 @@ def leave_one_out(shards, key: str = "recording") -> list[tuple[str, Split]]:
     return folds
 
 
+def _checked_labels(shard, i: int) -> np.ndarray:
+    """Frame ``i``'s labels, ShardError naming the shard when a value is outside {0, 1, 2} (the
+    loss would fail on it with a device-side index error instead)."""
+    labels = shard.labels(i)
+    top = int(labels.max(initial=0))
+    if top > 2:
+        raise ShardError(shard.path, f"frame {i}: label value {top} outside 0-2 (0 background, 1 left, 2 right); "
+                                     "glovelabel validate lists every such frame")
+    return labels
+
+
 class SegDataset(torch.utils.data.Dataset):
     """(depth, labels) items for HandSeg.
 
@@ -220,13 +239,13 @@ class SegDataset(torch.utils.data.Dataset):
         r = self.refs[k]
         s = self.shards[r.shard]
         if self.depth_resize != "nearest":
-            return resize_depth(s.depth(r.frame), self.size, self.depth_resize), resize_labels(s.labels(r.frame),
-                                                                                               self.size)
+            return resize_depth(s.depth(r.frame), self.size, self.depth_resize), \
+                resize_labels(_checked_labels(s, r.frame), self.size)
         hit = self._cache.get(k) if self._cache is not None else None
         if hit is None:
             # Nearest-neighbour resizing commutes with the unit conversion, so it runs on the stored
             # uint16 and the cache holds the compact form.
-            hit = (_nearest(s.depth_raw(r.frame), self.size), resize_labels(s.labels(r.frame), self.size),
+            hit = (_nearest(s.depth_raw(r.frame), self.size), resize_labels(_checked_labels(s, r.frame), self.size),
                    s.depth_unit_m)
             if self._cache is not None:
                 self._cache[k] = hit

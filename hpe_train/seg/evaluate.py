@@ -61,15 +61,17 @@ def predict_probs(model: torch.nn.Module, x: torch.Tensor, tta_flip: bool = Fals
 
 def evaluate(checkpoint: str | Path, data: list[str], *, include_unreviewed: bool = False, batch_size: int = 16,
              workers: int = 0, device: str = "auto", n_samples: int = 6, median_ksize: int = 0,
-             split_fraction: float = 0.25, tta_flip: bool = False, progress: bool = True) -> EvalResult:
+             split_fraction: float = 0.25, tta_flip: bool = False, progress: bool = True,
+             allow_incomplete: bool = False) -> EvalResult:
     """Run the checkpoint's model over every accepted/edited (optionally unreviewed) frame of
     the shards ``data``; frames are resized to the training size (320x240 by default).
     ``tta_flip`` averages the softmax of the frame and of its mirror image (left/right channels
-    swapped back), which doubles the network time."""
+    swapped back), which doubles the network time. An incomplete shard set is refused unless
+    ``allow_incomplete`` (the scores would describe part of the test data)."""
     ctx = engine.setup_distributed(device)
     model, payload = load_model(checkpoint, ctx.device)
     cfg = payload["config"]
-    shards = open_shards(data)
+    shards = open_shards(data, allow_incomplete)
     refs = select_frames(shards, include_unreviewed)
     ds = SegDataset(shards, refs, tuple(cfg["size"]), None, 0, tuple(cfg["depth_range_m"]),
                     cfg.get("depth_resize", "nearest"))

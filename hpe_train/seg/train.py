@@ -61,6 +61,7 @@ class TrainConfig:
     crop: tuple[int, int] | None = None  # (W, H) training windows (augment_crop); None = whole frames
     ema: float = 0.0  # decay per step of an exponential moving average of the weights (0 = off)
     augment_params: AugmentParams = field(default_factory=AugmentParams)
+    allow_incomplete: bool = False  # train on a shard set that is not complete (an unfinished ingest)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -135,7 +136,7 @@ def _prepare_run_dir(cfg: TrainConfig, resume: bool, force: bool) -> Path:
 
 def build_datasets(cfg: TrainConfig):
     """Open the shards, pick frames, split by recording; returns (shards, train_ds, val_ds|None, split)."""
-    shards = open_shards(cfg.data)
+    shards = open_shards(cfg.data, cfg.allow_incomplete)
     split = split_by_recording(shards, cfg.val_recordings, cfg.val_fraction, cfg.seed)
     train_refs = select_frames(shards, cfg.include_unreviewed, split.train)
     train_ds = SegDataset(shards, train_refs, cfg.size, cfg.augment_params if cfg.augment else None, cfg.seed,
