@@ -326,7 +326,6 @@ def evaluate_run(run: str | Path, data: str | None = None, subjects: list[str] |
     ck = run / "last.pt"
     if not ck.exists():
         raise TrainingError(f"{run}: no last.pt checkpoint here")
-    import torch
 
     from hpe_train.checkpoint import TASK_NAMES, checkpoint_task, read_checkpoint
 

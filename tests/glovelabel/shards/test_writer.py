@@ -163,7 +163,7 @@ def test_close_async_commits_on_the_executor(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "replace", boom)
     with ThreadPoolExecutor(1) as ex:
         fut = w.close_async(ex)
-        with pytest.raises(ShardError, match="cannot write the shard \(disk gone\)"):
+        with pytest.raises(ShardError, match=r"cannot write the shard \(disk gone\)"):
             fut.result()
     assert not q.exists() and not partial_path(q).exists()
 
