@@ -44,7 +44,9 @@ def locked_output(out_dir: Path, purpose: str) -> Iterator[bool]:
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise InputError(out_dir, f"cannot create the output folder ({os_error_reason(e)})") from None
+        # mkdir(parents=True) says "exists" of a parent that is a file
+        why = "a part of the path is a file, not a directory" if isinstance(e, FileExistsError) else os_error_reason(e)
+        raise InputError(out_dir, f"cannot create the output folder ({why})") from None
     try:
         with OutputLock(out_dir / LOCK_NAME, purpose):
             yield created
