@@ -32,7 +32,9 @@ def _run_dir_lock(out: Path, purpose: str):
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise InputError(out.parent, f"cannot create the run folder's parent ({os_error_reason(e)})") from None
+        # mkdir(parents=True) says "exists" of a part of the path that is a file
+        why = "a part of the path is not a directory" if isinstance(e, FileExistsError) else os_error_reason(e)
+        raise InputError(out, f"cannot create the run folder ({why})") from None
     return OutputLock(out.parent / f".{out.name}.lock", purpose)
 
 
@@ -129,6 +131,10 @@ def train(
                       workers=workers, seed=seed, device=device, size=wh, cache=cache,
                       class_weights=class_weights, lr_schedule=lr_schedule, ema=ema, crop=crop_wh,
                       augment_params=aug, allow_incomplete=allow_incomplete)
+    if not allow_incomplete:
+        from hpe_train.seg.dataset import discover_shards
+
+        discover_shards(cfg.data)  # an incomplete set is refused before the run folder is made
     with _run_dir_lock(out, f"seg train {out.name}"):
         summary = run_train(cfg, resume=resume, force=force, progress=not quiet)
     best = summary["best"]

@@ -162,6 +162,23 @@ def write_eval_report(result, out: str | Path, force: bool = False) -> Path:
     return out
 
 
+def _check_seg_run(run: Path) -> None:
+    """TrainingError when the run's config names a model of the other task (a pose run's
+    metrics have no F1 columns: the report would fail half-way with a KeyError)."""
+    import hpe_train.models  # noqa: F401  (fills the registry)
+    from hpe_train.checkpoint import TASK_NAMES
+    from hpe_train.models.registry import get_entry
+
+    try:
+        model = json.loads((run / "config.json").read_text()).get("model")
+        task = get_entry(model).task if model else "seg"
+    except Exception:  # no or unreadable config, unknown model: the report shows what it has
+        return
+    if task != "seg":
+        raise TrainingError(f"{run}: a {TASK_NAMES.get(task, task)} run (model {model}), not a `seg train` run; "
+                            "its report is `hpe-train pose report`")
+
+
 def load_eval_report(path: str | Path) -> dict:
     """A report.json written by :func:`write_eval_report` (``path`` = the file or its folder)."""
     p = Path(path)
@@ -242,6 +259,7 @@ def write_training_report(run_dir: str | Path, out: str | Path, force: bool = Fa
     rows = MetricLogger.read(run)
     if not rows:
         raise TrainingError(f"{run}: no metrics.jsonl (is this a `hpe-train seg train` run directory?)")
+    _check_seg_run(run)
     out = check_out_dir(out, "training.md", force)
     train = [r for r in rows if r["split"] == "train"]
     val = [r for r in rows if r["split"] == "val"]
