@@ -207,7 +207,6 @@ def _move_into_place(stage: Path, out: Path) -> None:
         os.replace(src, dst)
 
 
-# long: the writer pool, the bounded look-ahead and the progress bar in one loop
 def _export_into(items: Sequence[ExportItem], out: Path, fmt: str, progress: bool, workers: int) -> ExportResult:
     """Write every file of the export into the (new, empty) folder ``out``."""
     from concurrent.futures import ThreadPoolExecutor

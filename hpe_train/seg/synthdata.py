@@ -81,7 +81,10 @@ def write_gt_shards(shard_dir: str | Path, gt_path: str | Path, out_dir: str | P
             if lab.shape[1:] != (src.height, src.width):
                 raise InputError(gt_path, f"labels are {lab.shape[2]}x{lab.shape[1]} but {path} is "
                                           f"{src.width}x{src.height}")
-            meta = replace(src.meta, params={**src.meta.params, "labels": f"ground truth from {Path(gt_path).name}"})
+            # a derived shard, not ingest's (which would need ingest's run record beside it to count as
+            # complete): its own params schema, the ingest parameters kept under "from"
+            meta = replace(src.meta, params={"schema": "hpe_train.seg.gt_shard", "from": src.meta.params,
+                                             "labels": f"ground truth from {Path(gt_path).name}"})
             dest = Path(out_dir) / path.name
             with ShardWriter(dest, meta, color_format="none", overwrite=force) as wr:
                 for i in range(src.n_frames):
