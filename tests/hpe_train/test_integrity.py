@@ -81,7 +81,7 @@ def test_a_label_value_outside_0_2_names_the_shard_also_from_a_worker(tmp_path):
 
 
 def test_checkpoints_of_the_other_task_are_one_line_in_every_command(tmp_path, capsys):
-    seg = _ckpt(tmp_path / "seg" / "last.pt", "handseg-8")
+    _ckpt(tmp_path / "seg" / "last.pt", "handseg-8")
     pose = _ckpt(tmp_path / "pose" / "last.pt", "crossinfomobilenet-640")
     d = tmp_path / "shards"
     _shard(d / "a.h5")
