@@ -124,5 +124,9 @@ def test_run_and_output_folders_through_a_file_are_one_line(tmp_path, capsys):
     code, io = _hpe(["seg", "train", "--data", d, "--out", blocker / "run", "--epochs", "1", "--quiet"], capsys)
     assert code == 2 and "Traceback" not in io.err and len(io.err.strip().splitlines()) == 1
     assert "not a directory" in io.err
-    code, io = _hpe(["import-msra", tmp_path, "-o", blocker / "msra"], capsys)
-    assert code == 2 and "Traceback" not in io.err and len(io.err.strip().splitlines()) == 1
+    from hpe_train.synth_msra import write_msra_dataset
+
+    write_msra_dataset(tmp_path / "msra", subjects=1, gestures=1, frames=2, seed=0, progress=False)
+    code, io = _hpe(["import-msra", tmp_path / "msra", "-o", blocker / "msra", "--no-progress"], capsys)
+    assert code == 2 and "Traceback" not in io.err
+    assert io.err.strip().splitlines()[-1] == f"error: {blocker / 'msra'}: a path component is not a directory"
