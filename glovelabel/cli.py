@@ -7,7 +7,7 @@ import typer
 
 from glovelabel import __version__
 from glovelabel.cliutil import main_for
-from glovelabel.commands import ingest, shards, synth
+from glovelabel.commands import ingest, review, shards, synth
 
 app = typer.Typer(
     name="glovelabel",
@@ -30,7 +30,7 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     """glovelabel: RGBD readers, glove colour model, auto-labelling, shards."""
 
 
-for _module in (synth, ingest, shards):
+for _module in (synth, ingest, shards, review):
     _module.register(app)
 
 

@@ -252,3 +252,82 @@ def brush(labels: np.ndarray, points: Sequence[tuple[int, int]], radius_px: int,
     for p in pts:
         cv2.circle(out, p, radius_px, int(value), thickness=-1)
     return out
+
+
+# --- the reviewer's edits ------------------------------------------------------------------
+
+def stroke_mask(shape: tuple[int, int], points: Sequence[tuple[int, int]], radius_px: int) -> np.ndarray:
+    """HxW bool: the pixels a stroke through ``points`` (x, y) covers: a disc of ``radius_px``
+    pixels at each point and a band as wide joining consecutive points, so a fast mouse drag
+    whose positions lie far apart leaves no gaps. Empty ``points``: all False."""
+    m = np.zeros(shape, np.uint8)
+    pts = [(int(x), int(y)) for x, y in points]
+    r = max(0, int(radius_px))
+    for a, b in zip(pts, pts[1:], strict=False):
+        cv2.line(m, a, b, 1, thickness=2 * r + 1)
+    for p in pts:
+        cv2.circle(m, p, r, 1, thickness=-1)
+    return m.view(bool)
+
+
+def paint_mask(labels: np.ndarray, mask: np.ndarray, value: int, keep: Sequence[int] = ()) -> np.ndarray:
+    """The label map with the pixels of ``mask`` (HxW bool) set to ``value``, except pixels whose
+    label is in ``keep`` (the reviewer's brush keeps the other hand: ``keep=(RIGHT,)`` when
+    painting LEFT)."""
+    sel = mask.astype(bool, copy=False)
+    for k in keep:
+        if k != value:
+            sel = sel & (labels != k)
+    out = labels.copy()
+    out[sel] = value
+    return out
+
+
+def brush_stroke(labels: np.ndarray, points: Sequence[tuple[int, int]], radius_px: int, value: int,
+                 overwrite_other_hand: bool = False) -> np.ndarray:
+    """:func:`brush`, but by default a hand's brush never overwrites the other hand's pixels
+    (painting LEFT over RIGHT keeps RIGHT); a background brush erases every class."""
+    keep = () if overwrite_other_hand or value == BACKGROUND else tuple(h for h in HANDS if h != value)
+    return paint_mask(labels, stroke_mask(labels.shape, points, radius_px), value, keep)
+
+
+def erase_stroke(labels: np.ndarray, points: Sequence[tuple[int, int]], radius_px: int,
+                 cls: int | None = None) -> np.ndarray:
+    """The label map with the stroke's pixels of class ``cls`` set to background (every class
+    when ``cls`` is None or :data:`BACKGROUND`): the eraser of one hand leaves the other alone."""
+    sel = stroke_mask(labels.shape, points, radius_px)
+    if cls not in (None, BACKGROUND):
+        sel &= labels == cls
+    out = labels.copy()
+    out[sel] = BACKGROUND
+    return out
+
+
+def count_holes(mask: np.ndarray, min_area: int = 1) -> int:
+    """How many holes (background regions enclosed by the mask, 4-connected to each other, of
+    at least ``min_area`` pixels) a bool or u8 mask has."""
+    m = _as_u8(mask) > 0
+    holes = (fill_holes(m) & ~m).view(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=4)
+    return int(np.count_nonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area))
+
+
+def carry_edit(before: np.ndarray, after: np.ndarray, target: np.ndarray, depth_src: np.ndarray | None = None,
+               depth_dst: np.ndarray | None = None, tol_m: float = 0.03) -> np.ndarray:
+    """The label map ``target`` with the edit that turned ``before`` into ``after`` (label maps of
+    one frame) applied to it: each pixel the edit changed gets the edit's new value in ``target``
+    too. With depth (HxW float32 metres, NaN invalid) of the edited frame (``depth_src``) and
+    of the target (``depth_dst``), only where both are valid and within ``tol_m`` metres of each
+    other: an edit of a hand does not spill onto the table behind it once the hand has moved.
+    A pixel the edit cleared (hand -> background) is cleared only where the target still has
+    that hand there."""
+    changed = before != after
+    if depth_src is not None and depth_dst is not None:
+        with np.errstate(invalid="ignore"):
+            changed &= np.abs(depth_src - depth_dst) <= tol_m
+    out = target.copy()
+    added = changed & (after != BACKGROUND)
+    out[added] = after[added]
+    cleared = changed & (after == BACKGROUND) & (target == before)
+    out[cleared] = BACKGROUND
+    return out

@@ -115,7 +115,7 @@ def test_the_walk_sees_every_command():
     for expected in ("glovelabel ingest", "glovelabel seed", "glovelabel validate", "hpe-train seg train",
                      "hpe-train pose loo", "hpe-train import-msra", "hpe-train synth-msra"):
         assert expected in names
-    assert len(IDS) == 8 + 15  # 7 glovelabel commands + root; hpe-train: root, 3 commands, 2 groups of 5 and 4
+    assert len(IDS) == 9 + 15  # 8 glovelabel commands + root; hpe-train: root, 3 commands, 2 groups of 5 and 4
 
 
 def test_reflow_keeps_paragraphs_and_examples():

@@ -19,6 +19,7 @@ Import from ``glovelabel.shards``; the submodules import each other directly.
 """
 
 from glovelabel.shards.codecs import decode_jpeg, depth_to_raw, encode_jpeg, encode_jpeg_i420
+from glovelabel.shards.edit import ReviewChanges, read_auto_labels, read_review_extras, rewrite_shard
 from glovelabel.shards.encode import EncodedFrame, FrameEncoder
 from glovelabel.shards.find import expand_shard_paths, find_shards, load_shards, read_manifest, shards_in_folder
 from glovelabel.shards.reader import Shard, open_shard
@@ -47,8 +48,8 @@ from glovelabel.shards.writer import ShardWriter
 __all__ = [
     "CLASS_NAMES", "COLOR_FORMATS", "COMPRESSIONS", "DEFAULT_COMPRESSION", "DEFAULT_JPEG_QUALITY",
     "DIRECT_COMPRESSIONS", "LABEL_VALUES", "MANIFEST_NAME", "MANIFEST_SCHEMA", "MANIFEST_VERSION",
-    "PARTIAL_SUFFIX", "SCHEMA", "SCHEMA_VERSION", "EncodedFrame", "FrameEncoder", "Shard", "ShardMeta",
+    "PARTIAL_SUFFIX", "SCHEMA", "SCHEMA_VERSION", "EncodedFrame", "ReviewChanges", "FrameEncoder", "Shard", "ShardMeta",
     "ShardWriter", "Status", "decode_jpeg", "depth_to_raw", "encode_jpeg", "encode_jpeg_i420",
-    "expand_shard_paths", "find_shards", "load_shards", "open_shard", "partial_path", "read_manifest",
+    "expand_shard_paths", "find_shards", "load_shards", "open_shard", "partial_path", "read_auto_labels", "read_manifest", "read_review_extras", "rewrite_shard",
     "shard_name", "shards_in_folder", "validate_shard",
 ]

@@ -1,0 +1,1 @@
+"""The reviewer's widgets: the frame view (half-block cells), the status bar, the filmstrip."""

@@ -1,0 +1,154 @@
+"""The frame view: the current frame drawn with half-block cells (:mod:`.cells`), fitted to the
+widget, plus the mouse tools: brush / eraser strokes (every mouse position joined to the last
+by a line), fill and blob deletion on a click, GrabCut on a dragged rectangle."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from textual import events
+from textual.message import Message
+from textual.strip import Strip
+from textual.widget import Widget
+
+from glovelabel.review.render import ViewOptions, Viewport, compose, draw_cursor, draw_rect
+from glovelabel.review.session import ReviewSession
+from glovelabel.review.store import ReadOnlyError
+from glovelabel.review.widgets.cells import canvas_strips
+
+
+class FrameView(Widget):
+    """Draws ``session``'s current frame with ``options``; posts :class:`FrameView.Edited`
+    after a mouse edit and :class:`FrameView.Refused` when the shard is read-only."""
+
+    DEFAULT_CSS = "FrameView { width: 1fr; height: 1fr; }"
+
+    class Edited(Message):
+        """A mouse edit was committed (``name``: the step's name; None: nothing changed)."""
+
+        def __init__(self, name: str | None) -> None:
+            super().__init__()
+            self.name = name
+
+    class Refused(Message):
+        def __init__(self, text: str) -> None:
+            super().__init__()
+            self.text = text
+
+    def __init__(self, session: ReviewSession, options: ViewOptions, **kw):
+        super().__init__(**kw)
+        self.session = session
+        self.options = options
+        self._strips: list[Strip] = []
+        self._vp: Viewport | None = None
+        self._mouse: tuple[int, int] | None = None  # image pixel under the mouse
+        self._drag_start: tuple[int, int] | None = None  # GrabCut rectangle corner
+        self.last_draw_s = 0.0  #: seconds the last redraw took (compose + cells)
+        self.last_move_s = 0.0  #: seconds the last mouse-move handling took
+
+    # -- drawing ------------------------------------------------------------------------------
+    def redraw(self) -> None:
+        """Compose the current frame at the widget's size and schedule a repaint."""
+        t0 = time.perf_counter()
+        w, h = self.size.width, self.size.height
+        if w <= 0 or h <= 0:
+            return
+        s, opts = self.session, self.options
+        st = s.state()
+        auto = s.auto_labels() if opts.view == "compare" else None
+        canvas, self._vp = compose(s.colour(), s.depth(), s.labels(), opts, w, 2 * h, auto,
+                                   st.shard.meta.depth_range_m)
+        self._overlay(canvas)
+        self._strips = canvas_strips(canvas)
+        self.last_draw_s = time.perf_counter() - t0
+        self.refresh()
+
+    def _overlay(self, canvas: np.ndarray) -> None:
+        tool = self.session.tool
+        if self._mouse is None or self._vp is None:
+            return
+        if tool.tool in ("brush", "eraser"):
+            draw_cursor(canvas, self._vp, *self._mouse, tool.radius, tool.cls)
+        elif tool.tool == "grabcut" and self._drag_start is not None:
+            draw_rect(canvas, self._vp, self._rect())
+        else:
+            draw_cursor(canvas, self._vp, *self._mouse, 0, tool.cls)
+
+    def on_resize(self, event: events.Resize) -> None:
+        self.redraw()
+
+    def render_line(self, y: int) -> Strip:
+        if y < len(self._strips):
+            return self._strips[y]
+        return Strip.blank(self.size.width)
+
+    # -- mouse --------------------------------------------------------------------------------
+    def _pixel(self, event: events.MouseEvent) -> tuple[int, int] | None:
+        if self._vp is None:
+            return None
+        # a cell is two pixels high: its centre row is 2y + 0.5
+        return self._vp.to_image(event.x, 2 * event.y + 0.5)
+
+    def on_mouse_down(self, event: events.MouseDown) -> None:
+        p = self._pixel(event)
+        if p is None or event.button != 1:
+            return
+        s = self.session
+        try:
+            if s.tool.tool in ("brush", "eraser"):
+                s.begin_stroke(*p, erase=s.tool.tool == "eraser")
+                self.capture_mouse()
+            elif s.tool.tool == "grabcut":
+                s.state()._need_writable()
+                self._drag_start = p
+                self.capture_mouse()
+            elif s.tool.tool == "fill":
+                self._posted(s.fill(*p), "fill")
+            elif s.tool.tool == "blob":
+                self._posted(s.delete_blob(*p), "delete blob")
+        except ReadOnlyError as e:
+            self.post_message(self.Refused(str(e)))
+        self._mouse = p
+        self.redraw()
+
+    def on_mouse_move(self, event: events.MouseMove) -> None:
+        t0 = time.perf_counter()
+        p = self._pixel(event)
+        if p is not None:
+            self._mouse = p
+            if self.session.stroking:
+                self.session.extend_stroke(*p)
+        self.last_move_s = time.perf_counter() - t0
+        self.redraw()
+
+    def on_mouse_up(self, event: events.MouseUp) -> None:
+        p = self._pixel(event)
+        s = self.session
+        if s.stroking:
+            if p is not None:
+                s.extend_stroke(*p)
+            self.release_mouse()
+            step = s.end_stroke()
+            self.post_message(self.Edited(step.name if step else None))
+        elif self._drag_start is not None:
+            if p is not None:
+                self._mouse = p
+            rect = self._rect()
+            self._drag_start = None
+            self.release_mouse()
+            if rect[2] >= 4 and rect[3] >= 4:
+                self._posted(s.grabcut(rect), "grabcut")
+        self.redraw()
+
+    def _rect(self) -> tuple[int, int, int, int]:
+        (x0, y0), (x1, y1) = self._drag_start, self._mouse or self._drag_start
+        return min(x0, x1), min(y0, y1), abs(x1 - x0), abs(y1 - y0)
+
+    def _posted(self, step, name: str) -> None:
+        self.post_message(self.Edited(step.name if step else None))
+
+    def on_leave(self, event: events.Leave) -> None:
+        if not self.session.stroking:
+            self._mouse = None
+            self.redraw()
