@@ -52,8 +52,9 @@ def lock_path(shard_path: str | os.PathLike) -> Path:
 
 def writable(path: Path) -> bool:
     """Whether a review can be saved: the shard and its folder (journal, lock, the rewritten
-    shard's temporary file) are writable."""
-    return os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
+    shard's temporary file) are writable, and the shard's owner has not taken its write bit
+    away (``chmod a-w``: root could still write it, but a file made read-only stays so)."""
+    return os.access(path, os.W_OK) and os.access(path.parent, os.W_OK) and bool(path.stat().st_mode & 0o200)
 
 
 class ShardState:
