@@ -199,3 +199,67 @@ def test_grow_and_shrink_equal_square_kernel_morphology():
         assert np.array_equal(masks.shrink(c, 4), cv2.erode(c, k, iterations=2) > 0)
         assert np.array_equal(masks.grow(c, 2), cv2.dilate(c, k) > 0)
         assert np.array_equal(masks.grow(c > 0, 3), cv2.dilate(c, np.ones((7, 7), np.uint8)) > 0)
+
+
+# --- the reviewer's edits ------------------------------------------------------------------
+
+def _two_hands():
+    lab = np.zeros((40, 60), np.uint8)
+    lab[10:30, 5:25] = masks.LEFT
+    lab[10:30, 35:55] = masks.RIGHT
+    return lab
+
+
+def test_stroke_mask_joins_far_apart_points_without_gaps():
+    m = masks.stroke_mask((40, 60), [(2, 20), (57, 20)], 1)
+    assert m[19:22, 2:58].all() and not m[17].any() and m.dtype == bool
+    assert not masks.stroke_mask((40, 60), [], 3).any()
+
+
+def test_brush_stroke_keeps_the_other_hand_unless_told():
+    lab = _two_hands()
+    out = masks.brush_stroke(lab, [(0, 20), (59, 20)], 2, masks.LEFT)
+    assert (out[20, 25:35] == masks.LEFT).all() and (out[20, 35:55] == masks.RIGHT).all()
+    assert (out[18:23, 55:60] == masks.LEFT).all() and np.array_equal(lab, _two_hands())
+    over = masks.brush_stroke(lab, [(0, 20), (59, 20)], 2, masks.LEFT, overwrite_other_hand=True)
+    assert (over[20, :] == masks.LEFT).all()
+    bg = masks.brush_stroke(lab, [(0, 20), (59, 20)], 2, masks.BACKGROUND)
+    assert (bg[20, :] == 0).all()
+
+
+def test_erase_stroke_erases_one_class_or_all():
+    lab = _two_hands()
+    out = masks.erase_stroke(lab, [(0, 20), (59, 20)], 1, masks.RIGHT)
+    assert (out[20, 5:25] == masks.LEFT).all() and (out[19:22, 35:55] == 0).all()
+    assert (masks.erase_stroke(lab, [(0, 20), (59, 20)], 1)[19:22] == 0).all()
+
+
+def test_paint_mask_and_count_holes():
+    lab = _two_hands()
+    sel = np.zeros(lab.shape, bool)
+    sel[:, 20:40] = True
+    out = masks.paint_mask(lab, sel, masks.LEFT, keep=(masks.RIGHT,))
+    assert (out[:, 20:35] == masks.LEFT).all() and (out[10:30, 35:40] == masks.RIGHT).all()
+    ring = np.zeros((20, 20), bool)
+    ring[2:18, 2:18] = True
+    ring[5:8, 5:8] = False
+    ring[10:14, 10:14] = False
+    assert masks.count_holes(ring) == 2 and masks.count_holes(ring, min_area=10) == 1
+    assert masks.count_holes(np.zeros((5, 5), bool)) == 0
+
+
+def test_carry_edit_applies_added_and_cleared_pixels_at_similar_depth():
+    before = _two_hands()
+    after = before.copy()
+    after[0:5, 0:10] = masks.LEFT  # added
+    after[10:15, 5:25] = masks.BACKGROUND  # cleared from the left hand
+    target = np.roll(before, 1, axis=1)  # the hands moved one pixel
+    out = masks.carry_edit(before, after, target)
+    assert (out[0:5, 0:10] == masks.LEFT).all()
+    assert (out[10:15, 6:25] == 0).all() and out[12, 25] == masks.LEFT  # only where the target still had it
+    d_src = np.full(before.shape, 0.5, np.float32)
+    d_dst = d_src.copy()
+    d_dst[0:5, 0:5] = 0.9  # something else there now
+    d_dst[0, 9] = np.nan
+    out = masks.carry_edit(before, after, target, d_src, d_dst, tol_m=0.05)
+    assert (out[0:5, 0:5] == 0).all() and (out[0:5, 5:9] == masks.LEFT).all() and out[0, 9] == 0

@@ -102,7 +102,7 @@ def test_carry_an_edit_forward_limited_to_similar_depth(shard):
     s.end_stroke()
     preview = s.carry_preview(3)
     assert [r.index for r, _, _ in preview.targets] == [1, 2, 3]
-    for ref, new, px in preview.targets:
+    for _ref, new, px in preview.targets:
         assert px > 0 and new[20, 35] == 1 and new[48, 30] == 0
     s.apply_carry(preview)
     assert [int(s.status(r)) for r, _, _ in preview.targets] == [E, E, E]
