@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from textual.app import App
+from textual.filter import ANSIToTruecolor
 
 from glovelabel.review.screens.main import MainScreen
 from glovelabel.review.session import ReviewSession
@@ -20,6 +21,13 @@ class ReviewApp(App):
         super().__init__()
         self.session = session
         self.keymap = dict(keymap or {})
+
+    def get_line_filters(self):
+        """Textual's filters without the ANSI-to-truecolor one: every cell of the frame view is
+        truecolor already, and that filter (an LRU of 1024 styles) misses on nearly every
+        cell of a photo, costing more than the drawing itself (docs/review.md). The few
+        named colours of the status bar then show in the terminal's own palette."""
+        return [f for f in super().get_line_filters() if not isinstance(f, ANSIToTruecolor)]
 
     def on_mount(self) -> None:
         if self.keymap:

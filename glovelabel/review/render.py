@@ -121,6 +121,7 @@ def _panel(rgb, depth, labels, opts: ViewOptions, vp: Viewport, depth_range: tup
     if opts.view == "labels":
         return _LUT[small_lab]
     if opts.view == "depth" or rgb is None:
+        depth = depth() if callable(depth) else depth
         base = _crop_resize(depth_colormap(depth, *depth_range), vp, cv2.INTER_NEAREST)
     else:
         base = _crop_resize(rgb, vp, cv2.INTER_AREA)
@@ -131,7 +132,8 @@ def compose(rgb: np.ndarray | None, depth: np.ndarray, labels: np.ndarray, opts:
             canvas_w: int, canvas_h: int, auto: np.ndarray | None = None,
             depth_range: tuple[float, float] = (0.15, 1.5)) -> tuple[np.ndarray, Viewport]:
     """The canvas (``canvas_h`` x ``canvas_w`` x 3 RGB; ``canvas_h`` = 2 x cells high) and the
-    viewport of the (right-hand, in ``compare``) image. ``compare`` draws ``auto`` on the left
+    viewport of the (right-hand, in ``compare``) image. ``depth`` may be a callable giving it
+    (read only for the views that show it). ``compare`` draws ``auto`` on the left
     half and ``labels`` on the right half, both over the colour image."""
     canvas = np.zeros((canvas_h, canvas_w, 3), np.uint8)
     H, W = labels.shape

@@ -124,6 +124,12 @@ class ReviewSession:
         ref = ref or self.current
         return self.state(ref).auto_labels(ref.index)
 
+    def prefetch(self, ref: FrameRef) -> None:
+        """Read frame ``ref``'s colour and labels into the cache (safe on another thread)."""
+        st = self.state(ref)
+        st.colour(ref.index)
+        st.labels(ref.index)
+
     def colour(self, ref: FrameRef | None = None) -> np.ndarray | None:
         ref = ref or self.current
         return self.state(ref).colour(ref.index)
@@ -333,11 +339,23 @@ class ReviewSession:
         self._paint([(int(x), int(y))])
 
     def _paint(self, pts: list[tuple[int, int]]) -> None:
+        """Paint a piece of the stroke into the window around it only (the same pixels as
+        painting the whole frame: the stroke lies inside the window), so a mouse move costs
+        little whatever the frame size."""
         s, t = self._stroke, self.tool
+        h, w = s.labels.shape
+        r = t.radius + 1
+        xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+        x0, y0 = max(0, min(xs) - r), max(0, min(ys) - r)
+        x1, y1 = min(w, max(xs) + r + 1), min(h, max(ys) + r + 1)
+        if x0 >= x1 or y0 >= y1:
+            return
+        win = s.labels[y0:y1, x0:x1]
+        local = [(x - x0, y - y0) for x, y in pts]
         if s.erase:
-            s.labels = masks.erase_stroke(s.labels, pts, t.radius, t.cls)
+            win[...] = masks.erase_stroke(win, local, t.radius, t.cls)
         else:
-            s.labels = masks.brush_stroke(s.labels, pts, t.radius, t.cls, t.overwrite)
+            win[...] = masks.brush_stroke(win, local, t.radius, t.cls, t.overwrite)
 
     def extend_stroke(self, x: int, y: int) -> None:
         """The stroke goes on to (x, y), joined to the last point by a line (no gaps)."""

@@ -9,6 +9,7 @@ then into memory; :meth:`ShardState.merge` writes the shard anew with the change
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections import OrderedDict
 from pathlib import Path
@@ -81,6 +82,7 @@ class ShardState:
         identity = {"shard": self.path.name, "recording_id": m.recording_id, "segment_index": m.segment_index,
                     "n_frames": self.shard.n_frames, "height": self.shard.height, "width": self.shard.width}
         self.journal = Journal(journal_path(self.path), identity, (self.shard.height, self.shard.width), fsync)
+        self._io_lock = threading.RLock()
         try:
             self._load()
         except BaseException:
@@ -107,6 +109,7 @@ class ShardState:
         self.replayed = rep.n_records
         self.dropped_tail = rep.dropped_tail
         self._cache: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+        self._cache_lock = threading.Lock()
 
     def _replay_read_only(self) -> Replay:
         # a read-only viewer shows what the journal holds but never cuts the file
@@ -139,13 +142,16 @@ class ShardState:
     # -- reading ------------------------------------------------------------------------------
     def _cached(self, kind: str, i: int, load: Callable[[int], np.ndarray]) -> np.ndarray:
         key = (kind, i)
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
-        v = load(i)
-        self._cache[key] = v
-        if len(self._cache) > _CACHE_FRAMES * 3:
-            self._cache.popitem(last=False)
+        with self._cache_lock:  # the app prefetches the next frame on a thread
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        with self._io_lock:  # one reader of the file at a time; merge() waits for it
+            v = load(i)
+        with self._cache_lock:
+            self._cache[key] = v
+            if len(self._cache) > _CACHE_FRAMES * 3:
+                self._cache.popitem(last=False)
         return v
 
     def colour(self, i: int) -> np.ndarray | None:
@@ -202,7 +208,6 @@ class ShardState:
         if labels is not None:
             self.labels_over[i] = labels.copy()
             (self.auto_over.add if auto else self.auto_over.discard)(i)
-            self._cache.pop(("stats", i), None)
         self.status_over[i] = self.status[i] = int(status)
         self.reason_over[i] = self.reason[i] = int(reason)
 
@@ -237,9 +242,10 @@ class ShardState:
         empty the journal (keeping the cursor). False when there was nothing to merge."""
         if self.read_only or not (self.pending or self.colour_model):
             return False
-        rewrite_shard(self.path, self.changes(), progress)
-        self.shard.close()
-        self.shard = Shard(self.path, "r")
+        with self._io_lock:
+            rewrite_shard(self.path, self.changes(), progress)
+            self.shard.close()
+            self.shard = Shard(self.path, "r")
         cursor = self.cursor
         self.journal.remove()
         self._load()

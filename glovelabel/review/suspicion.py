@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+import cv2
 import numpy as np
 
 from glovelabel.masks import HANDS, components, count_holes, shrink
@@ -50,17 +51,23 @@ class HandStats:
 
 
 def hand_stats(labels: np.ndarray, cls: int) -> HandStats:
-    m = labels == cls
-    area = int(np.count_nonzero(m))
-    if area == 0:
+    full = labels == cls
+    bx, by, bw, bh = cv2.boundingRect(full.view(np.uint8))
+    if bw == 0:
         return HandStats(0, float("nan"), float("nan"), 0, 0, False, False)
+    # everything below on the hand's box grown by 3 px (clipped at the image edge, where the
+    # erosion treats outside as mask, as on the whole frame): the same numbers, a fraction of
+    # the pixels
+    H, W = full.shape
+    x0, y0, x1, y1 = max(0, bx - 3), max(0, by - 3), min(W, bx + bw + 3), min(H, by + bh + 3)
+    m = full[y0:y1, x0:x1]
+    area = int(np.count_nonzero(m))
     ys, xs = np.nonzero(m)
-    u8 = m.view(np.uint8)
-    blobs = sum(1 for _ in components(u8, min_area=MIN_AREA_PX // 3)) or 1
-    h, w = m.shape
-    border = bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any())
+    blobs = sum(1 for _ in components(m.view(np.uint8), min_area=MIN_AREA_PX // 3)) or 1
+    border = bx == 0 or by == 0 or bx + bw == W or by + bh == H
     thin = area >= MIN_AREA_PX and np.count_nonzero(shrink(m, 2)) < 0.25 * area
-    return HandStats(area, float(xs.mean()), float(ys.mean()), blobs, count_holes(m, min_area=4), bool(thin), border)
+    return HandStats(area, float(xs.mean()) + x0, float(ys.mean()) + y0, blobs, count_holes(m, min_area=4),
+                     bool(thin), bool(border))
 
 
 def frame_stats(labels: np.ndarray) -> tuple[HandStats, HandStats]:

@@ -14,6 +14,11 @@ HALF = "\u2580"
 _COLOURS: dict[int, Color] = {}
 _STYLES: dict[int, Style] = {}
 _CACHE_MAX = 300_000  # entries: a few tens of MB at most, then the caches start again
+#: colours are rounded to 6 bits per channel (64 levels; the picture has 2 pixels per cell, the
+#: rounding is not what limits it): cells then repeat within and across frames, so their Rich
+#: styles (and the escape codes Textual makes from them) are built once, not per frame;
+#: docs/review.md has the measurement
+QUANT_MASK = np.uint8(0xFC)
 
 
 def _colour(v: int) -> Color:
@@ -36,7 +41,7 @@ def canvas_strips(canvas: np.ndarray) -> list[Strip]:
         _STYLES.clear()
         _COLOURS.clear()
     h = canvas.shape[0] // 2 * 2
-    rgb = canvas[:h].astype(np.uint32)
+    rgb = (canvas[:h] & QUANT_MASK).astype(np.uint32)
     packed = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
     keys = (packed[0::2].astype(np.uint64) << np.uint64(24)) | packed[1::2].astype(np.uint64)
     width = keys.shape[1]

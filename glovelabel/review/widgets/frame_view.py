@@ -46,6 +46,7 @@ class FrameView(Widget):
         self._drag_start: tuple[int, int] | None = None  # GrabCut rectangle corner
         self.last_draw_s = 0.0  #: seconds the last redraw took (compose + cells)
         self.last_move_s = 0.0  #: seconds the last mouse-move handling took
+        self._redraw_pending = False
 
     # -- drawing ------------------------------------------------------------------------------
     def redraw(self) -> None:
@@ -57,12 +58,20 @@ class FrameView(Widget):
         s, opts = self.session, self.options
         st = s.state()
         auto = s.auto_labels() if opts.view == "compare" else None
-        canvas, self._vp = compose(s.colour(), s.depth(), s.labels(), opts, w, 2 * h, auto,
+        canvas, self._vp = compose(s.colour(), s.depth, s.labels(), opts, w, 2 * h, auto,
                                    st.shard.meta.depth_range_m)
         self._overlay(canvas)
         self._strips = canvas_strips(canvas)
         self.last_draw_s = time.perf_counter() - t0
         self.refresh()
+        self._prefetch()
+
+    def _prefetch(self) -> None:
+        # the next frame's colour and labels are read on a thread while the reviewer looks at
+        # this one (the JPEG decoder and zlib release the GIL); the next key finds them cached
+        nxt = self.session.neighbour(self.session.current, 1)
+        if nxt is not None and not self.session.stroking:
+            self.run_worker(lambda: self.session.prefetch(nxt), thread=True, group="prefetch", exclusive=True)
 
     def _overlay(self, canvas: np.ndarray) -> None:
         tool = self.session.tool
@@ -120,6 +129,17 @@ class FrameView(Widget):
             if self.session.stroking:
                 self.session.extend_stroke(*p)
         self.last_move_s = time.perf_counter() - t0
+        self._redraw_soon()
+
+    def _redraw_soon(self) -> None:
+        # a fast drag sends many moves: each extends the stroke at once (cheap), the picture is
+        # drawn once after the queued events are handled, not once per event
+        if not self._redraw_pending:
+            self._redraw_pending = True
+            self.call_after_refresh(self._pending_redraw)
+
+    def _pending_redraw(self) -> None:
+        self._redraw_pending = False
         self.redraw()
 
     def on_mouse_up(self, event: events.MouseUp) -> None:
