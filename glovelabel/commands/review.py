@@ -28,12 +28,14 @@ def review(
     from glovelabel.review.app import make_app
     from glovelabel.review.keys import load_config
     from glovelabel.review.session import ReviewSession
+    from glovelabel.review.widgets import fullres
     from glovelabel.shards import find_shards
 
     paths = find_shards(shards)
     keymap, reasons = load_config(keys)
     session = ReviewSession(paths, read_only=read_only, reasons=reasons or None)
     _report_open(session)
+    fullres.probe()  # before Textual takes the terminal: what graphics protocol it speaks
     try:
         make_app(session, keymap).run()
     finally:

@@ -65,6 +65,7 @@ KEYS: tuple[Key, ...] = (
     # seeing
     Key("view", "v", "cycle_view", "view: colour / depth / labels only / auto | edit"),
     Key("outline", "o", "toggle_outline", "outline only"),
+    Key("fullres", "i", "fullres", "full-resolution picture (terminals with Kitty graphics or Sixel)"),
     Key("more_opaque", "full_stop", "opacity(0.15)", "labels more opaque"),
     Key("less_opaque", "comma", "opacity(-0.15)", "labels more transparent"),
     Key("zoom_in", "plus,equals_sign", "zoom(1)", "zoom in (x1 .. x8)"),

@@ -264,6 +264,24 @@ class MainScreen(Screen):
         self.options.centre = (min(max(cx + dx * step, 0), st.width), min(max(cy + dy * step, 0), st.height))
         self.refresh_all("")
 
+    def action_fullres(self) -> None:
+        from glovelabel.review.widgets import fullres
+
+        if fullres.protocol() is None:
+            self.refresh_all("no graphics protocol (Kitty / Sixel) in this terminal: the half-block view is it")
+            return
+        s = self.session
+        rgb = s.colour() if s.colour() is not None else None
+        if rgb is None:
+            self.refresh_all("this shard has no colour images")
+            return
+        from glovelabel.review.render import tint
+
+        picture = fullres.image_widget(tint(rgb, s.labels(), self.options.opacity, self.options.outline))
+        picture.styles.height = max(10, self.size.height - 8)
+        self.app.push_screen(ConfirmScreen(f"frame #{s.current.index}, full resolution ({fullres.protocol()})",
+                                           picture))
+
     # -- session ------------------------------------------------------------------------------
     def action_save(self) -> None:
         # synchronous: an edit made while the journal is being merged could be lost with it

@@ -18,7 +18,7 @@ STATUS_STYLE = {Status.UNREVIEWED: "yellow", Status.ACCEPTED: "green", Status.RE
 
 
 class StatusBar(Static):
-    DEFAULT_CSS = "StatusBar { height: 3; background: $panel; padding: 0 1; }"
+    DEFAULT_CSS = "StatusBar { height: auto; max-height: 6; background: $panel; padding: 0 1; }"
 
     def show(self, session: ReviewSession, options: ViewOptions, note: str = "") -> None:
         self.update(status_text(session, options, note))
