@@ -87,8 +87,8 @@ async def bench_draw(path: Path, draws: int) -> dict:
     return {"draw": times, "direct": direct, "compose": compose, "cells": cells}
 
 
-def bench_strokes(path: Path, n: int = 50) -> dict:
-    s = ReviewSession([path])
+def bench_strokes(path: Path, n: int = 50, fsync: bool = True) -> dict:
+    s = ReviewSession([path], fsync=fsync)
     persist, moves = [], {6: [], 20: []}
     rng = np.random.default_rng(0)
     for k in range(n):
@@ -146,6 +146,8 @@ def main() -> None:
         r = bench_strokes(path)
         print(f"2. stroke persisted after mouse-up (compress + journal write + fsync): p50 {pct(r['persist'], 50):.2f} ms, "
               f"p95 {pct(r['persist'], 95):.2f} ms, max {pct(r['persist'], 100):.2f} ms; target p95 <= 20 ms")
+        nf = bench_strokes(path, fsync=False)["persist"]
+        print(f"   the same without the fsync (what is not the disk's): p50 {pct(nf, 50):.2f} ms, p95 {pct(nf, 95):.2f} ms")
         for radius, m in r["moves"].items():
             print(f"3. mouse-move handling (extend_stroke, radius {radius} px): p50 {pct(m, 50):.3f} ms, "
                   f"p95 {pct(m, 95):.3f} ms, max {pct(m, 100):.3f} ms; target p95 <= 2 ms")

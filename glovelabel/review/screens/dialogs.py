@@ -7,6 +7,7 @@ from rich.table import Table
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Vertical, VerticalScroll
+from textual.keys import key_to_character
 from textual.screen import ModalScreen
 from textual.widgets import Input, ProgressBar, Static
 
@@ -34,7 +35,8 @@ class HelpScreen(ModalScreen[None]):
         t.add_column("key", style="bold cyan", no_wrap=True)
         t.add_column("does")
         for k in KEYS:
-            t.add_row(self.keymap.get(k.id, k.keys).replace(",", " / "), k.description)
+            keys = [key_to_character(x.strip()) or x.strip() for x in self.keymap.get(k.id, k.keys).split(",")]
+            t.add_row(" / ".join(keys), k.description)
         t.add_row("1-9", "reason of the frame just rejected")
         t.add_row("mouse", "left button: use the tool (drag for brush / eraser / GrabCut)")
         with Vertical():
