@@ -59,6 +59,15 @@ def write_shard(path: Path, n: int) -> str:
     return source
 
 
+def fresh(path: Path, name: str) -> Path:
+    """A copy of the benchmark shard for one part (no journal, no verdicts of another part)."""
+    import shutil
+
+    out = path.with_name(f"{name}-00000.h5")
+    shutil.copyfile(path, out)
+    return out
+
+
 def pct(a, q) -> float:
     return float(np.percentile(np.asarray(a) * 1000, q))
 
@@ -110,7 +119,6 @@ def bench_strokes(path: Path, n: int = 50, fsync: bool = True) -> dict:
 
 async def bench_session(path: Path, n: int) -> dict:
     s = ReviewSession([path])
-    s.jump(1)
     app = make_app(s)
     async with app.run_test(size=(200, 60)) as pilot:
         await pilot.pause()
@@ -136,22 +144,22 @@ def main() -> None:
         source = write_shard(path, max(args.frames, args.draws + 1))
         print(f"shard: {max(args.frames, args.draws + 1)} frames 640x480 ({source}), written in "
               f"{time.perf_counter() - t0:.1f} s")
-        r = asyncio.run(bench_draw(path, args.draws))
+        r = asyncio.run(bench_draw(fresh(path, "draw"), args.draws))
         print(f"1. next frame drawn, frame view {r['cells'][0]}x{r['cells'][1]} cells in a 200x60 terminal, whole "
               f"screen composited to escape codes; target p95 <= 50 ms:")
         for name, key in (("key through Pilot", "draw"), ("bound action called directly", "direct"),
                           ("of which frame compose + cells", "compose")):
             v = r[key]
             print(f"   {name}: p50 {pct(v, 50):.1f} ms, p95 {pct(v, 95):.1f} ms, max {pct(v, 100):.1f} ms")
-        r = bench_strokes(path)
+        r = bench_strokes(fresh(path, "strokes"))
         print(f"2. stroke persisted after mouse-up (compress + journal write + fsync): p50 {pct(r['persist'], 50):.2f} ms, "
               f"p95 {pct(r['persist'], 95):.2f} ms, max {pct(r['persist'], 100):.2f} ms; target p95 <= 20 ms")
-        nf = bench_strokes(path, fsync=False)["persist"]
+        nf = bench_strokes(fresh(path, "strokes-nofsync"), fsync=False)["persist"]
         print(f"   the same without the fsync (what is not the disk's): p50 {pct(nf, 50):.2f} ms, p95 {pct(nf, 95):.2f} ms")
         for radius, m in r["moves"].items():
             print(f"3. mouse-move handling (extend_stroke, radius {radius} px): p50 {pct(m, 50):.3f} ms, "
                   f"p95 {pct(m, 95):.3f} ms, max {pct(m, 100):.3f} ms; target p95 <= 2 ms")
-        r = asyncio.run(bench_session(path, args.frames))
+        r = asyncio.run(bench_session(fresh(path, "session"), args.frames))
         print(f"4. accept-only session: {r['accepted']} frames accepted in {r['wall']:.1f} s = "
               f"{60 * r['accepted'] / r['wall']:.0f} frames/min the tool sustains "
               f"(each verdict fsync'd, each next frame drawn at 200x60); merge into the shard {r['merge']:.1f} s")
