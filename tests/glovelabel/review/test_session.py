@@ -209,3 +209,17 @@ def test_reseed_relabels_only_unreviewed_frames(shard):
     s.close()
     with h5py.File(shard) as f:
         assert '"review-reseed"' in f.attrs["colour_model"]
+
+
+def test_grabcut_in_a_rectangle_finds_the_hand(shard):
+    s = ReviewSession([shard])
+    truth = frame(0)[1] == 1
+    s.delete_blob(30, 48)
+    assert not (s.labels() == 1).any()
+    s.tool.cls = 1
+    s.grabcut((10, 28, 40, 40))  # a box around the left disc
+    got = s.labels() == 1
+    iou = (got & truth).sum() / (got | truth).sum()
+    assert iou > 0.8, iou
+    assert (s.labels() == 2).sum() == (frame(0)[1] == 2).sum()  # the right hand untouched
+    s.close(merge=False)
