@@ -32,6 +32,10 @@ MSRA_INTRINSICS = Intrinsics(241.42, 241.42, 160.0, 120.0, 320, 240)
 MSRA_GESTURES: tuple[str, ...] = ("1", "2", "3", "4", "5", "6", "7", "8", "9",
                                   "I", "IP", "L", "MP", "RP", "T", "TIP", "Y")
 Y_CONVENTIONS = ("up", "down")
+#: Viewpoint spreads: "msra" (the default: palm mostly towards the camera, as MSRA15) or
+#: "wide" (larger tilts and, for 35 % of the gestures, the back of the hand towards the
+#: camera: the views the demo meets, used for the shipped pose model).
+VIEWS = ("msra", "wide")
 BOX_MARGIN_PX = 3
 
 # Finger poses, degrees (base flex, base abduction towards the thumb, middle flex, distal flex).
@@ -108,7 +112,7 @@ def hand_box(depth_mm: np.ndarray, margin: int = BOX_MARGIN_PX) -> tuple[int, in
             min(w, int(cols[-1]) + 1 + margin), min(h, int(rows[-1]) + 1 + margin))
 
 
-def _gesture_thetas(rng: np.random.Generator, gesture: str, n: int, shape) -> np.ndarray:
+def _gesture_thetas(rng: np.random.Generator, gesture: str, n: int, shape, views: str = "msra") -> np.ndarray:
     """(n, 26) parameters: the gesture's articulation with smooth jitter, a smoothly varying
     global rotation, and the joint centroid placed 28-42 cm in front of the camera."""
     from glovelabel.synth.hand import N_DOF, forward_kinematics, theta_from
@@ -120,6 +124,9 @@ def _gesture_thetas(rng: np.random.Generator, gesture: str, n: int, shape) -> np
     art = catmull_rom(base.reshape(1, 20) + rng.normal(0.0, 6.0, (k, 20)), n, every).reshape(n, 5, 4)
     # MSRA15 shows the hand from many viewpoints: a per-gesture mean orientation plus drift.
     mean_rot = rng.normal(0.0, (25.0, 30.0, 30.0))
+    if views == "wide":
+        # Drawn after the "msra" draws, so the default datasets keep their exact bytes.
+        mean_rot = mean_rot * 1.5 + (0.0, 180.0 if rng.random() < 0.35 else 0.0, 0.0)
     rot = catmull_rom(mean_rot + rng.normal(0.0, (15.0, 20.0, 20.0), (k, 3)), n, every)
     # Off-centre placement (up to ~45 px at 320x240) keeps the y sign detectable from the data:
     # a hand centred on row cy projects to the same row under both conventions.
@@ -154,7 +161,7 @@ def render_msra_frame(theta: np.ndarray, shape, rng: np.random.Generator,
 
 
 def _check_args(out_dir: Path, subjects: int, gestures: int, frames: int, seed: int, y_convention: str,
-                force: bool) -> None:
+                force: bool, views: str = "msra") -> None:
     if not 1 <= subjects <= 99:
         raise ConfigError(f"--subjects must be in 1..99, got {subjects}")
     if not 1 <= gestures <= len(MSRA_GESTURES):
@@ -163,6 +170,8 @@ def _check_args(out_dir: Path, subjects: int, gestures: int, frames: int, seed: 
         raise ConfigError(f"--frames must be in 1..999999, got {frames}")
     if seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
+    if views not in VIEWS:
+        raise ConfigError(f"views must be one of {', '.join(VIEWS)}, got {views!r}")
     if y_convention not in Y_CONVENTIONS:
         raise ConfigError(f"--y-convention must be 'up' or 'down', got {y_convention!r}")
     if out_dir.exists() and not out_dir.is_dir():
@@ -178,7 +187,8 @@ def _check_args(out_dir: Path, subjects: int, gestures: int, frames: int, seed: 
 
 
 def write_msra_dataset(out_dir: str | os.PathLike, subjects: int, gestures: int, frames: int, seed: int,
-                       y_convention: str = "up", progress: bool = True, force: bool = False) -> dict:
+                       y_convention: str = "up", progress: bool = True, force: bool = False,
+                       views: str = "msra") -> dict:
     """Write a synthetic MSRA15-format dataset to ``out_dir``; return a summary dict.
 
     ``subjects`` K gives P0..P{K-1} (each its own hand shape), ``gestures`` G the first G of
@@ -192,7 +202,7 @@ def write_msra_dataset(out_dir: str | os.PathLike, subjects: int, gestures: int,
     from glovelabel.synth.hand import HandShape
 
     out_dir = Path(out_dir)
-    _check_args(out_dir, subjects, gestures, frames, seed, y_convention, force)
+    _check_args(out_dir, subjects, gestures, frames, seed, y_convention, force, views)
     names = MSRA_GESTURES[:gestures]
     t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
@@ -206,7 +216,7 @@ def write_msra_dataset(out_dir: str | os.PathLike, subjects: int, gestures: int,
                     rng = np.random.default_rng([seed, 2, s, g])
                     folder = tmp / f"P{s}" / name
                     folder.mkdir(parents=True)
-                    thetas = _gesture_thetas(rng, name, frames, shape)
+                    thetas = _gesture_thetas(rng, name, frames, shape, views)
                     joints = np.empty((frames, 21, 3), np.float32)
                     for i in range(frames):
                         depth, joints[i] = render_msra_frame(thetas[i], shape, rng)
@@ -216,7 +226,7 @@ def write_msra_dataset(out_dir: str | os.PathLike, subjects: int, gestures: int,
         summary = {
             "generator": f"hpe-train synth-msra {__version__}", "seed": seed, "subjects": subjects,
             "gestures": list(names), "frames_per_gesture": frames, "total_frames": subjects * gestures * frames,
-            "y_convention": y_convention, "intrinsics": MSRA_INTRINSICS.to_dict(), "hand": "right",
+            "y_convention": y_convention, "views": views, "intrinsics": MSRA_INTRINSICS.to_dict(), "hand": "right",
             "depth_unit": "mm", "joint_order": "wrist, index/middle/ring/little mcp-pip-dip-tip, thumb mcp-pip-dip-tip",
         }
         (tmp / "synth_msra.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -237,3 +247,32 @@ def _replace_dir(new: Path, target: Path) -> None:
     os.replace(new, target)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def main(argv: list[str]) -> int:
+    """``python -m hpe_train.synth_msra OUT --subjects K --gestures G --frames F --seed S [--views wide]``:
+    the ``hpe-train synth-msra`` command with the viewpoint choice (tools/train_models.sh)."""
+    import argparse
+
+    from glovelabel.cliutil import print_error
+    from glovelabel.errors import GloveLabelError
+
+    ap = argparse.ArgumentParser(prog="python -m hpe_train.synth_msra")
+    ap.add_argument("out_dir")
+    for name in ("subjects", "gestures", "frames", "seed"):
+        ap.add_argument(f"--{name}", type=int, required=True)
+    ap.add_argument("--views", default="msra", choices=VIEWS)
+    a = ap.parse_args(argv)
+    try:
+        s = write_msra_dataset(a.out_dir, a.subjects, a.gestures, a.frames, a.seed, views=a.views)
+    except GloveLabelError as e:
+        print_error(str(e))
+        return 2
+    print(f"wrote {s['total_frames']} frames to {a.out_dir} in {s['seconds']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv[1:]))

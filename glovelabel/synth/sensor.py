@@ -39,6 +39,10 @@ class SensorModel:
     edge_dropout_p: float = 0.5
     speckle_holes: int = 0               # random small invalid blobs per frame
     speckle_radius_px: float = 3.0
+    # Time-of-flight style "flying pixels": a pixel whose 3x3 neighbourhood spans a depth jump
+    # reports, with this probability, a depth between the near and the far surface (the two
+    # returns mixed). 0 (the default) leaves the structured-light model as it was.
+    flying_pixel_p: float = 0.0
     misregistration_px: tuple[float, float] = (1.0, 0.0)   # colour shift (dx right, dy down)
     color_noise_sigma: float = 2.0       # gaussian, in 0-255 units
     jpeg_quality: int = 90               # 0 disables the in-memory JPEG round trip
@@ -108,6 +112,25 @@ def edge_dropout(depth: np.ndarray, model: SensorModel, rng: np.random.Generator
     return drop
 
 
+def flying_pixels(depth: np.ndarray, model: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """Depth (float32 m, NaN nothing) with flying pixels: at a depth jump larger than
+    ``edge_jump_m`` within 3x3, each pixel with probability ``flying_pixel_p`` takes
+    ``a * near + (1 - a) * far`` with a ~ U(0, 1) (near / far: the 3x3 min / max)."""
+    import cv2
+
+    d = np.asarray(depth, dtype=np.float32)
+    finite = np.isfinite(d)
+    k = np.ones((3, 3), np.uint8)
+    near = cv2.erode(np.where(finite, d, np.float32(np.inf)), k)
+    far = cv2.dilate(np.where(finite, d, np.float32(-np.inf)), k)
+    edge = np.isfinite(near) & np.isfinite(far) & (far - near > model.edge_jump_m)
+    pick = edge & (rng.random(d.shape) < model.flying_pixel_p)
+    a = rng.random(d.shape).astype(np.float32)
+    out = d.copy()
+    out[pick] = (a * near + (1 - a) * far)[pick]
+    return out
+
+
 def speckle_mask(shape: tuple[int, int], model: SensorModel, rng: np.random.Generator) -> np.ndarray:
     """Mask of ``model.speckle_holes`` random elliptic blobs (glints, low-texture dropouts)."""
     import cv2
@@ -123,8 +146,9 @@ def speckle_mask(shape: tuple[int, int], model: SensorModel, rng: np.random.Gene
 def apply_depth_effects(depth: np.ndarray, model: SensorModel, rng: np.random.Generator) -> np.ndarray:
     """Clean depth (float32 m, NaN = nothing) to what the sensor reports (float32 m, NaN invalid).
 
-    Order: shadows and edge dropout are decided on the clean geometry, then noise and
-    quantisation, then the range gate [min_range_m, max_range_m].
+    Order: shadows and edge dropout are decided on the clean geometry, then flying pixels
+    (when ``flying_pixel_p`` > 0), noise and quantisation, then the range gate
+    [min_range_m, max_range_m].
     """
     clean = np.asarray(depth, dtype=np.float32)
     invalid = ~np.isfinite(clean)
@@ -134,6 +158,8 @@ def apply_depth_effects(depth: np.ndarray, model: SensorModel, rng: np.random.Ge
         invalid |= edge_dropout(clean, model, rng)
     if model.speckle_holes > 0:
         invalid |= speckle_mask(clean.shape, model, rng)
+    if model.flying_pixel_p > 0:
+        clean = flying_pixels(clean, model, rng)
     out = quantise_depth(clean, model, rng)
     out[invalid] = np.nan
     out[~((out >= model.min_range_m) & (out <= model.max_range_m))] = np.nan

@@ -6,8 +6,12 @@
 * ``gt-shards SHARD_DIR GT.h5 OUT_DIR``: copies the ingested shards of a held-out recording
   with the renderer's ground-truth labels in place of the auto labels (status accepted), so
   evaluation measures the network against the truth, not against the auto-labeller.
+* ``render-shards OUT_DIR --recordings N --frames F --seed S``: renders N synthetic scenes
+  straight into seg shards with the renderer's ground-truth labels (no video, no ingest), at
+  the network's 320x240, each recording with its own randomly drawn sensor model
+  (:func:`random_sensor`): the training data of the shipped HandSeg (tools/train_models.sh).
 
-Run as ``python -m hpe_train.seg.synthdata rects|gt-shards ...``.
+Run as ``python -m hpe_train.seg.synthdata rects|gt-shards|render-shards ...``.
 """
 
 from __future__ import annotations
@@ -92,6 +96,97 @@ def write_gt_shards(shard_dir: str | Path, gt_path: str | Path, out_dir: str | P
     return out
 
 
+#: Size the shipped models' seg data is rendered at (the network's input, so no resize).
+RENDER_SIZE = (320, 240)
+
+
+def random_sensor(rng: np.random.Generator, base):
+    """A :class:`~glovelabel.synth.sensor.SensorModel` drawn around ``base`` for one recording.
+
+    Half the recordings look like structured light (projector shadow, coarse disparity steps),
+    half like time of flight (no shadow, flying pixels mixed between foreground and background
+    at edges, fine steps); both get random noise, edge dropout and small holes. Real sensors
+    differ this much (the files in ../shared/data/real: docs/demo.md), and a network that saw
+    only one noise model learns its artefacts."""
+    from dataclasses import replace as _replace
+
+    tof = bool(rng.random() < 0.5)
+    return _replace(
+        base,
+        shadow=not tof,
+        disparity_step_px=float(rng.choice([1 / 32, 1 / 16, 1 / 8])) / (2.0 if tof else 1.0),
+        disparity_noise_px=float(rng.uniform(0.02, 0.09)),
+        edge_dropout_p=float(rng.uniform(0.2, 0.9)),
+        speckle_holes=int(rng.integers(0, 16)),
+        speckle_radius_px=float(rng.uniform(2.0, 5.0)),
+        flying_pixel_p=float(rng.uniform(0.3, 0.9)) if tof else float(rng.uniform(0.0, 0.2)),
+    )
+
+
+def render_shards(out_dir: str | Path, recordings: int, frames: int, seed: int, prefix: str = "synth-mix",
+                  size: tuple[int, int] = RENDER_SIZE, progress: bool = True) -> list[Path]:
+    """Render ``recordings`` scenes of ``frames`` frames into ``out_dir/<prefix>-NN.h5``.
+
+    Recording NN uses seed ``seed + NN``, the ``easy`` scene for even and ``hard`` for odd NN,
+    and a sensor from :func:`random_sensor`; labels are the renderer's ground truth (status
+    accepted). A shard already there is kept, so a rerun after a kill continues (each shard is
+    written to a partial file and renamed when complete)."""
+    from dataclasses import replace as _replace
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from glovelabel.shards import ShardMeta, ShardWriter, Status
+    from glovelabel.synth.scene import DEFAULT_INTRINSICS, SyntheticSequence, get_preset
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    w, h = size
+    intr = DEFAULT_INTRINSICS.resized(w, h)
+    todo = [k for k in range(recordings) if not (out_dir / f"{prefix}-{k:02d}.h5").exists()]
+    written = []
+    cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*cols, disable=not progress) as bar:
+        task = bar.add_task(f"render {out_dir}", total=len(todo) * frames)
+        for k in todo:
+            rec_seed = seed + k
+            base = get_preset("easy" if k % 2 == 0 else "hard")
+            preset = _replace(base, sensor=random_sensor(np.random.default_rng([rec_seed, 77]), base.sensor))
+            seq = SyntheticSequence(preset, rec_seed, frames, intr)
+            rec = f"{prefix}-{k:02d}"
+            meta = ShardMeta(recording_id=rec, subject_id=f"synth-{rec_seed}", source_file=f"render:{rec}",
+                             source_sha256="", intrinsics=intr,
+                             params={"labels": "renderer ground truth", "scene": base.name, "seed": rec_seed,
+                                     "sensor": {k2: v for k2, v in vars(seq.sensor).items()}})
+            dest = out_dir / f"{rec}.h5"
+            with ShardWriter(dest, meta, color_format="none", overwrite=False) as wr:
+                for f in seq:
+                    wr.append(f.depth, f.labels, None, source_index=f.index, timestamp=f.timestamp,
+                              status=Status.ACCEPTED)
+                    bar.advance(task)
+            written.append(dest)
+    return written
+
+
+def _render_main(argv: list[str]) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m hpe_train.seg.synthdata render-shards")
+    ap.add_argument("out_dir")
+    ap.add_argument("--recordings", type=int, required=True)
+    ap.add_argument("--frames", type=int, required=True)
+    ap.add_argument("--seed", type=int, required=True)
+    ap.add_argument("--prefix", default="synth-mix")
+    ap.add_argument("--quiet", action="store_true")
+    a = ap.parse_args(argv)
+    if a.recordings < 1 or a.frames < 1 or a.seed < 0:
+        from glovelabel.errors import ConfigError
+
+        raise ConfigError("--recordings and --frames must be >= 1 and --seed >= 0")
+    done = render_shards(a.out_dir, a.recordings, a.frames, a.seed, a.prefix, progress=not a.quiet)
+    print(f"rendered {len(done)} shard(s) into {a.out_dir} ({a.recordings} wanted)")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     from glovelabel.cliutil import print_error
     from glovelabel.errors import GloveLabelError
@@ -105,10 +200,13 @@ def main(argv: list[str]) -> int:
             written = write_gt_shards(argv[1], argv[2], argv[3], force="--force" in argv[4:])
             print(f"wrote {len(written)} ground-truth shard(s) to {argv[3]}")
             return 0
+        if argv and argv[0] == "render-shards":
+            return _render_main(argv[1:])
     except GloveLabelError as e:
         print_error(str(e))
         return 2
-    print_error("usage: python -m hpe_train.seg.synthdata rects GT.h5 | gt-shards SHARD_DIR GT.h5 OUT_DIR [--force]")
+    print_error("usage: python -m hpe_train.seg.synthdata rects GT.h5 | gt-shards SHARD_DIR GT.h5 OUT_DIR [--force]"
+                " | render-shards OUT_DIR --recordings N --frames F --seed S")
     return 2
 
 

@@ -1,0 +1,110 @@
+"""The shipped models (``models/`` at the repository root): slim fp16 checkpoints and their cards.
+
+``ship(src, dest, task, ...)`` turns a training checkpoint into the file that ships: the same
+checkpoint format (so :func:`hpe_train.checkpoint.load_model` reads it, refusing the other
+task), only the model's weights (floating-point tensors stored as float16, halving the size;
+they load back into the float32 model), the config, and no optimiser state. Beside it goes
+``<name>.json``: the model card's data (sha256 of the file, size, the run's recipe and wall
+time, the held-out scores). ``default_model(task)`` is where the demo finds the shipped file.
+
+Run as ``python -m hpe_train.infer.weights ship SRC DEST --task seg|pose [--run RUN] [--eval JSON]``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+import torch
+
+from glovelabel.atomic import atomic_path
+from glovelabel.errors import InputError
+from hpe_train.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_model, read_checkpoint
+
+#: The folder the shipped models live in (repository root / models).
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+#: The shipped file of each task.
+DEFAULT_FILES = {"seg": "handseg-8.pt", "pose": "crossinfomobilenet-640.pt"}
+
+
+def default_model(task: str) -> Path:
+    """Path of the shipped model for ``task`` ("seg" or "pose"); InputError when it is missing."""
+    p = MODELS_DIR / DEFAULT_FILES[task]
+    if not p.is_file():
+        raise InputError(p, "the shipped model is missing (run `make models`, or pass --seg-model / --pose-model)")
+    return p
+
+
+def sha256(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def slim_payload(payload: dict) -> dict:
+    """The shipped form of a checkpoint payload: format tags, config, fp16 model weights."""
+    state = {k: (v.half() if v.is_floating_point() else v) for k, v in payload["model_state"].items()}
+    return {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, "config": payload["config"],
+            "model_state": state, "epoch": payload.get("epoch"), "weights_dtype": "float16"}
+
+
+def ship(src: str | os.PathLike, dest: str | os.PathLike, task: str, run: str | os.PathLike | None = None,
+         eval_json: str | os.PathLike | None = None) -> dict:
+    """Write the slim fp16 copy of checkpoint ``src`` to ``dest`` and the card data to
+    ``dest`` with suffix .json; check the copy loads as ``task``. Returns the card dict."""
+    load_model(src, task)  # refuses a checkpoint of the other task before anything is written
+    payload = read_checkpoint(src)
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(dest) as tmp:
+        torch.save(slim_payload(payload), tmp)
+    load_model(dest, task)
+    card = {"file": dest.name, "task": task, "model": payload["config"]["model"], "sha256": sha256(dest),
+            "bytes": dest.stat().st_size, "weights_dtype": "float16", "epoch": payload.get("epoch"),
+            "config": payload["config"]}
+    if run is not None:
+        run = Path(run)
+        for name in ("summary.json", "done.json"):
+            if (run / name).is_file():
+                card[name.removesuffix(".json")] = json.loads((run / name).read_text())
+        if (run / "chain_wall_s.txt").is_file():
+            card["chain_wall_s"] = float((run / "chain_wall_s.txt").read_text())
+    if eval_json is not None:
+        card["held_out"] = json.loads(Path(eval_json).read_text())
+    with atomic_path(dest.with_suffix(".json")) as tmp:
+        Path(tmp).write_text(json.dumps(card, indent=2, default=str) + "\n")
+    return card
+
+
+def main(argv: list[str]) -> int:
+    import argparse
+
+    from glovelabel.cliutil import print_error
+    from glovelabel.errors import GloveLabelError
+
+    ap = argparse.ArgumentParser(prog="python -m hpe_train.infer.weights")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("ship")
+    s.add_argument("src")
+    s.add_argument("dest")
+    s.add_argument("--task", choices=("seg", "pose"), required=True)
+    s.add_argument("--run")
+    s.add_argument("--eval")
+    a = ap.parse_args(argv)
+    try:
+        card = ship(a.src, a.dest, a.task, a.run, a.eval)
+    except GloveLabelError as e:
+        print_error(str(e))
+        return 2
+    print(f"shipped {a.dest} ({card['bytes'] / 1e6:.2f} MB, sha256 {card['sha256'][:16]}...)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
