@@ -7,7 +7,7 @@ import typer
 
 from glovelabel.cliutil import main_for
 from hpe_train import __version__
-from hpe_train.commands import pose, profile, seg, synth
+from hpe_train.commands import demo, pose, profile, seg, synth
 
 app = typer.Typer(
     name="hpe-train",
@@ -30,7 +30,7 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     """hpe_train: datasets, models, training, evaluation and reports."""
 
 
-for _module in (synth, profile, seg, pose):
+for _module in (synth, profile, seg, pose, demo):
     _module.register(app)
 
 

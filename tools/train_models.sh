@@ -10,7 +10,7 @@
 #         import-msra -> hpe-train pose train crossinfomobilenet-640, one subject held out
 #   then: hpe_train.infer.weights ship: fp16 weights + models/<name>.json card data (sha256)
 #
-# Sizing (env): SEG_TRAIN_RECORDINGS=40 SEG_TEST_RECORDINGS=4 SEG_FRAMES=60 SEG_EPOCHS=20
+# Sizing (env): SEG_TRAIN_RECORDINGS=24 SEG_TEST_RECORDINGS=4 SEG_FRAMES=60 SEG_EPOCHS=25
 #   POSE_SUBJECTS=6 POSE_GESTURES=17 POSE_FRAMES=30 POSE_EPOCHS=12 POSE_MAX_TRAIN_FRAMES=1200
 #   THREADS=1 (per training process) DATA=datasets/models RUNS=runs/models OUT=models
 #   ONLY=seg|pose (one chain only; default both, one after the other unless PARALLEL=1)
@@ -20,10 +20,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-SEG_TRAIN_RECORDINGS=${SEG_TRAIN_RECORDINGS:-40}
+SEG_TRAIN_RECORDINGS=${SEG_TRAIN_RECORDINGS:-24}
 SEG_TEST_RECORDINGS=${SEG_TEST_RECORDINGS:-4}
 SEG_FRAMES=${SEG_FRAMES:-60}
-SEG_EPOCHS=${SEG_EPOCHS:-20}
+SEG_EPOCHS=${SEG_EPOCHS:-25}
 POSE_SUBJECTS=${POSE_SUBJECTS:-6}
 POSE_GESTURES=${POSE_GESTURES:-17}
 POSE_FRAMES=${POSE_FRAMES:-30}

@@ -1,0 +1,97 @@
+"""``hpe-train demo`` end to end on tiny inputs (untrained checkpoints): depth PNG folders,
+shards, recordings; joints.jsonl valid, overlay and stills written; bad input is one line."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from glovelabel.cliutil import run_app
+from hpe_train.cli import app
+from hpe_train.infer.jsonl import read_jsonl
+
+
+@pytest.fixture(scope="module")
+def depth_folder(tmp_path_factory, right_hand):
+    """Four 320x240 16-bit depth PNGs (mm) of a right hand moving right, nothing else."""
+    depth, _, _, _ = right_hand
+    d = tmp_path_factory.mktemp("pngs")
+    for i in range(4):
+        mm = np.rint(np.nan_to_num(np.roll(depth, 4 * i, axis=1)) * 1000).astype(np.uint16)
+        cv2.imwrite(str(d / f"{i:05d}.png"), mm)
+    return d
+
+
+def _demo(args, ckpts):
+    return run_app(app, ["demo", *map(str, args), "--seg-model", str(ckpts["seg"]), "--pose-model",
+                         str(ckpts["pose"]), "--quiet"])
+
+
+def test_depth_folder_in_joints_overlay_out(depth_folder, ckpts, tmp_path):
+    out = tmp_path / "out"
+    assert _demo([depth_folder, "-o", out, "--intrinsics", "241.42,241.42,160,120", "--depth-scale", "1000",
+                  "--stills", "2"], ckpts) == 0
+    recs = read_jsonl(out / "joints.jsonl")  # validates every line against the documented layout
+    assert [r["frame"] for r in recs] == [0, 1, 2, 3]
+    assert [r["source"] for r in recs] == [f"{i:05d}.png" for i in range(4)]
+    assert all(r["hands"] or r["failure"] for r in recs)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["frames"] == 4 and s["input_kind"] == "depth PNG folder" and not s["has_color"]
+    assert set(s["ms_per_frame"]) >= {"read_ms", "seg_ms", "pose_ms", "overlay_ms", "total"}
+    assert len(s["outputs"]["stills"]) == 2
+    still = cv2.imread(s["outputs"]["stills"][0])
+    assert still.shape == (480, 640, 3)  # the 2x2 panel grid of 320x240 panels
+    import av
+
+    with av.open(str(out / "overlay.mp4")) as c:
+        frames = [f for f in c.decode(video=0)]
+    assert len(frames) == 4 and (frames[0].width, frames[0].height) == (640, 480)
+    # A second run into the same folder needs --force.
+    assert _demo([depth_folder, "-o", out, "--intrinsics", "241.42,241.42,160,120"], ckpts) == 2
+
+
+def test_shard_input_and_onnx_backend(right_hand, ckpts, tmp_path):
+    from glovelabel.shards import ShardMeta, ShardWriter
+
+    depth, mask, intr, _ = right_hand
+    meta = ShardMeta(recording_id="r", subject_id="s", source_file="x", source_sha256="", intrinsics=intr)
+    with ShardWriter(tmp_path / "r-00000.h5", meta, color_format="none") as w:
+        for i in range(2):
+            w.append(depth, (mask * 2).astype(np.uint8), None, source_index=10 + i, timestamp=i / 30)
+    outs = {}
+    for backend in ("torch", "onnx"):
+        out = tmp_path / backend
+        assert _demo([tmp_path / "r-00000.h5", "-o", out, "--backend", backend, "--no-video"], ckpts) == 0
+        outs[backend] = read_jsonl(out / "joints.jsonl")
+        assert not (out / "overlay.mp4").exists()
+    assert [r["frame"] for r in outs["torch"]] == [10, 11]
+    for a, b in zip(outs["torch"], outs["onnx"], strict=True):
+        assert a["failure"] == b["failure"] and len(a["hands"]) == len(b["hands"])
+        for ha, hb in zip(a["hands"], b["hands"], strict=True):
+            assert np.abs(np.array(ha["joints_mm"]) - np.array(hb["joints_mm"])).max() < 0.05
+
+
+def test_bad_input_is_one_line(depth_folder, ckpts, tmp_path, capsys):
+    def err(args, models=None):
+        models = models or ckpts
+        code = run_app(app, ["demo", *map(str, args), "--seg-model", str(models["seg"]), "--pose-model",
+                             str(models["pose"]), "--quiet"])
+        e = capsys.readouterr().err.strip()
+        assert code == 2 and e.startswith("error:") and "\n" not in e and "Traceback" not in e
+        return e
+
+    assert "needs --intrinsics" in err([depth_folder, "-o", tmp_path / "a"])
+    assert "--intrinsics must be fx,fy,cx,cy" in err([depth_folder, "-o", tmp_path / "a", "--intrinsics", "1,2"])
+    swapped = {"seg": ckpts["pose"], "pose": ckpts["seg"]}
+    assert "a pose checkpoint" in err([depth_folder, "-o", tmp_path / "b", "--intrinsics", "240,240,160,120"],
+                                      swapped)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert "not a readable hpe_train checkpoint" in err([depth_folder, "-o", tmp_path / "c", "--intrinsics",
+                                                         "240,240,160,120"], {"seg": bad, "pose": ckpts["pose"]})
+    assert "no such file or folder" in err([tmp_path / "missing", "-o", tmp_path / "d"])
+    assert "--backend must be one of" in err([depth_folder, "-o", tmp_path / "e", "--intrinsics",
+                                              "240,240,160,120", "--backend", "tflite"])
