@@ -1,0 +1,42 @@
+"""Shipping (fp16 copies that load through hpe_train.checkpoint) and the ONNX Runtime backend."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from glovelabel.errors import TrainingError
+from hpe_train.checkpoint import load_model
+from hpe_train.infer.seg import HandSegPredictor
+from hpe_train.infer.weights import sha256, ship
+
+
+def test_ship_writes_fp16_that_loads_as_its_task(ckpts, tmp_path):
+    dest = tmp_path / "models" / "seg.pt"
+    card = ship(ckpts["seg"], dest, "seg")
+    assert card["sha256"] == sha256(dest) and json.loads(dest.with_suffix(".json").read_text())["task"] == "seg"
+    payload = torch.load(dest, weights_only=True)
+    floats = [v for v in payload["model_state"].values() if v.is_floating_point()]
+    assert floats and all(v.dtype == torch.float16 for v in floats)
+    assert "optimizer_state" not in payload
+    a, _ = load_model(ckpts["seg"], "seg")
+    b, _ = load_model(dest, "seg")
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert y.dtype == x.dtype, k  # fp16 on disk, back to the model's own dtype on load
+        if x.is_floating_point():
+            torch.testing.assert_close(x, y, atol=2e-3 * max(1.0, float(x.abs().max())), rtol=1e-2)
+    with pytest.raises(TrainingError, match="a segmentation"):
+        ship(ckpts["seg"], tmp_path / "p.pt", "pose")
+    assert not (tmp_path / "p.pt").exists()
+
+
+def test_onnx_matches_torch(ckpts, right_hand):
+    depth, _, _, _ = right_hand
+    t = HandSegPredictor(ckpts["seg"], backend="torch")
+    o = HandSegPredictor(ckpts["seg"], backend="onnx", threads=1)
+    lt, lo = t.logits(depth), o.logits(depth)
+    assert lt.shape == (3, 112, 160) and np.abs(lt - lo).max() < 1e-3
+    np.testing.assert_array_equal(t.predict(depth), o.predict(depth))
