@@ -5,7 +5,7 @@ STAMP := .venv/.installed
 VARIANTS ?= 8
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup test test-slow demo sample bench lint train-seg train-pose clean
+.PHONY: setup test test-slow demo sample bench lint train-seg train-pose models clean
 
 setup: $(STAMP)
 
@@ -40,6 +40,10 @@ train-seg: setup
 
 train-pose: setup
 	bash tools/train_pose.sh
+
+# The shipped models/ (HandSeg + CrossInfoMobileNet on synthetic data, CPU, resumable; docs/models.md).
+models: setup
+	nice -n 15 bash tools/train_models.sh
 
 clean:
 	rm -rf runs out .pytest_cache .ruff_cache
