@@ -113,9 +113,9 @@ def test_every_option_and_argument_has_help(cli, path, cmd):
 def test_the_walk_sees_every_command():
     names = set(IDS)
     for expected in ("glovelabel ingest", "glovelabel seed", "glovelabel validate", "hpe-train seg train",
-                     "hpe-train pose loo", "hpe-train import-msra", "hpe-train synth-msra"):
+                     "hpe-train pose loo", "hpe-train import-msra", "hpe-train synth-msra", "hpe-train demo"):
         assert expected in names
-    assert len(IDS) == 8 + 15  # 7 glovelabel commands + root; hpe-train: root, 3 commands, 2 groups of 5 and 4
+    assert len(IDS) == 8 + 16  # 7 glovelabel commands + root; hpe-train: root, 4 commands, 2 groups of 5 and 4
 
 
 def test_reflow_keeps_paragraphs_and_examples():
