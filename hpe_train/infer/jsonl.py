@@ -16,7 +16,9 @@ Layout of one line (``SCHEMA_VERSION`` 1; other tools read it, so it only grows)
      "hand_failures": [{"hand": "right", "failure": "hand_at_border", "pixels": 812}]}
 
 ``failure`` is "no_hand" when no hand was segmented; otherwise the reason of the first
-(largest) detected hand that failed, or null when every detected hand has joints.
+(largest) detected hand that failed, or null when every detected hand has joints. The keys
+``frame``, ``source``, ``hands`` and ``failure`` are DESIGN §11's (every writer has them);
+``timestamp`` and ``hand_failures`` are the demo's additions, optional for readers.
 :func:`validate_record` checks a parsed line against this layout (the tests use it).
 """
 
@@ -31,6 +33,10 @@ from glovelabel.errors import InputError
 
 SCHEMA_VERSION = 1
 FAILURE_CODES = ("no_hand", "com_invalid", "hand_at_border", "crop_empty")
+#: DESIGN §11's keys (every writer of joints.jsonl, e.g. ``hpe-train fit``, has them) ...
+REQUIRED = ("frame", "source", "hands", "failure")
+#: ... and the two the demo adds (a reader must not need them).
+OPTIONAL = ("timestamp", "hand_failures")
 KEYS = ("frame", "source", "timestamp", "hands", "failure", "hand_failures")
 HAND_KEYS = ("hand", "joints_mm", "joints_px", "pixels", "score")
 
@@ -84,13 +90,13 @@ def _check_hand(h) -> str | None:
 
 def validate_record(rec) -> str | None:
     """None when ``rec`` (one parsed line) follows the layout above, else what is wrong."""
-    if not isinstance(rec, dict) or tuple(rec) != KEYS:
-        return f"a line must have exactly the keys {', '.join(KEYS)}"
+    if not isinstance(rec, dict) or not set(REQUIRED) <= set(rec) <= set(KEYS):
+        return f"a line must have the keys {', '.join(REQUIRED)} (and may have {', '.join(OPTIONAL)}), nothing else"
     if not (isinstance(rec["frame"], int) and rec["frame"] >= 0):
         return "frame must be a non-negative integer"
     if rec["source"] is not None and not isinstance(rec["source"], str):
         return "source must be a string or null"
-    if rec["timestamp"] is not None and not isinstance(rec["timestamp"], (int, float)):
+    if rec.get("timestamp") is not None and not isinstance(rec["timestamp"], (int, float)):
         return "timestamp must be a number or null"
     if not isinstance(rec["hands"], list):
         return "hands must be a list"
@@ -105,7 +111,7 @@ def validate_record(rec) -> str | None:
         return f"failure must be null or one of {', '.join(FAILURE_CODES)}"
     if not rec["hands"] and rec["failure"] is None:
         return "a frame without hands must name its failure"
-    fails = rec["hand_failures"]
+    fails = rec.get("hand_failures", [])
     if not (isinstance(fails, list) and all(isinstance(f, dict) and f.get("failure") in FAILURE_CODES for f in fails)):
         return "hand_failures must be a list of {hand, failure, pixels} with known failure codes"
     return None

@@ -37,7 +37,8 @@ def test_no_hand_and_failed_frames_name_their_reason():
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda r: r.pop("failure"), "exactly the keys"),
+    (lambda r: r.pop("failure"), "must have the keys"),
+    (lambda r: r.update(extra=1), "nothing else"),
     (lambda r: r.update(frame=-1), "frame must be"),
     (lambda r: r["hands"][0].update(hand="both"), "hand must be"),
     (lambda r: r["hands"][0]["joints_mm"].pop(), "21 lists of 3"),
@@ -54,6 +55,12 @@ def test_validator_catches_each_deviation(edit, message):
     assert err is not None and message in err
 
 
+def test_design_layout_without_the_optional_keys_is_valid():
+    rec = frame_record(3, None, 0.1, [_hand("left", 900)], [])
+    del rec["timestamp"], rec["hand_failures"]
+    assert validate_record(rec) is None
+
+
 def test_writer_is_atomic_and_read_back(tmp_path):
     path = tmp_path / "joints.jsonl"
     with pytest.raises(RuntimeError):
@@ -67,5 +74,5 @@ def test_writer_is_atomic_and_read_back(tmp_path):
     recs = read_jsonl(path)
     assert [r["frame"] for r in recs] == [0, 1, 2] and recs[2]["source"] == "2.png"
     path.write_text(path.read_text() + '{"frame": 3}\n')
-    with pytest.raises(InputError, match="line 4: a line must have exactly the keys"):
+    with pytest.raises(InputError, match="line 4: a line must have the keys"):
         read_jsonl(path)
