@@ -97,6 +97,7 @@ fi
 [ -f "$RUNS/pose/done.json" ] && \
   $PY -m hpe_train.infer.weights ship "$RUNS/pose/last.pt" "$OUT/crossinfomobilenet-640.pt" --task pose \
     --run "$RUNS/pose" --eval "$RUNS/pose/eval.json"
-echo "models in $OUT/ (cards: $OUT/*.json, docs/models.md)"
+$PY -m hpe_train.infer.weights cards "$OUT"
+echo "models in $OUT/ (cards: $OUT/README.md, data in $OUT/*.json)"
 exit
 }

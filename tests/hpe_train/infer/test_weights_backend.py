@@ -40,3 +40,15 @@ def test_onnx_matches_torch(ckpts, right_hand):
     lt, lo = t.logits(depth), o.logits(depth)
     assert lt.shape == (3, 112, 160) and np.abs(lt - lo).max() < 1e-3
     np.testing.assert_array_equal(t.predict(depth), o.predict(depth))
+
+
+def test_cards_markdown_from_the_card_data(ckpts, tmp_path):
+    from hpe_train.infer.weights import write_cards
+
+    ship(ckpts["pose"], tmp_path / "pose.pt", "pose")
+    card = json.loads((tmp_path / "pose.json").read_text())
+    card["held_out"] = {"test_subjects": ["P5"], "network": {"frames": 10, "mean_error_mm": 20.0, "median_worst_mm": 40.0},
+                        "baseline": {"mean_error_mm": 40.0}}
+    (tmp_path / "pose.json").write_text(json.dumps(card))
+    text = write_cards(tmp_path).read_text()
+    assert card["sha256"] in text and "**20.00 mm**" in text and "(ratio 0.50)" in text
