@@ -22,6 +22,9 @@ REAL = ROOT.parent / "shared" / "data" / "real"
 if not REAL.is_dir():
     REAL = Path("/work/shared/data/real")
 SAMPLE = ROOT / "datasets" / "sample"
+# Bounds on the bundled sample, set from the shipped models' measured figures (docs/models.md) with margin.
+DETECTION_MIN = 0.9
+MEAN_ERROR_MAX_MM = 60.0
 MODELS = ROOT / "models"
 
 pytestmark = [pytest.mark.slow,
