@@ -40,6 +40,10 @@ FAILURES = {
 }
 
 
+#: Points the robust CoM uses at most (a hand at 640x480 and 30 cm has ~40k pixels).
+MAX_COM_POINTS = 20000
+
+
 @dataclass(frozen=True)
 class PoseConfig:
     """Thresholds of the failure checks. ``min_depth_pixels``: valid depth pixels needed for
@@ -80,6 +84,8 @@ def robust_com(depth_mm: np.ndarray, intr: Intrinsics, cube_mm: float = CUBE_MM,
     pts, _ = hand_points(depth_mm, intr)
     if len(pts) < min_points:
         return None
+    if len(pts) > MAX_COM_POINTS:  # a huge mask (a body segmented as hand): an even subsample is enough
+        pts = pts[:: -(-len(pts) // MAX_COM_POINTS)]
     c = np.median(pts, axis=0)
     for _ in range(iterations):
         near = pts[np.linalg.norm(pts - c, axis=1) <= cube_mm / 2]
