@@ -58,3 +58,16 @@ def test_wide_views_change_only_when_asked(tmp_path):
     ja = (tmp_path / "a" / "P0" / "1" / "joint.txt").read_text()
     jb = (tmp_path / "b" / "P0" / "1" / "joint.txt").read_text()
     assert ja != jb
+
+
+def test_hand_sides_counts_the_majority_side():
+    from hpe_train.infer.chirality import hand_sides
+
+    gt = np.zeros((20, 40), np.uint8)
+    gt[:, :15], gt[:, 25:] = 1, 2
+    pred = gt.copy()
+    pred[:, :10] = 2  # most of the left hand called right
+    pred[:, 25:] = 0  # the right hand missed
+    assert hand_sides(pred, gt, 50) == [(1, 2), (2, 0)]
+    assert hand_sides(gt, gt, 50) == [(1, 1), (2, 2)]
+    assert hand_sides(gt, gt, 1000) == []
