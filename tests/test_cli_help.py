@@ -113,9 +113,10 @@ def test_every_option_and_argument_has_help(cli, path, cmd):
 def test_the_walk_sees_every_command():
     names = set(IDS)
     for expected in ("glovelabel ingest", "glovelabel seed", "glovelabel validate", "hpe-train seg train",
-                     "hpe-train pose loo", "hpe-train import-msra", "hpe-train synth-msra", "hpe-train fit"):
+                     "hpe-train pose loo", "hpe-train import-msra", "hpe-train synth-msra", "hpe-train fit",
+                     "hpe-train demo", "glovelabel review"):
         assert expected in names
-    assert len(IDS) == 9 + 16  # 8 glovelabel commands + root; hpe-train: root, 4 commands, 2 groups of 5 and 4
+    assert len(IDS) == 9 + 17  # 8 glovelabel commands + root; hpe-train: root, 5 commands, 2 groups of 5 and 4
 
 
 def test_reflow_keeps_paragraphs_and_examples():
