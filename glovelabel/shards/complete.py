@@ -12,8 +12,10 @@ nothing it belongs to is unfinished:
 * a manifest must say ``complete: true`` and its pins must match the shards it lists.
 
 Shards written directly with :class:`ShardWriter` (tests, tools) have no run record and are
-complete by their own marker. Review edits change labels and statuses only, which no pin
-covers, so a reviewed set stays complete.
+complete by their own marker. Review edits change labels and statuses, which no pin covers;
+a re-seeded colour model changes a shard's metadata digest, so the reviewer's rewrite calls
+:func:`repin` to carry the pins that matched the old shard over to the new one: a reviewed set
+stays complete, a shard damaged before the review still shows.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from glovelabel.shards.integrity import pin_problems, shard_pin
 from glovelabel.shards.schema import (
     INGEST_PARAMS_SCHEMA,
     LOCK_NAME,
+    MANIFEST_NAME,
     MANIFEST_SCHEMA,
     PARTIAL_SUFFIX,
     RUN_RECORD_SUFFIX,
@@ -196,3 +199,36 @@ def incomplete_error(problems: list[str]) -> IncompleteSetError:
     more = f" (and {len(problems) - 1} more problem(s); glovelabel validate lists them)" if len(problems) > 1 else ""
     return IncompleteSetError(None, f"incomplete shard set: {problems[0]}{more}; pass --allow-incomplete to "
                                     "use it anyway")
+
+
+def repin(shard: Path, old_pin: dict, new_pin: dict, levels: int = 4) -> list[Path]:
+    """After a legitimate rewrite of ``shard`` (the reviewer's), replace its pins that equal
+    ``old_pin`` with ``new_pin`` in its run record and in the manifests of its folder and up to
+    ``levels - 1`` folders above; returns the files rewritten (atomically). A pin that did not
+    match the old shard is left as it is, so damage from before the rewrite keeps showing."""
+    from glovelabel.atomic import write_json
+
+    shard = Path(shard).resolve()
+    rid, _ = _shard_identity(shard) or ("", False)
+    docs = [run_record_path(shard.parent, rid)] if rid else []
+    docs += [d / MANIFEST_NAME for d in [shard.parent, *shard.parents][:levels]]
+    changed = []
+    for doc_p in docs:
+        doc = _read_json(doc_p) if doc_p.is_file() else None
+        if not isinstance(doc, dict):
+            continue
+        hit = False
+        for e in doc.get("shards", []):
+            if isinstance(e, dict) and _names(doc_p.parent, e.get("file", ""), shard) \
+                    and not pin_problems(old_pin, e, ""):
+                e.update({k: v for k, v in new_pin.items() if k in e})
+                hit = True
+        if hit:
+            write_json(doc_p, doc)
+            changed.append(doc_p)
+    return changed
+
+
+def _names(folder: Path, name: str, shard: Path) -> bool:
+    p = Path(name)
+    return bool(name) and (p if p.is_absolute() else folder / p).resolve() == shard

@@ -35,7 +35,9 @@ import numpy as np
 
 from glovelabel.errors import ShardError
 from glovelabel.shards.codecs import decode_jpeg
+from glovelabel.shards.complete import repin
 from glovelabel.shards.flush import fsync_dir
+from glovelabel.shards.integrity import shard_pin
 from glovelabel.shards.reader import Shard, open_checked
 from glovelabel.shards.schema import DEFAULT_JPEG_QUALITY, Status, attr_str
 from glovelabel.shards.writer import ShardWriter
@@ -122,14 +124,18 @@ def rewrite_shard(path: str | os.PathLike, changes: ReviewChanges,
     src = Shard(path, "r")
     _check_changes(src, changes)
     extras = read_review_extras(path)
+    old_pin = shard_pin(path)
     tmp = path.with_name(f".{path.name}.review-merge")  # not *.h5: folder scans never list it
     try:
         _write_copy(src, tmp, changes, progress)
         _add_review_datasets(src, tmp, changes, extras)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        new_pin = shard_pin(tmp)
         os.replace(tmp, path)
         fsync_dir(path.parent)
+        if new_pin != old_pin:  # a re-seeded colour model: the run record and manifests follow
+            repin(path, old_pin, new_pin)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()

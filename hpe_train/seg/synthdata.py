@@ -108,7 +108,7 @@ def random_sensor(rng: np.random.Generator, base):
 
     Half the recordings look like structured light (projector shadow, coarse disparity steps),
     half like time of flight (no shadow, flying pixels mixed between foreground and background
-    at edges, fine steps); both get random noise, edge dropout and small holes. Real sensors
+    at edges, fine steps); both get random noise, a little edge dropout and small holes. Real sensors
     differ this much (the files in ../shared/data/real: docs/demo.md), and a network that saw
     only one noise model learns its artefacts."""
     from dataclasses import replace as _replace
@@ -119,7 +119,9 @@ def random_sensor(rng: np.random.Generator, base):
         shadow=not tof,
         disparity_step_px=float(rng.choice([1 / 32, 1 / 16, 1 / 8])) / (2.0 if tof else 1.0),
         disparity_noise_px=float(rng.uniform(0.02, 0.09)),
-        edge_dropout_p=float(rng.uniform(0.2, 0.9)),
+        # Real sensors keep 93-99.6 % of the edge band (docs/demo.md, depthstats): 0.2-0.9 made
+        # half the band a hole, so the drawn dropout stays low.
+        edge_dropout_p=float(rng.uniform(0.0, 0.15)),
         speckle_holes=int(rng.integers(0, 16)),
         speckle_radius_px=float(rng.uniform(2.0, 5.0)),
         flying_pixel_p=float(rng.uniform(0.3, 0.9)) if tof else float(rng.uniform(0.0, 0.2)),

@@ -369,3 +369,38 @@ def test_review_edits_keep_a_set_complete_and_its_shards_valid(done, tmp_path):
 def test_the_registration_hint_names_no_cli_option_that_does_not_exist():
     text = (REPO / "glovelabel" / "readers" / "container.py").read_text()
     assert "pass registration" not in text and "the CLI has no option for this" in text
+
+
+def test_the_reviewers_rewrite_keeps_a_set_complete_and_its_shards_valid(done, tmp_path):
+    from glovelabel.shards import ReviewChanges, Status, rewrite_shard
+
+    out = _copy(done, tmp_path / "out")
+    p = out / "gloves-00001.h5"
+    with open_shard(p) as sh:
+        lab = sh.labels(2)
+    lab[:10] = 2
+    rewrite_shard(p, ReviewChanges(labels={2: lab}, status={2: int(Status.EDITED), 4: int(Status.ACCEPTED)}))
+    with open_shard(p) as sh:
+        assert (sh.labels(2)[:10] == 2).all() and int(sh.status[4]) == int(Status.ACCEPTED)
+    assert validate_shard(p) == []
+    assert set_problems([out], find_shards([out])) == []
+
+
+def test_a_reseeded_colour_model_keeps_the_set_complete(done, tmp_path):
+    from glovelabel.shards import ReviewChanges, rewrite_shard
+
+    out = _copy(done, tmp_path / "out")
+    p = out / "gloves-00000.h5"
+    with open_shard(p) as sh:
+        model = dict(sh.meta.colour_model or {})
+    rewrite_shard(p, ReviewChanges(colour_model={**model, "reseeded": True}))
+    assert validate_shard(p) == []
+    assert set_problems([out], find_shards([out])) == []
+    # a pin that did not match before the rewrite is not carried over: earlier damage still shows
+    rec_p = out / "gloves.ingest.json"
+    doc = json.loads(rec_p.read_text())
+    doc["shards"][1]["meta_sha256"] = "0" * 64
+    rec_p.write_text(json.dumps(doc))
+    q = out / "gloves-00001.h5"
+    rewrite_shard(q, ReviewChanges(colour_model={**model, "reseeded": 2}))
+    assert any("gloves-00001.h5" in s and "metadata" in s for s in set_problems([out], list(out.glob("*.h5"))))

@@ -8,6 +8,7 @@ from pathlib import Path
 import h5py
 
 from glovelabel.review.session import ReviewSession
+from glovelabel.shards.schema import SCHEMA_VERSION
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -38,5 +39,5 @@ def test_missing_file_wrong_version_locked_and_bad_config(tmp_path, shard):
     finally:
         s.close()
     with h5py.File(shard, "r+") as f:
-        f.attrs["schema_version"] = 2
-    _one_line_error(_cli(shard), "rec01-00000.h5", "unsupported schema_version 2")
+        f.attrs["schema_version"] = SCHEMA_VERSION + 1
+    _one_line_error(_cli(shard), "rec01-00000.h5", f"unsupported schema_version {SCHEMA_VERSION + 1}")
