@@ -34,7 +34,8 @@ MSRA_GESTURES: tuple[str, ...] = ("1", "2", "3", "4", "5", "6", "7", "8", "9",
 Y_CONVENTIONS = ("up", "down")
 #: Viewpoint spreads: "msra" (the default: palm mostly towards the camera, as MSRA15) or
 #: "wide" (larger tilts and, for 35 % of the gestures, the back of the hand towards the
-#: camera: the views the demo meets, used for the shipped pose model).
+#: camera: the views the demo meets, used for the shipped pose model; their depth also goes
+#: through :func:`sensor_like`).
 VIEWS = ("msra", "wide")
 BOX_MARGIN_PX = 3
 
@@ -160,6 +161,36 @@ def render_msra_frame(theta: np.ndarray, shape, rng: np.random.Generator,
     return d.astype(np.float32), (r.joints["right"] * 1000.0).astype(np.float32)
 
 
+def sensor_like(depth_mm: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A clean rendered hand (float32 mm, 0 = background) as a real sensor's depth cut out by a
+    segmentation mask: noise of 0.5-2.5 mm, 1 or 2 mm steps, a hand edge that loses pixels
+    (mask misses) or keeps flying ones (up to 60 mm behind the hand, where real ToF and SL depth
+    mixes the hand with what is behind it) and a few small holes. Real sensor crops differ from a
+    clean render this way (docs/demo.md, sim-to-real); the "wide" views use it."""
+    import cv2
+
+    d = depth_mm.astype(np.float32).copy()
+    hand = d > 0
+    if not hand.any():
+        return d
+    d[hand] += rng.normal(0.0, rng.uniform(0.5, 2.5), int(hand.sum())).astype(np.float32)
+    step = float(rng.choice([1.0, 2.0]))
+    d[hand] = np.rint(d[hand] / step) * step
+    edge = hand & ~cv2.erode(hand.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    u = rng.random(d.shape)
+    p_drop, p_fly = rng.uniform(0.0, 0.5), rng.uniform(0.0, 0.5)
+    fly = edge & (u < p_fly)
+    d[fly] += rng.uniform(0.0, 60.0, int(fly.sum())).astype(np.float32)
+    d[edge & (u >= p_fly) & (u < p_fly + p_drop)] = 0.0
+    holes = np.zeros(d.shape, np.uint8)
+    ys, xs = np.nonzero(hand)
+    for _ in range(int(rng.integers(0, 6))):
+        k = int(rng.integers(0, len(ys)))
+        cv2.circle(holes, (int(xs[k]), int(ys[k])), int(rng.integers(1, 4)), 1, -1)
+    d[holes.astype(bool)] = 0.0
+    return d
+
+
 def _check_args(out_dir: Path, subjects: int, gestures: int, frames: int, seed: int, y_convention: str,
                 force: bool, views: str = "msra") -> None:
     if not 1 <= subjects <= 99:
@@ -217,9 +248,12 @@ def write_msra_dataset(out_dir: str | os.PathLike, subjects: int, gestures: int,
                     folder = tmp / f"P{s}" / name
                     folder.mkdir(parents=True)
                     thetas = _gesture_thetas(rng, name, frames, shape, views)
+                    sensor_rng = np.random.default_rng([seed, 3, s, g])  # the "msra" bytes stay as they were
                     joints = np.empty((frames, 21, 3), np.float32)
                     for i in range(frames):
                         depth, joints[i] = render_msra_frame(thetas[i], shape, rng)
+                        if views == "wide":
+                            depth = sensor_like(depth, sensor_rng)
                         write_depth_bin(folder / f"{i:06d}_depth.bin", depth, hand_box(depth))
                         bar.advance(task)
                     write_joint_txt(folder / "joint.txt", joints, y_convention)

@@ -71,3 +71,23 @@ def test_hand_sides_counts_the_majority_side():
     assert hand_sides(pred, gt, 50) == [(1, 2), (2, 0)]
     assert hand_sides(gt, gt, 50) == [(1, 1), (2, 2)]
     assert hand_sides(gt, gt, 1000) == []
+
+
+def test_sensor_like_depth_keeps_the_hand_and_looks_like_a_sensor():
+    from hpe_train.synth_msra import MSRA_GESTURES, _gesture_thetas, render_msra_frame, sensor_like
+    from glovelabel.synth.hand import HandShape
+
+    rng = np.random.default_rng(4)
+    shape = HandShape.sample(np.random.default_rng(1))
+    clean, _ = render_msra_frame(_gesture_thetas(rng, MSRA_GESTURES[4], 1, shape)[0], shape, rng, noise_mm=0.0)
+    outs = [sensor_like(clean, np.random.default_rng(s)) for s in range(6)]
+    hand = clean > 0
+    for d in outs:
+        assert d.dtype == np.float32 and not np.isnan(d).any()
+        assert not (d[~hand] > 0).any()                      # nothing appears off the hand
+        kept = (d > 0) & hand
+        assert 0.85 * hand.sum() < kept.sum() <= hand.sum()  # a few pixels lost, the hand remains
+        diff = d[kept] - clean[kept]
+        assert 0.2 < (diff != 0).mean() and np.median(np.abs(diff)) < 5.0  # noise and steps move many pixels
+        assert diff.max() <= 60.0 + 10.0                     # flying pixels stay near the hand
+    assert len({int((d > 0).sum()) for d in outs}) > 1    # each draw its own
