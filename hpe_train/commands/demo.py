@@ -19,6 +19,10 @@ def demo(
                                              "models/handseg-8.pt)."),
     pose_model: Optional[Path] = typer.Option(None, "--pose-model", help="Pose checkpoint (default: the shipped "
                                               "models/crossinfomobilenet-640.pt)."),
+    estimator: str = typer.Option("network", "--estimator", help="network (the pose network) or pso (fit the "
+                                  "hand model to each hand's point cloud, thesis §4; slow: ~0.1-0.3 s per hand)."),
+    fit_preset: str = typer.Option("refined", "--fit-preset", help="With --estimator pso: thesis (§4 as written) "
+                                   "or refined (see docs/fit.md)."),
     backend: str = typer.Option("torch", "--backend", help="torch or onnx (ONNX Runtime, exported in memory)."),
     smooth: bool = typer.Option(False, "--smooth", help="One Euro temporal smoothing of the joints (off by default)."),
     depth_scale: Optional[float] = typer.Option(None, "--depth-scale", help="Raw depth units per metre (1000 = mm) "
@@ -39,7 +43,8 @@ def demo(
     from hpe_train.infer.demo import DemoOptions, run_demo
 
     opts = DemoOptions(seg_model=str(seg_model) if seg_model else None,
-                       pose_model=str(pose_model) if pose_model else None, backend=backend, smooth=smooth,
+                       pose_model=str(pose_model) if pose_model else None, estimator=estimator,
+                       fit_preset=fit_preset, backend=backend, smooth=smooth,
                        depth_scale=depth_scale, intrinsics=intrinsics, max_frames=max_frames, stills=stills,
                        threads=threads, video=video, force=force, progress=not quiet)
     s = run_demo(input_path, out, opts)

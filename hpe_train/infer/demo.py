@@ -14,9 +14,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from glovelabel.errors import InputError
+from glovelabel.errors import ConfigError, InputError
 
 OUTPUTS = ("joints.jsonl", "overlay.mp4", "summary.json")
+#: ``--estimator``: the pose network, or PSO fitting of the hand model (docs/fit.md).
+ESTIMATORS = ("network", "pso")
 
 
 @dataclass(frozen=True)
@@ -25,6 +27,8 @@ class DemoOptions:
 
     seg_model: str | None = None
     pose_model: str | None = None
+    estimator: str = "network"
+    fit_preset: str = "refined"
     backend: str = "torch"
     smooth: bool = False
     depth_scale: float | None = None
@@ -60,12 +64,35 @@ def build_pipeline(opts: DemoOptions):
     if opts.threads > 0:
         torch.set_num_threads(opts.threads)
     seg_path = Path(opts.seg_model) if opts.seg_model else default_model("seg")
-    pose_path = Path(opts.pose_model) if opts.pose_model else default_model("pose")
     seg = HandSegPredictor(seg_path, backend=opts.backend, threads=opts.threads)
-    pose = NetworkPoseEstimator(pose_path, backend=opts.backend, threads=opts.threads)
-    models = {"seg": {"model": seg.name, "path": str(seg_path), "sha256": sha256(seg_path)},
-              "pose": {"model": pose.name, "path": str(pose_path), "sha256": sha256(pose_path)}}
+    models = {"seg": {"model": seg.name, "path": str(seg_path), "sha256": sha256(seg_path)}}
+    if opts.estimator == "pso":
+        pose, models["pose"] = _pso_estimator(opts)
+    else:
+        pose_path = Path(opts.pose_model) if opts.pose_model else default_model("pose")
+        pose = NetworkPoseEstimator(pose_path, backend=opts.backend, threads=opts.threads)
+        models["pose"] = {"model": pose.name, "path": str(pose_path), "sha256": sha256(pose_path)}
     return Pipeline(seg, pose, HandSmoother() if opts.smooth else None), models
+
+
+def _pso_estimator(opts: DemoOptions):
+    """The PSO model fitter (hpe_train.fit) with the ``fit_preset`` schedule, and its summary record."""
+    from hpe_train.fit.estimator import PSOEstimator
+    from hpe_train.fit.run import make_config
+
+    if opts.pose_model:
+        raise ConfigError("--pose-model does not apply to --estimator pso (it fits the hand model, no network)")
+    return PSOEstimator(make_config(opts.fit_preset)), {"model": "pso", "preset": opts.fit_preset}
+
+
+def check_options(opts: DemoOptions) -> None:
+    """ConfigError for option values no run can use (before any output is made)."""
+    if opts.estimator not in ESTIMATORS:
+        raise ConfigError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {opts.estimator!r}")
+    from hpe_train.fit.run import PRESETS
+
+    if opts.fit_preset not in PRESETS:
+        raise ConfigError(f"--fit-preset must be one of {', '.join(PRESETS)}, got {opts.fit_preset!r}")
 
 
 def _still_frames(n: int | None, k: int) -> set[int]:
@@ -100,6 +127,7 @@ def run_demo(input_path: str | Path, out: str | Path, opts: DemoOptions = DemoOp
     from hpe_train.infer.pipeline import StageTimer
 
     out = Path(out)
+    check_options(opts)
     check_out(out, opts.force)
     src = open_input(input_path, opts.depth_scale, opts.intrinsics)
     pipe, models = build_pipeline(opts)
@@ -143,7 +171,7 @@ def run_demo(input_path: str | Path, out: str | Path, opts: DemoOptions = DemoOp
             video.close()
         src.close()
     summary = {"input": str(input_path), "input_kind": src.kind, "intrinsics": src.intrinsics.to_dict(),
-               "has_color": src.has_color, "backend": opts.backend, "smooth": opts.smooth, "models": models,
+               "has_color": src.has_color, "backend": opts.backend, "estimator": opts.estimator, "smooth": opts.smooth, "models": models,
                **counts, "failures": failures, "ms_per_frame": {k: round(v, 2) for k, v in timer.mean_ms().items()},
                "outputs": {"joints": str(out / "joints.jsonl"),
                            "overlay": str(out / "overlay.mp4") if video is not None and video.frames else None,

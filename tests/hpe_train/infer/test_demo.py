@@ -95,3 +95,40 @@ def test_bad_input_is_one_line(depth_folder, ckpts, tmp_path, capsys):
     assert "no such file or folder" in err([tmp_path / "missing", "-o", tmp_path / "d"])
     assert "--backend must be one of" in err([depth_folder, "-o", tmp_path / "e", "--intrinsics",
                                               "240,240,160,120", "--backend", "tflite"])
+
+
+def test_pso_estimator_in_the_demo(depth_folder, ckpts, tmp_path, capsys):
+    base = ["demo", str(depth_folder), "--intrinsics", "241.42,241.42,160,120", "--seg-model", str(ckpts["seg"]),
+            "--quiet", "--no-video", "--stills", "0"]
+    out = tmp_path / "pso"
+    assert run_app(app, [*base, "-o", str(out), "--estimator", "pso", "--max-frames", "2"]) == 0
+    recs = read_jsonl(out / "joints.jsonl")
+    assert [r["frame"] for r in recs] == [0, 1] and all(r["hands"] or r["failure"] for r in recs)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["estimator"] == "pso" and s["models"]["pose"] == {"model": "pso", "preset": "refined"}
+    capsys.readouterr()
+    for extra, words in ((["--estimator", "pso", "--pose-model", str(ckpts["pose"])], "does not apply"),
+                         (["--estimator", "magic"], "--estimator must be one of"),
+                         (["--estimator", "pso", "--fit-preset", "x"], "--fit-preset must be one of")):
+        assert run_app(app, [*base, "-o", str(tmp_path / "bad"), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert words in err and "Traceback" not in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "bad" / "joints.jsonl").exists()
+
+
+def test_pso_estimator_on_a_segmented_hand_is_bounded(right_hand):
+    """The PSO fitter behind the demo's pipeline (the true mask stands in for HandSeg)."""
+    from hpe_train.fit.estimator import PSOEstimator
+    from hpe_train.fit.run import make_config
+    from hpe_train.infer.pipeline import Pipeline
+
+    depth, mask, intr, joints = right_hand
+
+    class TruthSeg:
+        def predict(self, depth_m, postprocess="vote"):
+            return np.where(mask, 2, 0).astype(np.uint8)
+
+    r = Pipeline(TruthSeg(), PSOEstimator(make_config("refined", seed=0))).process(depth, intr)
+    assert [h.hand for h in r.hands] == ["right"] and not r.failures
+    err = np.linalg.norm(r.hands[0].joints_mm - joints, axis=1).mean()
+    assert np.isfinite(err) and err < 25.0, err  # 14.9 mm when written
