@@ -10,8 +10,8 @@
 #         import-msra -> hpe-train pose train crossinfomobilenet-640, one subject held out
 #   then: hpe_train.infer.weights ship: fp16 weights + models/<name>.json card data (sha256)
 #
-# Sizing (env): SEG_TRAIN_RECORDINGS=24 SEG_TEST_RECORDINGS=4 SEG_FRAMES=60 SEG_EPOCHS=25
-#   POSE_SUBJECTS=6 POSE_GESTURES=17 POSE_FRAMES=30 POSE_EPOCHS=12 POSE_MAX_TRAIN_FRAMES=1200
+# Sizing (env): SEG_TRAIN_RECORDINGS=24 SEG_TEST_RECORDINGS=4 SEG_FRAMES=60 SEG_EPOCHS=75
+#   POSE_SUBJECTS=8 POSE_GESTURES=17 POSE_FRAMES=20 POSE_EPOCHS=12 POSE_MAX_TRAIN_FRAMES=2000
 #   THREADS=1 (per training process) DATA=datasets/models RUNS=runs/models OUT=models
 #   ONLY=seg|pose (one chain only; default both, one after the other unless PARALLEL=1)
 # Everything already made is reused: a rerun after a kill continues where it stopped.
@@ -23,12 +23,12 @@ PY=${PY:-.venv/bin/python}
 SEG_TRAIN_RECORDINGS=${SEG_TRAIN_RECORDINGS:-24}
 SEG_TEST_RECORDINGS=${SEG_TEST_RECORDINGS:-4}
 SEG_FRAMES=${SEG_FRAMES:-60}
-SEG_EPOCHS=${SEG_EPOCHS:-25}
-POSE_SUBJECTS=${POSE_SUBJECTS:-6}
+SEG_EPOCHS=${SEG_EPOCHS:-75}
+POSE_SUBJECTS=${POSE_SUBJECTS:-8}
 POSE_GESTURES=${POSE_GESTURES:-17}
-POSE_FRAMES=${POSE_FRAMES:-30}
+POSE_FRAMES=${POSE_FRAMES:-20}
 POSE_EPOCHS=${POSE_EPOCHS:-12}
-POSE_MAX_TRAIN_FRAMES=${POSE_MAX_TRAIN_FRAMES:-1200}
+POSE_MAX_TRAIN_FRAMES=${POSE_MAX_TRAIN_FRAMES:-2000}
 THREADS=${THREADS:-1}
 DATA=${DATA:-datasets/models}
 RUNS=${RUNS:-runs/models}

@@ -170,8 +170,9 @@ def draw_rect(canvas: np.ndarray, vp: Viewport, rect: tuple[int, int, int, int])
     cv2.rectangle(canvas, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), (255, 255, 255), 1)
 
 
-def thumbnail(rgb: np.ndarray | None, depth: np.ndarray, labels: np.ndarray, canvas_w: int, canvas_h: int,
+def thumbnail(rgb: np.ndarray | None, depth, labels: np.ndarray, canvas_w: int, canvas_h: int,
               depth_range: tuple[float, float] = (0.15, 1.5)) -> np.ndarray:
-    """A small colour + labels picture for the filmstrip (canvas pixels, as :func:`compose`)."""
+    """A small colour + labels picture for the filmstrip (canvas pixels, as :func:`compose`;
+    ``depth`` an array or a callable giving it)."""
     return compose(rgb, depth, labels, ViewOptions("colour", 0.55), canvas_w, canvas_h,
                    depth_range=depth_range)[0]

@@ -125,10 +125,12 @@ class ReviewSession:
         return self.state(ref).auto_labels(ref.index)
 
     def prefetch(self, ref: FrameRef) -> None:
-        """Read frame ``ref``'s colour and labels into the cache (safe on another thread)."""
+        """Read frame ``ref``'s colour and labels into the cache and compute its suspicion
+        statistics (safe on another thread)."""
         st = self.state(ref)
         st.colour(ref.index)
         st.labels(ref.index)
+        self.stats(ref)
 
     def colour(self, ref: FrameRef | None = None) -> np.ndarray | None:
         ref = ref or self.current

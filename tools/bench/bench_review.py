@@ -3,10 +3,14 @@
 Frames: the five real Redwood RGB-D frames cycled, with blob labels (tools/bench/bench_shards.py's
 frames; smooth synthetic ones without that folder). Measures, against the issue's targets:
 
-1. next frame fully drawn after the key, at 200x60 cells: ``n`` pressed through Pilot, the key
-   handled, the frame composed and turned into half-block cells, then the whole screen composited
-   and rendered to the terminal's escape sequences (what a real terminal would be sent);
-   p50 / p95 / max over ``--draws`` keys (target: p95 <= 50 ms);
+1. next frame fully drawn after the key, at 200x60 cells: ``n`` sent the way the terminal driver
+   sends a key (Pilot's own idle waits are not in it), until Textual has painted the screen
+   update rendered to escape codes: the key handled, the frame's drawing (made ahead while the reviewer looked at the previous one, or
+   composed and turned into half-block cells now), then the screen composited and rendered
+   to the terminal's escape sequences (what a real terminal would be sent; also timed for the
+   bound action called directly with the whole screen rendered); p50 / p95 / max over
+   ``--draws`` keys (target: p95 <= 50 ms); and the same for a held key, where every frame is
+   composed after its key;
 2. a stroke persisted after mouse-up: ``end_stroke`` (label map compressed, journal write,
    fsync) after a 20-point stroke; p95 (target <= 20 ms);
 3. mouse-move handling: one ``extend_stroke`` (the work a move event does; the redraw is
@@ -72,28 +76,69 @@ def pct(a, q) -> float:
     return float(np.percentile(np.asarray(a) * 1000, q))
 
 
+def hook_paint(app, session) -> list[tuple[float, int]]:
+    """Make the headless app render every screen update to escape codes, as it does for a real
+    terminal (headless Textual skips that step), and note (time, session position) of each."""
+    from textual._compositor import CompositorUpdate
+
+    painted: list[tuple[float, int]] = []
+    display = app._display
+
+    def _display(screen, renderable) -> None:
+        display(screen, renderable)
+        if isinstance(renderable, CompositorUpdate):
+            renderable.render_segments(app.console)
+            painted.append((time.perf_counter(), session.position))
+
+    app._display = _display
+    return painted
+
+
+async def key_to_paint(app, session, painted, key: str = "n") -> float:
+    """Seconds from a key sent the way the terminal driver sends it to the first screen update
+    painted after the cursor moved."""
+    from textual import events
+
+    pos, n = session.position, len(painted)
+    t0 = time.perf_counter()
+    ev = events.Key(key, key)
+    ev.set_sender(app)
+    app._driver.send_message(ev)
+    while time.perf_counter() - t0 < 10:
+        await asyncio.sleep(0)
+        done = [t for t, p in painted[n:] if p != pos]
+        if done:
+            return done[0] - t0
+    raise RuntimeError(f"key {key!r}: no screen update with the cursor moved within 10 s")
+
+
 async def bench_draw(path: Path, draws: int) -> dict:
     s = ReviewSession([path])
     app = make_app(s)
-    times, direct, compose = [], [], []
+    times, direct, held, compose = [], [], [], []
     async with app.run_test(size=(200, 60)) as pilot:
         fv = app.main.query_one(FrameView)
+        painted = hook_paint(app, s)
         await pilot.pause()
         for k in range(draws):
-            t0 = time.perf_counter()
-            if k % 2 == 0:  # through Pilot: the key event, the binding, and Pilot's own idle waits
-                await pilot.press("n")
-            else:  # the action the key is bound to, called directly: no Pilot waits
-                app.main.action_next()
-            update = app.screen._compositor.render_full_update()
-            update.render_segments(app.console)
-            (times if k % 2 == 0 else direct).append(time.perf_counter() - t0)
-            compose.append(fv.last_draw_s)
+            # a reviewer looks at a frame before the next key: the next frame is drawn ahead
+            # meanwhile (a thread; ~30 ms), so the key finds its drawing ready
+            await app.workers.wait_for_complete()
             await pilot.pause()
+            if k % 2 == 0:  # the key as a terminal sends it, until the screen update is painted
+                times.append(await key_to_paint(app, s, painted))
+            else:  # the bound action called directly, then the whole screen to escape codes
+                t0 = time.perf_counter()
+                app.main.action_next()
+                app.screen._compositor.render_full_update().render_segments(app.console)
+                direct.append(time.perf_counter() - t0)
+            compose.append(fv.last_draw_s)
+        for _ in range(draws):  # a held key: each key comes before anything is drawn ahead
+            held.append(await key_to_paint(app, s, painted))
         cells = (fv.size.width, fv.size.height)
         await pilot.press("q")
     s.close(merge=False)
-    return {"draw": times, "direct": direct, "compose": compose, "cells": cells}
+    return {"draw": times, "direct": direct, "held": held, "compose": compose, "cells": cells}
 
 
 def bench_strokes(path: Path, n: int = 50, fsync: bool = True) -> dict:
@@ -141,14 +186,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "bench-00000.h5"
         t0 = time.perf_counter()
-        source = write_shard(path, max(args.frames, args.draws + 1))
-        print(f"shard: {max(args.frames, args.draws + 1)} frames 640x480 ({source}), written in "
+        source = write_shard(path, max(args.frames, 2 * args.draws + 2))
+        print(f"shard: {max(args.frames, 2 * args.draws + 2)} frames 640x480 ({source}), written in "
               f"{time.perf_counter() - t0:.1f} s")
         r = asyncio.run(bench_draw(fresh(path, "draw"), args.draws))
         print(f"1. next frame drawn, frame view {r['cells'][0]}x{r['cells'][1]} cells in a 200x60 terminal, whole "
               f"screen composited to escape codes; target p95 <= 50 ms:")
-        for name, key in (("key through Pilot", "draw"), ("bound action called directly", "direct"),
-                          ("of which frame compose + cells", "compose")):
+        for name, key in (("key sent as the terminal sends it, until painted", "draw"), ("bound action called directly + whole screen", "direct"),
+                          ("of which frame compose + cells", "compose"),
+                          ("a held key (nothing drawn ahead; not the target's case)", "held")):
             v = r[key]
             print(f"   {name}: p50 {pct(v, 50):.1f} ms, p95 {pct(v, 95):.1f} ms, max {pct(v, 100):.1f} ms")
         r = bench_strokes(fresh(path, "strokes"))

@@ -33,7 +33,8 @@ class Filmstrip(Widget):
         key = hash(lab.tobytes()[::97])  # cheap change check: a sample of the label bytes
         got = self._thumbs.get(ref)
         if got is None or got[0] != key:
-            canvas = thumbnail(s.colour(ref), s.depth(ref), lab, THUMB_W, 2 * THUMB_H)
+            # depth is read only for a shard without colour
+            canvas = thumbnail(s.colour(ref), lambda: s.depth(ref), lab, THUMB_W, 2 * THUMB_H)
             got = self._thumbs[ref] = (key, canvas_strips(canvas))
             if len(self._thumbs) > 64:
                 self._thumbs.pop(next(iter(self._thumbs)))

@@ -5,6 +5,7 @@ by a line), fill and blob deletion on a click, GrabCut on a dragged rectangle.""
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from textual import events
@@ -16,6 +17,20 @@ from glovelabel.review.render import ViewOptions, Viewport, compose, draw_cursor
 from glovelabel.review.session import ReviewSession
 from glovelabel.review.store import ReadOnlyError
 from glovelabel.review.widgets.cells import canvas_strips
+from glovelabel.review.widgets.filmstrip import SPAN
+
+_KEEP_DRAWINGS = 4  # drawings kept: the current frame, the one drawn ahead, a step back
+
+
+@dataclass
+class _Drawn:
+    """Frame drawn at one size and view: the canvas (RGB pixels), its viewport, its cells."""
+
+    key: tuple
+    inputs: tuple
+    canvas: np.ndarray
+    vp: Viewport
+    strips: list[Strip]
 
 
 class FrameView(Widget):
@@ -47,31 +62,87 @@ class FrameView(Widget):
         self.last_draw_s = 0.0  #: seconds the last redraw took (compose + cells)
         self.last_move_s = 0.0  #: seconds the last mouse-move handling took
         self._redraw_pending = False
+        self._drawn: dict = {}  # FrameRef -> _Drawn, oldest first
 
     # -- drawing ------------------------------------------------------------------------------
+    def _key(self, ref) -> tuple:
+        o = self.options
+        return (ref, o.view, o.opacity, o.outline, o.zoom, o.centre, self.size.width, self.size.height)
+
+    def _inputs(self, ref) -> tuple:
+        """The arrays a drawing of ``ref`` is made from: a drawing is reused only while they are
+        the very same objects (an edit or a merge makes new ones; a stroke is never cached)."""
+        s = self.session
+        auto = s.auto_labels(ref) if self.options.view == "compare" else None
+        return s.labels(ref), s.colour(ref), auto
+
+    def _draw(self, ref) -> _Drawn:
+        """Compose frame ``ref`` at the widget's size and turn it into cells."""
+        s, w, h = self.session, self.size.width, self.size.height
+        labels, rgb, auto = inputs = self._inputs(ref)
+        canvas, vp = compose(rgb, lambda: s.depth(ref), labels, self.options, w, 2 * h, auto,
+                             s.state(ref).shard.meta.depth_range_m)
+        return _Drawn(self._key(ref), inputs, canvas, vp, canvas_strips(canvas))
+
+    def _drawing(self, ref) -> _Drawn:
+        got = self._drawn.get(ref)
+        if (got is not None and not self.session.stroking and got.key == self._key(ref)
+                and all(a is b for a, b in zip(got.inputs, self._inputs(ref), strict=True))):
+            return got
+        got = self._draw(ref)
+        if not self.session.stroking:
+            self._keep(ref, got)
+        return got
+
+    def _keep(self, ref, drawn: _Drawn) -> None:
+        self._drawn[ref] = drawn
+        while len(self._drawn) > _KEEP_DRAWINGS:
+            self._drawn.pop(next(iter(self._drawn)))
+
     def redraw(self) -> None:
-        """Compose the current frame at the widget's size and schedule a repaint."""
+        """Draw the current frame at the widget's size (reusing the drawing made ahead of the
+        key when it still matches), the cursor on top, and schedule a repaint."""
         t0 = time.perf_counter()
-        w, h = self.size.width, self.size.height
-        if w <= 0 or h <= 0:
+        if self.size.width <= 0 or self.size.height <= 0:
             return
-        s, opts = self.session, self.options
-        st = s.state()
-        auto = s.auto_labels() if opts.view == "compare" else None
-        canvas, self._vp = compose(s.colour(), s.depth, s.labels(), opts, w, 2 * h, auto,
-                                   st.shard.meta.depth_range_m)
-        self._overlay(canvas)
-        self._strips = canvas_strips(canvas)
+        d = self._drawing(self.session.current)
+        self._vp = d.vp
+        self._strips = self._with_overlay(d)
         self.last_draw_s = time.perf_counter() - t0
         self.refresh()
-        self._prefetch()
+        # drawing ahead after the screen is painted: a thread started now would hold the GIL
+        # while this frame is rendered to the terminal
+        self.call_after_refresh(self._prefetch)
+
+    def _with_overlay(self, d: _Drawn) -> list[Strip]:
+        # the cursor touches a few rows: only those are turned into cells again
+        canvas = d.canvas.copy()
+        self._overlay(canvas)
+        rows = np.flatnonzero((canvas != d.canvas).any(axis=(1, 2)))
+        strips = list(d.strips)
+        for r in np.unique(rows // 2).tolist():
+            if r < len(strips):
+                strips[r] = canvas_strips(canvas[2 * r:2 * r + 2])[0]
+        return strips
 
     def _prefetch(self) -> None:
-        # the next frame's colour and labels are read on a thread while the reviewer looks at
-        # this one (the JPEG decoder and zlib release the GIL); the next key finds them cached
+        # the next frame is read and drawn on a thread while the reviewer looks at this one (the
+        # JPEG decoder and zlib release the GIL; the rest runs while the app waits for a key):
+        # the next key finds its drawing ready (docs/review.md has the measurement)
         nxt = self.session.neighbour(self.session.current, 1)
-        if nxt is not None and not self.session.stroking:
-            self.run_worker(lambda: self.session.prefetch(nxt), thread=True, group="prefetch", exclusive=True)
+        if nxt is not None and not self.session.stroking and nxt not in self._drawn:
+            self.run_worker(lambda: self._draw_ahead(nxt), thread=True, group="prefetch", exclusive=True)
+
+    def _draw_ahead(self, ref) -> None:
+        s = self.session
+        s.prefetch(ref)
+        # what the next key needs besides this drawing: the statistics of the frame after it
+        # (the status bar's suspicion compares neighbours) and the filmstrip's new thumbnail
+        for far in (s.neighbour(ref, 1), s.neighbour(ref, SPAN)):
+            if far is not None:
+                s.prefetch(far)
+        if not self.session.stroking and self.size.width > 0 and self.size.height > 0:
+            self._keep(ref, self._draw(ref))
 
     def _overlay(self, canvas: np.ndarray) -> None:
         tool = self.session.tool
