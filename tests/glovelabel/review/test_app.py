@@ -110,3 +110,35 @@ def test_rebinding_from_the_keymap(shard):
 
     assert asyncio.run(run()) == (1, 1)
     s.close(merge=False)
+
+
+
+def _shown(fv: FrameView) -> list[str]:
+    """The frame view's cells as text + styles (what the terminal is sent for each row)."""
+    return [repr(strip._segments) for strip in fv._strips]
+
+
+def test_next_frame_drawn_ahead_and_never_stale(shard):
+    from glovelabel.review.widgets.cells import canvas_strips
+
+    s = ReviewSession([shard])
+
+    async def run():
+        app = make_app(s)
+        async with app.run_test(size=SIZE) as pilot:
+            fv = app.main.query_one(FrameView)
+            await pilot.pause()
+            await app.workers.wait_for_complete()
+            ahead = fv._drawn.get(s.neighbour(s.current, 1))  # drawn while frame 0 is shown
+            await pilot.press("n")
+            used_ahead = ahead is not None and all(a is b for a, b in zip(fv._strips, ahead.strips, strict=True))
+            before = _shown(fv)
+            await pilot.press("s")  # swap hands: new labels, so the drawing must be made again
+            now = [repr(x._segments) for x in canvas_strips(fv._draw(s.current).canvas)]
+            await pilot.press("q")
+        return used_ahead, before, _shown(fv), now
+
+    used_ahead, before, after, now = asyncio.run(run())
+    assert used_ahead  # the key showed the drawing made ahead, not a new one
+    assert after == now and after != before  # after the edit: the new labels, not the old drawing
+    s.close(merge=False)
