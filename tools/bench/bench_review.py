@@ -122,7 +122,9 @@ async def bench_draw(path: Path, draws: int) -> dict:
         await pilot.pause()
         for k in range(draws):
             # a reviewer looks at a frame before the next key: the next frame is drawn ahead
-            # meanwhile (a thread; ~30 ms), so the key finds its drawing ready
+            # meanwhile (a thread started 60 ms after the last key, ~30 ms), so the key finds
+            # its drawing ready; 0.15 s is a quick look (a held key is timed below)
+            await asyncio.sleep(0.15)
             await app.workers.wait_for_complete()
             await pilot.pause()
             if k % 2 == 0:  # the key as a terminal sends it, until the screen update is painted

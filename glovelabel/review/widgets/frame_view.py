@@ -20,6 +20,7 @@ from glovelabel.review.widgets.cells import canvas_strips
 from glovelabel.review.widgets.filmstrip import SPAN
 
 _KEEP_DRAWINGS = 4  # drawings kept: the current frame, the one drawn ahead, a step back
+AHEAD_DELAY_S = 0.06  # s without a key before the next frame is drawn ahead
 
 
 @dataclass
@@ -63,6 +64,7 @@ class FrameView(Widget):
         self.last_move_s = 0.0  #: seconds the last mouse-move handling took
         self._redraw_pending = False
         self._drawn: dict = {}  # FrameRef -> _Drawn, oldest first
+        self._ahead_timer = None
 
     # -- drawing ------------------------------------------------------------------------------
     def _key(self, ref) -> tuple:
@@ -110,9 +112,12 @@ class FrameView(Widget):
         self._strips = self._with_overlay(d)
         self.last_draw_s = time.perf_counter() - t0
         self.refresh()
-        # drawing ahead after the screen is painted: a thread started now would hold the GIL
-        # while this frame is rendered to the terminal
-        self.call_after_refresh(self._prefetch)
+        # the next frame is drawn ahead once no key has come for AHEAD_DELAY_S: a thread started
+        # at once would hold the GIL while this frame is rendered to the terminal, and a held
+        # key (repeating every ~30 ms) would start one per frame that only competes with it
+        if self._ahead_timer is not None:
+            self._ahead_timer.stop()
+        self._ahead_timer = self.set_timer(AHEAD_DELAY_S, self._prefetch)
 
     def _with_overlay(self, d: _Drawn) -> list[Strip]:
         # the cursor touches a few rows: only those are turned into cells again
@@ -135,13 +140,17 @@ class FrameView(Widget):
 
     def _draw_ahead(self, ref) -> None:
         s = self.session
+
+        def wanted() -> bool:  # a held key moves on faster than this: then stop, do not compete
+            return not s.stroking and s.neighbour(s.current, 1) == ref
+
         s.prefetch(ref)
         # what the next key needs besides this drawing: the statistics of the frame after it
         # (the status bar's suspicion compares neighbours) and the filmstrip's new thumbnail
         for far in (s.neighbour(ref, 1), s.neighbour(ref, SPAN)):
-            if far is not None:
+            if far is not None and wanted():
                 s.prefetch(far)
-        if not self.session.stroking and self.size.width > 0 and self.size.height > 0:
+        if wanted() and self.size.width > 0 and self.size.height > 0:
             self._keep(ref, self._draw(ref))
 
     def _overlay(self, canvas: np.ndarray) -> None:

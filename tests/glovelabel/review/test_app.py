@@ -127,7 +127,7 @@ def test_next_frame_drawn_ahead_and_never_stale(shard):
         app = make_app(s)
         async with app.run_test(size=SIZE) as pilot:
             fv = app.main.query_one(FrameView)
-            await pilot.pause()
+            await pilot.pause(0.2)  # the reviewer looks at frame 0: frame 1 is drawn ahead
             await app.workers.wait_for_complete()
             ahead = fv._drawn.get(s.neighbour(s.current, 1))  # drawn while frame 0 is shown
             await pilot.press("n")
