@@ -17,8 +17,8 @@ over frames where the hand is visible with enough points. Variants:
 Usage: PYTHONPATH=. .venv/bin/python tools/bench/bench_fit.py [--sequences 3] [--frames 30]
        [--variants thesis,refined] [--threads 1] [--first-seed 100] [--markdown]
 
-The network (CrossInfoMobileNet) belongs beside the fit in this report; no trained pose
-checkpoint is shipped yet, so the report says it was skipped.
+  network: ...    the pose network (--network, default the shipped CrossInfoMobileNet-640) on
+                  the same frames and masks, one thread (no scale: it has none)
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import argparse
 import dataclasses
 import os
 import time
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -37,6 +38,7 @@ from glovelabel.synth.hand import HandShape  # noqa: E402
 from glovelabel.synth.scene import SyntheticSequence  # noqa: E402
 from hpe_train.fit import FitConfig, PSOEstimator, Weights  # noqa: E402
 
+SHIPPED_POSE = Path(__file__).resolve().parents[2] / "models" / "crossinfomobilenet-640.pt"
 INTR = Intrinsics(241.42, 241.42, 160.0, 120.0, 320, 240)
 TIPS = [4, 8, 12, 16, 20]
 TRUE_SCALES: list[float] = []
@@ -69,8 +71,9 @@ def render_sequences(n_seq: int, n_frames: int, side: str, first_seed: int = 100
     return out
 
 
-def run_variant(cfg: FitConfig, seqs) -> dict:
-    est = PSOEstimator(cfg)
+def run_variant(est, seqs) -> dict:
+    """Fit every frame of ``seqs`` with ``est`` (a PSOEstimator or the network's estimator: the
+    same interface), reset between sequences."""
     cpu, wall, tips, joints, per_seq, scales = [], [], [], [], [], []
     for frames in seqs:
         est.reset()
@@ -86,7 +89,7 @@ def run_variant(cfg: FitConfig, seqs) -> dict:
             seq_tips.append(err[TIPS].mean())
             joints.append(err.mean())
         per_seq.append(float(np.mean(seq_tips)) / 10.0 if seq_tips else float("nan"))
-        scales.append(est.scale("left"))
+        scales.append(est.scale("left") if hasattr(est, "scale") else float("nan"))
         tips += seq_tips
     return {"cpu_ms": 1e3 * float(np.median(cpu)), "wall_ms": 1e3 * float(np.median(wall)),
             "tip_cm": per_seq, "scale": scales, "joint_mm": float(np.mean(joints)) if joints else float("nan"),
@@ -101,6 +104,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="threads per penalty evaluation (1 or 2)")
     ap.add_argument("--first-seed", type=int, default=100, help="seed of the first sequence")
     ap.add_argument("--markdown", action="store_true", help="also print the Table 2-style report as markdown")
+    ap.add_argument("--network", default=str(SHIPPED_POSE),
+                    help="pose checkpoint run on the same frames beside the fit ('' to skip; default: the shipped one)")
     args = ap.parse_args()
     t0 = time.perf_counter()
     seqs = render_sequences(args.sequences, args.frames, "left", args.first_seed)
@@ -111,16 +116,26 @@ def main() -> None:
         cfg = VARIANTS[name]
         if args.threads != 1:
             cfg = dataclasses.replace(cfg, threads=args.threads)
-        r = run_variant(cfg, seqs)
-        rows.append((name, r))
-        tips = "  ".join(f"{v:5.2f}" for v in r["tip_cm"])
-        print(f"{name:14s} {r['cpu_ms']:7.1f} {r['wall_ms']:8.1f} {r['joint_mm']:9.1f}  {tips}  ({r['fitted']}/{r['frames']})",
-              flush=True)
+        rows.append((name, run_variant(PSOEstimator(cfg), seqs)))
+        report(name, rows[-1][1])
+    network = None
+    if args.network and Path(args.network).is_file():
+        from hpe_train.infer.pose import NetworkPoseEstimator
+
+        network = Path(args.network)
+        rows.append((f"network: {network.name}", run_variant(NetworkPoseEstimator(network, threads=1), seqs)))
+        report(rows[-1][0], rows[-1][1])
     if args.markdown:
-        print(markdown(rows, args.first_seed))
+        print(markdown(rows, args.first_seed, network))
 
 
-def markdown(rows, first_seed: int) -> str:
+def report(name: str, r: dict) -> None:
+    tips = "  ".join(f"{v:5.2f}" for v in r["tip_cm"])
+    print(f"{name:14s} {r['cpu_ms']:7.1f} {r['wall_ms']:8.1f} {r['joint_mm']:9.1f}  {tips}  ({r['fitted']}/{r['frames']})",
+          flush=True)
+
+
+def markdown(rows, first_seed: int, network: Path | None) -> str:
     """The Table 2-style report: per variant CPU / wall ms, mean joint error, fingertip error
     per sequence, estimated vs true scale; the network's row when a checkpoint is given."""
     seeds = " / ".join(str(first_seed + i) for i in range(len(TRUE_SCALES)))
@@ -130,9 +145,8 @@ def markdown(rows, first_seed: int) -> str:
         out.append(f"| `{name}` | {r['cpu_ms']:.0f} | {r['wall_ms']:.0f} | {r['joint_mm']:.1f} | "
                    + " / ".join(f"{v:.2f}" for v in r["tip_cm"]) + " | "
                    + " / ".join(f"{v:.2f}" for v in r["scale"]) + " |")
-    out.append("")
-    out.append("CrossInfoMobileNet on the same frames: skipped, no trained pose checkpoint is shipped "
-               "(issue 16 asks for it beside the fit when one is available).")
+    if network is None:
+        out += ["", "The pose network on the same frames: skipped, no pose checkpoint (--network)."]
     return "\n".join(out)
 
 
