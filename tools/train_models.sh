@@ -7,11 +7,14 @@
 #         handseg-8 (the docs/segmentation.md CPU recipe: 160x128 windows, cosine, EMA) -> seg eval
 #         on held-out recordings (other seeds) against the ground truth
 #   pose: hpe_train.synth_msra --views wide (right hands, palm and back towards the camera) ->
-#         import-msra -> hpe-train pose train crossinfomobilenet-640, one subject held out
+#         import-msra, plus hpe_train.pose.scenedata (every hand of rendered recordings, left ones
+#         mirrored) -> hpe-train pose train crossinfomobilenet-640 on both, one subject of each
+#         held out
 #   then: hpe_train.infer.weights ship: fp16 weights + models/<name>.json card data (sha256)
 #
 # Sizing (env): SEG_TRAIN_RECORDINGS=24 SEG_TEST_RECORDINGS=4 SEG_FRAMES=60 SEG_EPOCHS=75
-#   POSE_SUBJECTS=8 POSE_GESTURES=17 POSE_FRAMES=20 POSE_EPOCHS=12 POSE_MAX_TRAIN_FRAMES=2000
+#   POSE_SUBJECTS=8 POSE_GESTURES=17 POSE_FRAMES=20 POSE_SCENES=20 POSE_SCENE_FRAMES=60
+#   POSE_EPOCHS=10 POSE_MAX_TRAIN_FRAMES=2500
 #   THREADS=1 (per training process) DATA=datasets/models RUNS=runs/models OUT=models
 #   ONLY=seg|pose (one chain only; default both, one after the other unless PARALLEL=1)
 # Everything already made is reused: a rerun after a kill continues where it stopped.
@@ -27,8 +30,10 @@ SEG_EPOCHS=${SEG_EPOCHS:-75}
 POSE_SUBJECTS=${POSE_SUBJECTS:-8}
 POSE_GESTURES=${POSE_GESTURES:-17}
 POSE_FRAMES=${POSE_FRAMES:-20}
-POSE_EPOCHS=${POSE_EPOCHS:-12}
-POSE_MAX_TRAIN_FRAMES=${POSE_MAX_TRAIN_FRAMES:-2000}
+POSE_EPOCHS=${POSE_EPOCHS:-10}
+POSE_SCENES=${POSE_SCENES:-20}
+POSE_SCENE_FRAMES=${POSE_SCENE_FRAMES:-60}
+POSE_MAX_TRAIN_FRAMES=${POSE_MAX_TRAIN_FRAMES:-2500}
 THREADS=${THREADS:-1}
 DATA=${DATA:-datasets/models}
 RUNS=${RUNS:-runs/models}
@@ -70,10 +75,17 @@ pose_chain() {
   if [ ! -f "$DATA/pose-shards/manifest.json" ]; then
     $HT import-msra "$DATA/pose-msra" -o "$DATA/pose-shards" --force --no-progress
   fi
+  # hands cut out of rendered recordings (forearm, sleeve, body behind, a sensor's artefacts):
+  # the lone MSRA-like hands alone left the network no better than the mean pose on them
+  echo "== pose data: $POSE_SCENES scene recordings x $POSE_SCENE_FRAMES frames, every visible hand"
+  $PY -m hpe_train.pose.scenedata "$DATA/pose-scenes" --recordings "$POSE_SCENES" --frames "$POSE_SCENE_FRAMES" \
+    --seed 5000 --quiet
+  $PY -m hpe_train.pose.scenedata mix "$DATA/pose-mix" "$DATA/pose-shards" "$DATA/pose-scenes"
+  test_subject="$test_subject,S$((POSE_SCENES - 1))"
   if [ ! -f "$run/done.json" ]; then
     local resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
     echo "== pose train crossinfomobilenet-640 ($POSE_EPOCHS epochs, $test_subject held out) -> $run"
-    $HT pose train --data "$DATA/pose-shards" --out "$run" --test-subjects "$test_subject" \
+    $HT pose train --data "$DATA/pose-mix" --out "$run" --test-subjects "$test_subject" \
       --model crossinfomobilenet-640 --epochs "$POSE_EPOCHS" --batch-size 16 \
       --max-train-frames "$POSE_MAX_TRAIN_FRAMES" --threads "$THREADS" --workers 0 --device cpu \
       --no-progress "${resume[@]}"
