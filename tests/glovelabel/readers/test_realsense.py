@@ -382,3 +382,31 @@ def test_image_messages_to_arrays():
     short.data = short.data[:-3]
     with pytest.raises(ImageError, match="needs 70 bytes"):
         depth_array(short)
+
+
+def test_hpe_train_demo_on_a_bag(tmp_path):
+    """`hpe-train demo take.bag` reads the bag through the same reader: one JSON line per frame,
+    in order, each with hands or the reason there are none (a box scene: no hand)."""
+    import torch
+
+    from glovelabel.cliutil import run_app
+    from hpe_train.cli import app
+    from hpe_train.engine import save_checkpoint
+    from hpe_train.infer.jsonl import read_jsonl
+    from hpe_train.models.registry import create_model
+
+    ck = {}
+    for task, name, cfg in (("seg", "handseg-8", {"size": [160, 112], "depth_range_m": [0.15, 1.5]}),
+                            ("pose", "crossinfomobilenet-64", {"cube_mm": 175.0})):
+        torch.manual_seed(0)
+        ck[task] = tmp_path / f"{task}.pt"  # untrained, seeded: the test is about reading the bag
+        save_checkpoint(ck[task], model=create_model(name), optimizer=None, epoch=1, config={"model": name, **cfg},
+                        metrics={})
+    path = write_librealsense_bag(tmp_path / "take.bag", n=4)
+    out = tmp_path / "demo"
+    rc = run_app(app, ["demo", str(path), "-o", str(out), "--seg-model", str(ck["seg"]), "--pose-model",
+                       str(ck["pose"]), "--quiet", "--no-video", "--stills", "0"])
+    assert rc == 0
+    recs = read_jsonl(out / "joints.jsonl")
+    assert [r["frame"] for r in recs] == list(range(4))
+    assert all(r["hands"] or r["failure"] for r in recs)
