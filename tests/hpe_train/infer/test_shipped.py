@@ -22,9 +22,11 @@ REAL = ROOT.parent / "shared" / "data" / "real"
 if not REAL.is_dir():
     REAL = Path("/work/shared/data/real")
 SAMPLE = ROOT / "datasets" / "sample"
-# Bounds on the bundled sample, set from the shipped models' measured figures (docs/models.md) with margin.
-DETECTION_MIN = 0.9
-MEAN_ERROR_MAX_MM = 60.0
+# Bounds on the bundled sample, from the shipped models' measured figures (docs/models.md:
+# detection 0.89 / 0.83, mean joint error 51 / 68 mm, centroid-aligned 28 / 36 mm) with margin.
+DETECTION_MIN = 0.75
+MEAN_ERROR_MAX_MM = 85.0
+ALIGNED_ERROR_MAX_MM = 45.0
 MODELS = ROOT / "models"
 
 pytestmark = [pytest.mark.slow,
@@ -59,3 +61,32 @@ def test_sample_hands_found_and_joints_bounded(tmp_path):
         assert v["visible_frames"] == 75
         assert v["detection_rate"] >= DETECTION_MIN, (side, v)
         assert v["mean_joint_error_mm"] <= MEAN_ERROR_MAX_MM, (side, v)
+        assert v["centroid_aligned_error_mm"] <= ALIGNED_ERROR_MAX_MM, (side, v)
+
+
+def test_shipped_pose_beats_the_mean_pose_on_exact_masks():
+    """The pose network alone, on the sample's scene (tools/make_sample.py: easy, seed 7) at
+    320x240 with the renderer's exact hand masks: its centroid-aligned error is below that of the
+    mean pose of the very frames it is scored on (measured 19 / 27 mm against 24 / 35 mm)."""
+    import numpy as np
+
+    from glovelabel.synth.scene import DEFAULT_INTRINSICS, SyntheticSequence
+    from hpe_train.infer.pose import NetworkPoseEstimator
+
+    intr = DEFAULT_INTRINSICS.resized(320, 240)
+    seq = SyntheticSequence("easy", 7, 75, intr)
+    est = NetworkPoseEstimator(MODELS / "crossinfomobilenet-640.pt", threads=1)
+    for side, lab in (("left", 1), ("right", 2)):
+        pred, true = [], []
+        for i in range(0, 75, 3):
+            f = seq.frame(i)
+            e = est.estimate(f.depth, f.labels == lab, intr, side)
+            if e.failure is None:
+                pred.append(e.joints_mm - e.joints_mm.mean(0))
+                g = f.joints[side] * 1000.0
+                true.append(g - g.mean(0))
+        assert len(pred) >= 15, side
+        pred, true = np.asarray(pred), np.asarray(true)
+        err = np.linalg.norm(pred - true, axis=2).mean()
+        base = np.linalg.norm(true.mean(0) - true, axis=2).mean()
+        assert np.isfinite(err) and err < base, (side, err, base)
