@@ -294,18 +294,22 @@ def generator_string(scene: str, seed: int, n_frames: int) -> str:
 
 
 def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "easy", *, force: bool = False,
-               progress: bool = True, intr: Intrinsics | None = None, jobs: int = 1) -> dict:
+               progress: bool = True, intr: Intrinsics | None = None, jobs: int = 1, stress: str = "") -> dict:
     """Render a synthetic recording ``out`` (.mov/.mkv) with ``.gt.h5`` and ``.intrinsics.json``.
 
     ``intr`` defaults to 640x480 (``scene.DEFAULT_INTRINSICS``). ``jobs`` > 1 renders frames in
     that many worker processes (the output is identical: every frame has its own random
-    stream). Returns a summary dict (paths, frames, per-hand visible fractions, seconds).
+    stream). ``stress``: ``key=value,...`` overrides of the preset's stress conditions
+    (:func:`glovelabel.synth.stress.parse_stress`). Returns a summary dict (paths, frames, per-hand visible fractions, seconds).
     Raises InputError / ConfigError for bad input before anything is written.
     """
     import time
 
     from glovelabel.errors import ConfigError
+    from dataclasses import replace
+
     from glovelabel.synth.scene import DEFAULT_INTRINSICS, FPS, PRESETS, SyntheticSequence
+    from glovelabel.synth.stress import parse_stress
 
     if n_frames < 1:
         raise ConfigError(f"--frames must be at least 1, got {n_frames}")
@@ -315,10 +319,16 @@ def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "e
         raise ConfigError(f"--seed must be >= 0, got {seed}")
     if not 1 <= jobs <= 64:
         raise ConfigError(f"--jobs must be in 1..64, got {jobs}")
+    preset = PRESETS[scene]
+    if stress:
+        try:
+            preset = replace(preset, stress=parse_stress(stress, preset.stress))
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
     paths = check_output(out, force)
     intr = intr or DEFAULT_INTRINSICS
-    seq = SyntheticSequence(scene, seed, n_frames, intr, FPS)
-    gen = generator_string(scene, seed, n_frames)
+    seq = SyntheticSequence(preset, seed, n_frames, intr, FPS)
+    gen = generator_string(scene, seed, n_frames) + (f" stress={stress}" if stress else "")
     vis = {"left": 0, "right": 0}
     t0 = time.perf_counter()
     with create_recording(paths["recording"], intr, FPS, gen, gt_frames=n_frames, gt_attrs=_gt_attrs(seq)) as (rec, gt):
@@ -340,7 +350,7 @@ def synthesize(out: str | os.PathLike, n_frames: int, seed: int, scene: str = "e
 _WORKER_SEQ = None
 
 
-def _init_worker(preset: str, seed: int, n_frames: int, intr: Intrinsics, fps: int) -> None:
+def _init_worker(preset, seed: int, n_frames: int, intr: Intrinsics, fps: int) -> None:
     global _WORKER_SEQ
     from glovelabel.synth.scene import SyntheticSequence
 
@@ -362,7 +372,7 @@ def _frames(seq, jobs: int):
 
     # spawn, not fork: the parent holds open PyAV/HDF5 handles and maybe threads.
     ex = ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                             initargs=(seq.preset.name, seq.seed, seq.n_frames, seq.intr, seq.fps))
+                             initargs=(seq.preset, seq.seed, seq.n_frames, seq.intr, seq.fps))
     try:
         pending: deque = deque()
         nxt = 0

@@ -25,6 +25,7 @@ from glovelabel.synth.primitives import MATTE, PLASTIC, SKIN, Box, Capsule, Elli
 from glovelabel.synth.primitives import RoundedCone, Sphere, euler_rotation
 from glovelabel.synth.render import HandInstance, Light, Scene, render
 from glovelabel.synth.sensor import SensorModel, apply_color_effects, apply_depth_effects
+from glovelabel.synth.stress import Lookalike, StressConfig, gain_track, make_lookalike, near_hue
 
 #: Recording resolution and intrinsics of ``glovelabel synth`` (pixels at 640x480).
 DEFAULT_INTRINSICS = Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
@@ -32,7 +33,7 @@ FPS = 30
 
 # Random-stream ids: each part of the scene draws from its own stream, so changing e.g. the
 # number of clutter objects does not change the motion of the same seed.
-_S_LAYOUT, _S_MOTION, _S_DRIFT, _S_FRAME = 1, 2, 3, 4
+_S_LAYOUT, _S_MOTION, _S_DRIFT, _S_FRAME, _S_STRESS = 1, 2, 3, 4, 5
 
 
 def hsv_to_rgb(hsv_cv: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -69,6 +70,7 @@ class ScenePreset:
     wall_depth_m: tuple[float, float] = (1.6, 2.2)
     motion: MotionConfig = field(default_factory=MotionConfig)
     sensor: SensorModel = field(default_factory=SensorModel)
+    stress: StressConfig = field(default_factory=StressConfig)  #: off in easy and hard (synth.stress)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -89,6 +91,20 @@ PRESETS: dict[str, ScenePreset] = {
                            color_noise_sigma=4.0, jpeg_quality=70),
     ),
 }
+
+#: The stress scenes (glovelabel.synth.stress): the easy scene plus one condition each, so each
+#: condition's effect on the labelling is measured alone; the seed draws the condition's free values.
+_STRESS = {
+    "exposure-up": StressConfig(exposure_ramp=0.25),
+    "exposure-down": StressConfig(exposure_ramp=-0.25),
+    "flicker": StressConfig(flicker_amp=0.12),
+    "lookalike-static": StressConfig(lookalike="static"),
+    "lookalike-moving": StressConfig(lookalike="moving"),
+    "skin-glove": StressConfig(glove_near_skin=14.0),
+    "sleeves": StressConfig(sleeve_hue_offset=14.0),
+}
+STRESS_SCENES = tuple(_STRESS)
+PRESETS.update({name: replace(PRESETS["easy"], name=name, stress=cfg) for name, cfg in _STRESS.items()})
 
 
 def get_preset(name: str) -> ScenePreset:
@@ -147,12 +163,22 @@ class Layout:
     shapes: dict              # side -> HandShape (one person: the right is the left's twin)
     clutter_kinds: tuple      # per clutter object: "random", "close_hue" or "nasty"
     body_z: float             # depth of the torso centre, metres
+    glove_hsv: dict = field(default_factory=dict)  # side -> OpenCV HSV of the glove (before the drift)
+    sleeve_rgb: tuple | None = None  # the sleeves' colour (None: the shirt's)
+    lookalike: Lookalike | None = None  # synth.stress's look-alike object
 
 
-def make_layout(rng: np.random.Generator, preset: ScenePreset) -> Layout:
-    """Sample wall, table, person (face, torso) and clutter for one recording."""
+def make_layout(rng: np.random.Generator, preset: ScenePreset, srng: np.random.Generator | None = None) -> Layout:
+    """Sample wall, table, person (face, torso) and clutter for one recording; ``srng`` draws
+    the stress conditions' values (``preset.stress``; its own stream: ``rng`` draws the same)."""
     gl, gr = preset.glove_left_hsv, preset.glove_right_hsv
     skin = _skin(rng)
+    st, srng = preset.stress, srng if srng is not None else np.random.default_rng(0)
+    if st.glove_near_skin > 0:
+        # an orange / tan glove: hue next to the skin's, more saturated than skin
+        sh = rgb_to_hsv(skin)[0]
+        gl = (near_hue(srng, sh, (0.5 * st.glove_near_skin, st.glove_near_skin)), srng.uniform(170, 220),
+              srng.uniform(170, 220))
     shirt = hsv_to_rgb((_far_hue(rng, [gl[0], gr[0]], 25.0), rng.uniform(20, 160), rng.uniform(60, 200)))
     zb = rng.uniform(*preset.body_depth_m)
     xb = rng.normal(0.0, 0.04)
@@ -194,7 +220,19 @@ def make_layout(rng: np.random.Generator, preset: ScenePreset) -> Layout:
     sx = 0.19
     shoulders = {"left": np.array([xb + sx, -0.05, zb]), "right": np.array([xb - sx, -0.05, zb])}
     shape = HandShape.sample(rng)
-    return Layout(tuple(prims), shoulders, skin, shirt, {"left": shape, "right": shape}, tuple(kinds), float(zb))
+    gloves = {"left": tuple(gl), "right": tuple(gr)}
+    sleeve = None
+    if st.sleeve_hue_offset > 0:
+        g = gloves[str(srng.choice(("left", "right")))]
+        sleeve = hsv_to_rgb((near_hue(srng, g[0], (0.6 * st.sleeve_hue_offset, st.sleeve_hue_offset)),
+                             g[1] * srng.uniform(0.6, 0.95), g[2] * srng.uniform(0.6, 1.0)))
+    look = make_lookalike(st, srng, gloves, table_y, float(zb))
+    if look is not None and not look.moving:
+        prims.append(Box(center=look.centre, half_size=(look.half_m, look.half_m * 0.8, look.half_m),
+                         rotation=euler_rotation(0, srng.uniform(-40, 40), 0), rounding=0.005,
+                         color=hsv_to_rgb(look.hsv), material=PLASTIC))
+    return Layout(tuple(prims), shoulders, skin, shirt, {"left": shape, "right": shape}, tuple(kinds), float(zb),
+                  gloves, sleeve, look)
 
 
 def _clutter(rng: np.random.Generator, rgb, table_y: float, z_wall: float, near: bool):
@@ -256,7 +294,8 @@ class SyntheticSequence:
             raise ValueError(f"n_frames must be >= 1, got {n_frames}")
         self.seed, self.n_frames, self.intr, self.fps = int(seed), int(n_frames), intr, int(fps)
         p = self.preset
-        self.layout = make_layout(np.random.default_rng([self.seed, _S_LAYOUT]), p)
+        self.layout = make_layout(np.random.default_rng([self.seed, _S_LAYOUT]), p,
+                                  np.random.default_rng([self.seed, _S_STRESS]))
         self.sensor = replace(p.sensor, focal_baseline_px_m=intr.fx * p.baseline_m,
                               max_shadow_px=int(np.ceil(p.sensor.max_shadow_px * intr.width / 640)),
                               speckle_radius_px=p.sensor.speckle_radius_px * intr.width / 640,
@@ -284,12 +323,15 @@ class SyntheticSequence:
         self.light_gain = 1.0 + track(p.light_intensity_drift, 1)[:, 0]
         self.light_angles = track(p.light_direction_drift_deg, 2)
         self.exposure = (1.0 + track(p.exposure_drift, 1)) * (1.0 + track(p.white_balance_drift, 3))
+        if p.stress.exposure_ramp or p.stress.flicker_amp:
+            srng = np.random.default_rng([self.seed, _S_STRESS, 1])
+            self.exposure = self.exposure * gain_track(p.stress, n, self.fps, srng)[:, None]
 
     def glove_hsv(self, i: int) -> dict[str, tuple[float, float, float]]:
         """OpenCV HSV of each glove's albedo in frame ``i`` (base colour + hue drift)."""
-        p = self.preset
         out = {}
-        for k, (side, hsv) in enumerate((("left", p.glove_left_hsv), ("right", p.glove_right_hsv))):
+        for k, (side, hsv) in enumerate((("left", self.layout.glove_hsv["left"]),
+                                         ("right", self.layout.glove_hsv["right"]))):
             out[side] = ((hsv[0] + self.hue_offset[i, k]) % 180.0, hsv[1], hsv[2])
         return out
 
@@ -312,7 +354,11 @@ class SyntheticSequence:
             j = h.geometry().joints
             hands.append(h)
             arms += _arm(j[0], j[5], lay.shoulders[side], 1.0 if side == "left" else -1.0,
-                         lay.skin_rgb, lay.shirt_rgb)
+                         lay.skin_rgb, lay.sleeve_rgb or lay.shirt_rgb)
+        look = lay.lookalike
+        if look is not None and look.moving:
+            arms.append(Sphere(center=tuple(look.centre_at(i / self.fps)), radius=look.half_m,
+                               color=hsv_to_rgb(look.hsv), material=PLASTIC))
         return Scene(hands=tuple(hands), primitives=lay.static + tuple(arms), light=self.light(i))
 
     def frame(self, i: int) -> SynthFrame:
@@ -342,13 +388,19 @@ class SyntheticSequence:
 
     def attrs(self) -> dict:
         """Parameters to record beside the data (glove colours as RGB and OpenCV HSV)."""
-        p = self.preset
+        p, g = self.preset, self.layout.glove_hsv
+        look = self.layout.lookalike
+        stress = {} if look is None else {"lookalike": {"glove": look.glove, "hsv": list(look.hsv),
+                                                        "moving": look.moving, "half_m": look.half_m}}
+        if self.layout.sleeve_rgb is not None:
+            stress["sleeve_hsv"] = list(rgb_to_hsv(self.layout.sleeve_rgb))
         return {
             "scene": p.name, "seed": self.seed, "fps": self.fps,
             "depth_range_m": [DEPTH_MIN_M, DEPTH_MAX_M],
-            "glove_left_hsv": list(p.glove_left_hsv), "glove_right_hsv": list(p.glove_right_hsv),
-            "glove_left_rgb": [round(c, 2) for c in hsv_to_rgb(p.glove_left_hsv)],
-            "glove_right_rgb": [round(c, 2) for c in hsv_to_rgb(p.glove_right_hsv)],
+            "glove_left_hsv": list(g["left"]), "glove_right_hsv": list(g["right"]),
+            "glove_left_rgb": [round(c, 2) for c in hsv_to_rgb(g["left"])],
+            "glove_right_rgb": [round(c, 2) for c in hsv_to_rgb(g["right"])],
+            **({"stress": stress} if stress else {}),
             "preset": p.to_dict(), "sensor": asdict(self.sensor),
             "clutter_kinds": list(self.layout.clutter_kinds),
         }
