@@ -75,11 +75,14 @@ def gt_rect(labels: np.ndarray, value: int, pad: int = 10) -> tuple[int, int, in
 
 def scene_names(text: str) -> list[str]:
     """The scenes of ``--scenes``: names, or ``stress`` (the stress scenes) / ``all`` (easy, hard, stress)."""
-    from glovelabel.synth.scene import STRESS_SCENES
-
     out: list[str] = []
     for name in text.split(","):
-        out += {"stress": list(STRESS_SCENES), "all": ["easy", "hard", *STRESS_SCENES]}.get(name, [name])
+        if name in ("stress", "all"):
+            from glovelabel.synth.scene import STRESS_SCENES
+
+            out += [*(["easy", "hard"] if name == "all" else []), *STRESS_SCENES]
+        else:
+            out.append(name)
     return out
 
 
