@@ -122,6 +122,20 @@ class HSVRange:
                                                    v_lo - sv_margin, v_hi + sv_margin)
 
 
+def chroma_range(r: HSVRange, v_floor: float = 0.5, s_floor: float = 0.7) -> HSVRange:
+    """``r``'s chroma, with brightness only as a lower bound: hue as seeded, S from
+    ``s_floor`` x ``r.s_lo`` to 255, V from ``v_floor`` x ``r.v_lo`` to 255 (HSV units).
+
+    Why: a camera's gain or a brighter lamp multiplies R, G and B alike, which scales V and
+    leaves H and S (until a channel clips, which lowers S a little); the V range seeded on a
+    few frames then fails the glove as it brightens or darkens (issue 17). No upper bound on V
+    lets any brightening pass; the lower bound stays (below it hue and saturation are noise)
+    but at ``v_floor`` of the seeded one, so the glove passes down to that gain. Dark shading
+    and video compression desaturate, hence ``s_floor``. The measured effect: docs/adr/0013.
+    """
+    return r.with_sv(r.s_lo * s_floor, 255, r.v_lo * v_floor, 255)
+
+
 def circular_mean_hue(h: np.ndarray) -> float:
     """Circular mean of OpenCV hues (0..179, period 180), in the same units, in [0, 180)."""
     a = np.asarray(h, dtype=np.float64) * (np.pi / 90.0)

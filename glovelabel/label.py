@@ -28,11 +28,12 @@ import numpy as np
 
 from glovelabel import chroma_gate, masks
 from glovelabel.camera import CV_SCALAR_SHAPES, DEPTH_MAX_M, DEPTH_MIN_M, depth_from_uint16, i420_box_rgb, i420_to_rgb
-from glovelabel.colour import ColourModel, HSVRange
+from glovelabel.colour import ColourModel, HSVRange, chroma_range
 from glovelabel.errors import ConfigError
 from glovelabel.masks import BACKGROUND, LEFT, RIGHT, Blob  # noqa: F401  (BACKGROUND: part of this API)
 
 REFINE_CHOICES = ("none", "depth", "grabcut")
+COLOUR_CHOICES = ("box", "chroma")
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,10 @@ class LabelParams:
     most and costs little (figures: docs/ingest.md, ADR 0003). ``adapt`` helps a little on
     most recordings, but when the largest blob of a frame is same-coloured clutter it adapts
     to the clutter and locks on, so it is off; so is ``temporal``, which locks on the same way.
-    ``refine="none", adapt=False`` is exactly §3.2.
+    ``colour="chroma"`` (default) labels with each seeded range's chroma (hue and saturation)
+    and V only as a lower bound (:func:`glovelabel.colour.chroma_range`): a camera's exposure
+    or a lamp scales V (and leaves H and S), so the seeded V range, measured on a few frames,
+    is not a property of the glove. ``colour="box", refine="none", adapt=False`` is exactly §3.2.
     """
 
     median_ksize: int = 5  #: median blur kernel (odd, pixels); 1 disables the blur
@@ -56,6 +60,9 @@ class LabelParams:
     adapt: bool = False  #: re-estimate S/V bounds from each frame's mask for the next frame
     adapt_rate: float = 0.3  #: adaptation step (0 = frozen, 1 = replace), per frame
     min_area_px: int = 0  #: a blob smaller than this (pixels) is dropped (0 keeps any)
+    colour: str = "chroma"  #: "box" (the seeded HSV box, §3.2) or "chroma" (H, S; V a lower bound only)
+    v_floor: float = 0.5  #: "chroma": the V lower bound is this x the seeded one (darkening by 1/this still passes)
+    s_floor: float = 0.7  #: "chroma": the S lower bound is this x the seeded one (dark shading desaturates)
 
     def __post_init__(self) -> None:
         if self.median_ksize < 1 or self.median_ksize % 2 == 0:
@@ -70,6 +77,17 @@ class LabelParams:
             raise ConfigError(f"--adapt-rate must be in [0, 1], got {self.adapt_rate}")
         if self.min_area_px < 0:
             raise ConfigError(f"--min-area must be >= 0 pixels, got {self.min_area_px}")
+        if self.colour not in COLOUR_CHOICES:
+            raise ConfigError(f"--colour must be one of {', '.join(COLOUR_CHOICES)}, got {self.colour!r}")
+        if not (0 < self.v_floor <= 1 and 0 < self.s_floor <= 1):
+            raise ConfigError(f"--v-floor and --s-floor must be in (0, 1], got {self.v_floor}, {self.s_floor}")
+
+    def ranges(self, model: ColourModel) -> tuple[HSVRange, HSVRange]:
+        """The (left, right) HSV ranges this labelling tests: the model's boxes (``colour="box"``)
+        or their :func:`~glovelabel.colour.chroma_range` (``"chroma"``)."""
+        if self.colour == "box":
+            return model.left, model.right
+        return tuple(chroma_range(r, self.v_floor, self.s_floor) for r in (model.left, model.right))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -90,6 +108,8 @@ class Labeller:
     def __init__(self, model: ColourModel, params: LabelParams = LabelParams()):
         self.model = model
         self.params = params
+        #: the (left, right) ranges tested before any adaptation (params.ranges of the model)
+        self.base_ranges = params.ranges(model)
         self._gate: np.ndarray | None = None
         self._gate_lock = threading.Lock()
         self._start_lock = threading.Lock()
@@ -99,7 +119,7 @@ class Labeller:
     def reset(self) -> None:
         """Forget the previous frame (temporal state) and the adapted colour ranges."""
         self._prev: dict[int, np.ndarray | None] = {LEFT: None, RIGHT: None}
-        self._ranges: dict[int, HSVRange] = {LEFT: self.model.left, RIGHT: self.model.right}
+        self._ranges: dict[int, HSVRange] = {LEFT: self.base_ranges[0], RIGHT: self.base_ranges[1]}
         self._sv: dict[int, np.ndarray] = {k: np.array([r.s_lo, r.s_hi, r.v_lo, r.v_hi], np.float64)
                                            for k, r in self._ranges.items()}
 
@@ -109,11 +129,11 @@ class Labeller:
         return self._ranges[LEFT], self._ranges[RIGHT]
 
     def chroma_gate(self) -> np.ndarray:
-        """The model's (left, right) :func:`glovelabel.chroma_gate.build_table`, built once
+        """The tested (left, right) ranges' :func:`glovelabel.chroma_gate.build_table`, built once
         (thread-safe; waits for a build already running)."""
         with self._gate_lock:
             if self._gate is None:
-                self._gate = chroma_gate.build_table((self.model.left, self.model.right))
+                self._gate = chroma_gate.build_table(self.base_ranges)
             return self._gate
 
     def start_chroma_gate(self) -> None:
@@ -230,7 +250,7 @@ class Labeller:
         seeded model, so a run of bad frames cannot drag the model onto the background.
         """
         p = self.params
-        for side, base in ((LEFT, self.model.left), (RIGHT, self.model.right)):
+        for side, base in ((LEFT, self.base_ranges[0]), (RIGHT, self.base_ranges[1])):
             if side not in blobs:
                 continue
             (x, y, w, h), _ = blobs[side]

@@ -2,7 +2,7 @@
 
 :class:`glovelabel.label.Labeller` computes the same labels faster (windows around the masks,
 the chroma gate, a box-count median) and adds refinements; with
-``LabelParams(refine="none", adapt=False)`` its labels equal
+``LabelParams(refine="none", adapt=False, colour="box")`` its labels equal
 :func:`label_reference`'s (tests/glovelabel/test_reference.py checks that on seeded frames).
 
 Units: colour uint8 HxWx3 RGB; depth float32 HxW metres, NaN invalid; HSV in OpenCV units

@@ -23,7 +23,7 @@ def _f1(pred, truth):
     return f1_scores(confusion(pred, truth))
 
 
-THESIS = LabelParams(refine="none", adapt=False)  # exactly §3.2
+THESIS = LabelParams(refine="none", adapt=False, colour="box")  # exactly §3.2
 
 
 def test_blob_scene_is_labelled_per_section_3_2():
@@ -128,14 +128,36 @@ def test_temporal_option_follows_the_tracked_blob():
 
 def test_adaptation_follows_a_darkening_glove():
     frames = []
-    lb = Labeller(MODEL, LabelParams(adapt=True, adapt_rate=0.5))
+    lb = Labeller(MODEL, LabelParams(adapt=True, adapt_rate=0.5, colour="box"))
     for i, v in enumerate(range(190, 80, -10)):  # the glove darkens by 10 V per frame
         rgb, depth, truth = blobs.scene(left_hsv=(60, 200, v), seed=i)
         frames.append(lb.label(rgb, depth))
-    fixed = label_frame(rgb, depth, MODEL)
+    fixed = label_frame(rgb, depth, MODEL, LabelParams(colour="box"))
     assert _f1(frames[-1], truth)[1] > 0.95
     assert _f1(fixed, truth)[1] < 0.5  # V 80 is below the seeded v_lo 100
     assert lb.current_ranges[0].v_lo < MODEL.left.v_lo
+
+
+@pytest.mark.parametrize("v", [60, 90, 255])
+def test_chroma_colour_keeps_a_glove_that_darkens_or_brightens(v):
+    # the seeded box is V 100..255 (darkening to 60 fails it); the chroma model's V bound is
+    # v_floor x 100 = 50, with no adaptation and no state
+    rgb, depth, truth = blobs.scene(left_hsv=(60, 200, v), seed=3)
+    box = _f1(label_frame(rgb, depth, MODEL, LabelParams(colour="box")), truth)[1]
+    chroma = _f1(label_frame(rgb, depth, MODEL), truth)[1]
+    assert chroma > 0.95
+    assert (box < 0.5) == (v < MODEL.left.v_lo)
+
+
+def test_chroma_range_opens_v_above_and_relaxes_the_floors():
+    from glovelabel.colour import chroma_range
+
+    r = chroma_range(HSVRange(170, 8, 120, 200, 100, 230), v_floor=0.5, s_floor=0.75)
+    assert (r.h_lo, r.h_hi, r.s_lo, r.s_hi, r.v_lo, r.v_hi) == (170, 8, 90, 255, 50, 255)
+    with pytest.raises(ConfigError):
+        LabelParams(v_floor=0)
+    with pytest.raises(ConfigError):
+        LabelParams(colour="rgb")
 
 
 def test_bad_params_and_shapes():
@@ -283,10 +305,14 @@ def _i420_scene(seed: int):
     return rgb, depth
 
 
-@functools.lru_cache(maxsize=1)
-def _model_gate():
-    """MODEL's chroma gate, built once for the whole module (~45 ms)."""
-    return build_table((MODEL.left, MODEL.right))
+def _model_gate(params: LabelParams = LabelParams()):
+    """The chroma gate of the ranges ``params`` tests of MODEL, built once per ranges (~45 ms)."""
+    return _gate_of(params.ranges(MODEL))
+
+
+@functools.lru_cache(maxsize=4)
+def _gate_of(ranges):
+    return build_table(ranges)
 
 
 def _separate(i420):
@@ -311,7 +337,7 @@ def test_labels_gated_by_the_i420_chroma_equal_the_full_frame_labels(seed, param
     rgb, depth = _i420_scene(seed)
     full, gated, planes_only, planes_sep, unbuilt = (Labeller(MODEL, params) for _ in range(5))
     for lb in (gated, planes_only, planes_sep):
-        lb._gate = _model_gate()  # built: label() uses it (see the test below for before it is)
+        lb._gate = _model_gate(params)  # built: label() uses it (see the test below for before it is)
     raw = depth_to_raw(depth, 0.001)
     for step in range(3):  # a short sequence, for the temporal and adaptive state
         frame, i420 = _as_decoded(np.roll(rgb, 7 * step, axis=1))
@@ -392,7 +418,9 @@ def test_gated_labelling_of_tiny_blobs_and_empty_frames():
         v[y0 // 2:(y0 + h + 1) // 2, x0 // 2:(x0 + w + 1) // 2] = gv
         rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
         depth = np.full((30, 40), 0.6, np.float32)
-        lb = Labeller(MODEL, LabelParams(median_ksize=1))
+        # the seeded box: the black (Y 16) pixels sharing the glove's blocks convert to HSV
+        # (60, 255, 62), below the box's V 100 but above the chroma model's floor 0.5 x 100
+        lb = Labeller(MODEL, LabelParams(median_ksize=1, colour="box"))
         lb.chroma_gate()
         want = lb.label(rgb, depth)
         assert np.count_nonzero(want) == h * w

@@ -18,7 +18,7 @@ _spec.loader.exec_module(blobs)
 
 cv2.setNumThreads(1)
 MODEL = ColourModel(HSVRange(52, 68, 120, 255, 100, 255), HSVRange(174, 7, 120, 255, 100, 255))
-THESIS = LabelParams(refine="none", adapt=False)  # exactly §3.2
+THESIS = LabelParams(refine="none", adapt=False, colour="box")  # exactly §3.2
 
 
 def _scene(seed: int):
@@ -49,7 +49,7 @@ def test_every_fast_path_equals_the_reference(seed, ksize):
     from glovelabel.shards import depth_to_raw
 
     rgb, depth, i420 = _scene(seed)
-    p = LabelParams(median_ksize=ksize, refine="none", adapt=False)
+    p = LabelParams(median_ksize=ksize, refine="none", adapt=False, colour="box")
     want = label_reference(rgb, depth, MODEL, ksize)
     assert (want == 1).sum() > 500 and (want == 2).sum() > 500
     assert np.array_equal(Labeller(MODEL, p).label(rgb, depth), want)

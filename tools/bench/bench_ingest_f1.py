@@ -43,7 +43,8 @@ from glovelabel.readers import open_recording  # noqa: E402
 from glovelabel.shards import open_shard  # noqa: E402
 
 OPTIONS = {
-    "none": LabelParams(refine="none", adapt=False),  # §3.2 exactly
+    "none": LabelParams(refine="none", adapt=False, colour="box"),  # §3.2 exactly
+    "box": LabelParams(colour="box"),  # the defaults before issue 17 (the seeded HSV box)
     "depth": LabelParams(refine="depth", adapt=False),
     "temporal": LabelParams(refine="none", adapt=False, temporal=True),
     "adapt": LabelParams(refine="none", adapt=True),
