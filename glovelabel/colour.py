@@ -84,7 +84,7 @@ class HSVRange:
 
     @classmethod
     def from_pixels(cls, hsv_pixels: np.ndarray, lo_pct: float = 1.0, hi_pct: float = 99.0,
-                    hue_margin: int = 3, sv_margin: int = 10, min_rel_sat: float = 0.4,
+                    hue_margin: int = 6, sv_margin: int = 10, min_rel_sat: float = 0.4,
                     hue_window: float = 15.0) -> "HSVRange":
         """Robust range of Nx3 uint8 HSV pixels: hue by circular statistics, S/V by percentiles.
 
@@ -124,16 +124,97 @@ class HSVRange:
 
 def chroma_range(r: HSVRange, v_floor: float = 0.5, s_floor: float = 0.7) -> HSVRange:
     """``r``'s chroma, with brightness only as a lower bound: hue as seeded, S from
-    ``s_floor`` x ``r.s_lo`` to 255, V from ``v_floor`` x ``r.v_lo`` to 255 (HSV units).
+    ``s_floor`` x ``r.s_lo`` to ``r.s_hi``, V from ``v_floor`` x ``r.v_lo`` to 255 (HSV units).
 
     Why: a camera's gain or a brighter lamp multiplies R, G and B alike, which scales V and
     leaves H and S (until a channel clips, which lowers S a little); the V range seeded on a
     few frames then fails the glove as it brightens or darkens (issue 17). No upper bound on V
     lets any brightening pass; the lower bound stays (below it hue and saturation are noise)
     but at ``v_floor`` of the seeded one, so the glove passes down to that gain. Dark shading
-    and video compression desaturate, hence ``s_floor``. The measured effect: docs/adr/0013.
+    and video compression desaturate, hence ``s_floor``; the S upper bound stays (a gain does
+    not raise S, and it keeps a more saturated look-alike out). The measured effect: docs/adr/0013.
     """
-    return r.with_sv(r.s_lo * s_floor, 255, r.v_lo * v_floor, 255)
+    return r.with_sv(r.s_lo * s_floor, r.s_hi, r.v_lo * v_floor, 255)
+
+
+#: narrow_against: the positives' histogram is spread over +-this many H and S units
+_NARROW_SPREAD_H, _NARROW_SPREAD_S = 3, 10
+_NARROW_MIN_GAIN = 0.05
+
+
+def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: float = 0.15) -> HSVRange:
+    """``r`` with its hue interval and S upper bound narrowed (never widened) so that of the
+    Nx3 uint8 HSV pixels inside ``r``, as many glove pixels ``pos`` pass and as few other-blob
+    pixels ``neg`` (a look-alike object, a sleeve, skin of a near hue) as possible: the box
+    maximising ``kept pos - passed neg`` (pixel counts; the positives spread over +-3 H and
+    +-10 S units first) among those keeping at least ``1 - max_loss`` of the positives; ``r``
+    itself when that takes fewer negatives away than 5 % of the positives (stray pixels).
+
+    Why counts: the labeller keeps one connected blob per glove, so what matters is whether
+    a look-alike's blob stays bigger than the glove's; a cut that costs the glove a few rim
+    pixels and takes the look-alike's bulk away wins. V is left alone (brightness is not a
+    property of the glove: :func:`chroma_range`).
+    """
+    width = (r.h_hi - r.h_lo) % 180  # the interval is the offsets 0..width from h_lo
+    if len(neg) == 0 or len(pos) < 20 or width > 60:
+        return r
+
+    def inside(px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        px = np.asarray(px).reshape(-1, 3)
+        o = (px[:, 0].astype(np.int64) - r.h_lo) % 180
+        ok = (o <= width) & (px[:, 1] >= r.s_lo) & (px[:, 1] <= r.s_hi) & (px[:, 2] >= r.v_lo) & (px[:, 2] <= r.v_hi)
+        return o[ok], px[ok, 1].astype(np.int64) - r.s_lo
+
+    n, ns = width + 1, r.s_hi - r.s_lo + 1
+
+    def prefix(o: np.ndarray, s_: np.ndarray, spread: tuple[int, int] = (0, 0)) -> np.ndarray:
+        hist = np.bincount(o * ns + s_, minlength=n * ns).reshape(n, ns).astype(np.float32)
+        if spread != (0, 0):
+            hist = cv2.blur(hist, (2 * spread[1] + 1, 2 * spread[0] + 1), borderType=cv2.BORDER_CONSTANT)
+        c = np.zeros((n + 1, ns + 1))
+        c[1:, 1:] = hist.cumsum(0).cumsum(1)
+        return c
+
+    po, ps = inside(pos)
+    no, nss = inside(neg)
+    if len(no) == 0 or len(po) < 20:
+        return r
+    # the positives spread by the seeding's margins: the glove's hue and S vary from the seed
+    # frames' over a recording, so a bin next to the glove's counts as the glove's too and the
+    # margins survive a few scattered negatives
+    cp, cn = prefix(po, ps, (_NARROW_SPREAD_H, _NARROW_SPREAD_S)), prefix(no, nss)
+    a, b = np.arange(n)[:, None, None], np.arange(n)[None, :, None]
+    t = np.arange(ns)[None, None, :]
+    kept = cp[b + 1, t + 1] - cp[a, t + 1]  # hue offsets a..b, S s_lo..s_lo + t
+    passed = cn[b + 1, t + 1] - cn[a, t + 1]
+    score = np.where((a <= b) & (kept >= (1 - max_loss) * len(po)), kept - passed, -np.inf)
+    # ties: the widest box (the most positives)
+    best = np.unravel_index(np.argmax(score + 1e-6 * kept), score.shape)
+    # a cut must take a blob's worth of negatives away (at least _NARROW_MIN_GAIN of the
+    # glove's pixels), not trim the margins for a few stray pixels
+    if not np.isfinite(score[best]) or cn[n, ns] - passed[best] < _NARROW_MIN_GAIN * len(po):
+        return r
+    ia, ib, it = (int(v) for v in best)
+    return HSVRange((r.h_lo + ia) % 180, (r.h_lo + ib) % 180, r.s_lo, r.s_lo + it, r.v_lo, r.v_hi)
+
+
+def other_blob_pixels(hsv: np.ndarray, test: HSVRange, exclude: np.ndarray, ok: np.ndarray,
+                      min_px: float, ksize: int = 5) -> np.ndarray:
+    """Nx3 HSV pixels of the blobs (at least ``min_px`` pixels after a ``ksize`` median) that
+    pass ``test`` outside ``exclude`` (HxW bool: the glove, its rectangle) where ``ok`` (valid
+    depth): what the labeller could take for the glove. Specks do not count: the largest
+    component drops them anyway."""
+    m = test.mask_u8(hsv)
+    m[exclude | ~ok] = 0
+    out = [np.zeros((0, 3), np.uint8)]
+    win = masks.nonzero_window(m, ksize // 2)
+    if win is None:
+        return out[0]
+    w, (x0, y0, _, _) = win
+    for comp in masks.components(masks.median_blur(w, ksize), min_px):
+        x, y, cw, ch = comp.box
+        out.append(hsv[y0 + y:y0 + y + ch, x0 + x:x0 + x + cw][comp.mask])
+    return np.concatenate(out)
 
 
 def circular_mean_hue(h: np.ndarray) -> float:
@@ -304,12 +385,51 @@ def seed_from_rectangles(images: Sequence[np.ndarray], left_rects: Sequence[Rect
                 f"GrabCut found almost no foreground ({n_fg[side]} pixels)"
             raise ConfigError(f"{why} in the {side}-glove rectangles: check --{side} X,Y,W,H covers the glove")
         ranges[side] = HSVRange.from_pixels(px, lo_pct, hi_pct)
+    ranges, narrowed = _narrowed_rect_ranges(images, depths, left_rects, right_rects, pools, ranges,
+                                             depth_min_m, depth_max_m)
     prov = {"method": "grabcut-rect", "tool_version": __version__,
             "rectangles": {"left": [list(map(int, r)) for r in left_rects],
                            "right": [list(map(int, r)) for r in right_rects]},
-            "percentiles": [lo_pct, hi_pct], "grabcut_iterations": iterations}
+            "percentiles": [lo_pct, hi_pct], "grabcut_iterations": iterations,
+            "narrowed_against_lookalikes": narrowed}
     prov.update(provenance or {})
     return ColourModel(ranges["left"], ranges["right"], prov)
+
+
+#: look-alike blobs count from this fraction of the image area (a glove's smallest blob, as
+#: ProposalParams.min_area_frac)
+_LOOKALIKE_MIN_FRAC = 0.002
+
+
+def _narrowed_rect_ranges(images, depths, left_rects, right_rects, pools, ranges, depth_min_m, depth_max_m):
+    """Each glove's range narrowed (:func:`narrow_against`) against the blobs outside both
+    rectangles (grown by a quarter of their size) that pass its :func:`chroma_range` on the
+    seed images; and the sides that changed."""
+    neg: dict[str, list[np.ndarray]] = {"left": [], "right": []}
+    for img, dep, lr, rr in zip(images, depths, left_rects, right_rects, strict=True):
+        hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+        h, w = img.shape[:2]
+        ok = valid_depth(dep, (h, w), depth_min_m, depth_max_m)
+        inside = np.zeros((h, w), bool)
+        for x, y, rw, rh in (lr, rr):
+            px, py = rw // 4 + 4, rh // 4 + 4
+            inside[max(0, y - py):y + rh + py, max(0, x - px):x + rw + px] = True
+        for side in neg:
+            neg[side].append(other_blob_pixels(hsv, chroma_range(ranges[side]), inside, ok,
+                                               _LOOKALIKE_MIN_FRAC * h * w))
+    out, narrowed = dict(ranges), []
+    for side, r in ranges.items():
+        out[side] = _narrow_box(r, np.concatenate(pools[side]), np.concatenate(neg[side]))
+        if out[side] != r:
+            narrowed.append(side)
+    return out, narrowed
+
+
+def _narrow_box(r: HSVRange, pos: np.ndarray, neg: np.ndarray) -> HSVRange:
+    """The box ``r`` with the hue interval and S upper bound that :func:`narrow_against` gives
+    its :func:`chroma_range` (what the labeller tests) for these pixels."""
+    n = narrow_against(chroma_range(r), pos, neg)
+    return HSVRange(n.h_lo, n.h_hi, r.s_lo, min(r.s_hi, n.s_hi), r.v_lo, r.v_hi)
 
 
 @dataclass(frozen=True)
@@ -341,13 +461,15 @@ class _Candidate:
     motion: float  # 1 - mean IoU of the blob between consecutive frames (0 = static)
     presence: float  # fraction of frames with a blob
     blobs: tuple = field(default=(), compare=False, repr=False)  # per frame: HxW bool mask or None
+    lookalikes: tuple = field(default=(), compare=False, repr=False)  # per frame: static blobs' masks
 
     @property
     def score(self) -> float:
         # chroma dominates: skin, shirts and tables can be large but are far less chromatic
-        # than dyed gloves; sqrt(area) still prefers a hand-sized blob to a speck; hands move
-        # and coloured furniture does not, so a static blob counts half
-        return self.chroma ** 2 * np.sqrt(self.area) * (0.5 + min(self.motion, 0.5)) * self.presence
+        # than dyed gloves; sqrt(area) still prefers a hand-sized blob to a speck. Hands move
+        # and coloured furniture does not: a static blob counts a fifth, so a box more saturated
+        # than the glove (chroma up to 1.5x, squared 2.3x) still loses to the moving glove
+        return self.chroma ** 2 * np.sqrt(self.area) * (0.2 + 1.6 * min(self.motion, 0.5)) * self.presence
 
 
 def _chroma_ok(hsv: np.ndarray, chroma_min: int) -> np.ndarray:
@@ -376,19 +498,20 @@ def _smooth_circular(hist: np.ndarray, sigma: float = 2.0) -> np.ndarray:
     return np.convolve(padded, k / k.sum(), mode="valid")
 
 
-def _glove_component(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tuple[float, float] | None,
-                     area_m2: tuple[float, float], min_px: float,
-                     ksize: int = 5) -> tuple[int, tuple | None, float, np.ndarray | None]:
-    """The largest blob whose metric area (from depth and focal lengths) is hand-sized.
+def _glove_components(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tuple[float, float] | None,
+                      area_m2: tuple[float, float], min_px: float, ksize: int = 5,
+                      most: int = 4) -> list[tuple[int, tuple, float, np.ndarray]]:
+    """The (up to ``most``) largest blobs whose metric area (from depth and focal lengths) is
+    hand-sized, largest first, each as (pixels, rect, centroid column, HxW bool mask).
 
-    Without depth or focal lengths: simply the largest blob. Returns (pixels, rect, centroid
-    column, mask) or (0, None, 0, None). Blur and components run in the mask's bounding box
-    (+ the blur radius), which gives the full-frame result (outside it everything is 0).
+    Without depth or focal lengths any blob counts. Blur and components run in the mask's
+    bounding box (+ the blur radius), which gives the full-frame result (outside it all is 0).
     """
     win = masks.nonzero_window(mask_u8, ksize // 2)
     if win is None:
-        return 0, None, 0.0, None
+        return []
     m, (x0, y0, _, _) = win
+    out = []
     for comp in masks.components(masks.median_blur(m, ksize), min_px):
         x, y, w, h = comp.box
         x, y = x + x0, y + y0
@@ -403,8 +526,29 @@ def _glove_component(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tu
                 continue
         blob = np.zeros(mask_u8.shape, bool)
         blob[y:y + h, x:x + w] = comp.mask
-        return comp.area, (x, y, w, h), comp.centroid[0] + x0, blob
-    return 0, None, 0.0, None
+        out.append((comp.area, (x, y, w, h), comp.centroid[0] + x0, blob))
+        if len(out) == most:
+            break
+    return out
+
+
+#: a blob is static when it overlaps (IoU) a blob of the same hue this much in at least
+#: _STATIC_FRAC of the other proposal frames (which span seconds: a hand moves in between)
+_STATIC_IOU, _STATIC_FRAC = 0.6, 0.5
+
+
+def _static_flags(comps: list[list[tuple]]) -> list[list[bool]]:
+    """Per frame and blob of :func:`_glove_components`: whether it is static (a look-alike
+    object: the same pixels in most other frames)."""
+    out = []
+    for i, frame in enumerate(comps):
+        others = [f for j, f in enumerate(comps) if j != i and f]
+        flags = []
+        for _, r, _, blob in frame:
+            hits = sum(any(_box_iou((r, blob), (r2, b2)) >= _STATIC_IOU for _, r2, _, b2 in f) for f in others)
+            flags.append(bool(others) and hits >= _STATIC_FRAC * len(others))
+        out.append(flags)
+    return out
 
 
 def propose_model(images: Sequence[np.ndarray], depths: Sequence[np.ndarray | None] | None = None, *,
@@ -461,25 +605,61 @@ def _propose(imgs, deps, pool, params: ProposalParams, left_hue, swap, source, d
     hist = _hue_histogram(hsvs, sels)
     min_area = params.min_area_frac * imgs[0].shape[0] * imgs[0].shape[1]
     # 2. a candidate glove per hue peak, the two best far enough apart
-    cands: list[_Candidate] = []
-    for pk in _hue_peaks(hist):
-        if len(cands) >= params.max_peaks:
-            break
-        if any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands):
-            continue
-        cand = _peak_candidate(pk, hsvs, hues, goods, deps, pool, params, focal_px, min_area)
-        if cand is not None:
-            cands.append(cand)
+    cands = _candidates(hist, hsvs, hues, goods, deps, pool, params, focal_px, min_area)
     chosen = _two_gloves(cands, params, source, len(imgs), min_area)
-    # 4. which is LEFT; 3. each glove's range from its blob pixels
+    # 4. which is LEFT; 3. each glove's range from its blob pixels, narrowed against the
+    # other blobs that would pass it
     chosen, rule = _left_then_right(chosen, left_hue, swap)
     ranges = [_blob_range(c, imgs, hsvs, oks, params, grabcut) for c in chosen]
+    ranges = [_narrow_box(r, _blob_pixels(c, hsvs, oks), _other_pixels(c, r, hsvs, oks, min_area))
+              for c, r in zip(chosen, ranges, strict=True)]
     prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),
             "hues": {"left": chosen[0].hue, "right": chosen[1].hue},
             "blob_rects_first_frame": {"left": chosen[0].rects[0], "right": chosen[1].rects[0]},
             "left_right_rule": rule, "grabcut": grabcut, "swap": swap,
             "left_hue_option": left_hue}
     return ColourModel(ranges[0], ranges[1], prov)
+
+
+def _candidates(hist, hsvs, hues, goods, deps, pool, params: ProposalParams, focal_px,
+                min_area: float) -> list[_Candidate]:
+    """The glove candidates of the hue peaks, highest first: up to ``max_peaks`` at least
+    ``min_separation / 2`` from each other, and as many again nearer (a look-alike object's
+    hue sits 5-15 units from its glove's, and it must not hide the glove's own peak)."""
+    cands: list[_Candidate] = []
+    n_far = n_near = 0
+    for pk in _hue_peaks(hist):
+        if n_far >= params.max_peaks:
+            break
+        # within half the window of a candidate's peak it is the same colour
+        if any(hue_distance(pk, c.hue) < params.peak_halfwidth / 2 for c in cands):
+            continue
+        near = any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands)
+        if near and n_near >= params.max_peaks:
+            continue
+        cand = _peak_candidate(pk, hsvs, hues, goods, deps, pool, params, focal_px, min_area)
+        if cand is not None:
+            cands.append(cand)
+            n_near, n_far = n_near + near, n_far + (not near)
+    return cands
+
+
+def _blob_pixels(c: _Candidate, hsvs, oks) -> np.ndarray:
+    """Nx3 HSV pixels of candidate ``c``'s blobs (valid depth) over the proposal frames."""
+    return np.concatenate([np.zeros((0, 3), np.uint8)] + [hsv[b & ok] for hsv, ok, b in zip(hsvs, oks, c.blobs,
+                                                                                            strict=True)
+                                                          if b is not None])
+
+
+def _other_pixels(c: _Candidate, r: HSVRange, hsvs, oks, min_area: float) -> np.ndarray:
+    """Nx3 HSV pixels of the other blobs passing ``r``'s :func:`chroma_range` in the frames
+    where ``c``'s blob was found (outside it, grown by 8 px): look-alikes, sleeves, skin."""
+    test = chroma_range(r)
+    out = [np.zeros((0, 3), np.uint8)]
+    for hsv, ok, b in zip(hsvs, oks, c.blobs, strict=True):
+        if b is not None:
+            out.append(other_blob_pixels(hsv, test, masks.grow(b, 8), ok, min_area))
+    return np.concatenate(out)
 
 
 def _hue_peaks(hist: np.ndarray) -> list[int]:
@@ -491,24 +671,30 @@ def _hue_peaks(hist: np.ndarray) -> list[int]:
 
 def _peak_candidate(pk: int, hsvs, hues, goods, deps, pool, params: ProposalParams, focal_px,
                     min_area: float) -> _Candidate | None:
-    """The glove candidate of hue peak ``pk``: per frame, the hand-sized blob of the chromatic
-    pixels within ``peak_halfwidth`` of it; None when it has none or is too dull."""
+    """The glove candidate of hue peak ``pk``: per frame, the largest hand-sized blob of the
+    chromatic pixels within ``peak_halfwidth`` of it that is not static (a blob in the same
+    place in most frames: a look-alike object), else the largest; None when it has none or is
+    too dull. The static blobs are kept (``lookalikes``) to narrow the range against."""
     lo, hi = (pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180
 
-    def component(a):
+    def components(a):
         hue, good, dep = a
-        return _glove_component(cv2.bitwise_and(_hue_mask_u8(hue, lo, hi), good), dep, focal_px,
-                                params.hand_area_m2, min_area)
+        return _glove_components(cv2.bitwise_and(_hue_mask_u8(hue, lo, hi), good), dep, focal_px,
+                                 params.hand_area_m2, min_area)
 
-    comps = list(pool.map(component, zip(hues, goods, deps, strict=True)))
-    areas, chromas, rects, cxs, ious, prev, blobs = [], [], [], [], [], None, []
-    for hsv, (a, r, c, blob) in zip(hsvs, comps, strict=True):
-        found = a >= min_area
-        rects.append(r if found else None)
-        cxs.append(c if found else None)
-        blobs.append(blob if found else None)
-        if not found:
+    comps = list(pool.map(components, zip(hues, goods, deps, strict=True)))
+    static = _static_flags(comps)
+    areas, chromas, rects, cxs, ious, prev, blobs, looks = [], [], [], [], [], None, [], []
+    for hsv, frame, flags in zip(hsvs, comps, static, strict=True):
+        moving = [c for c, f in zip(frame, flags, strict=True) if not f]
+        pick = (moving or frame or [None])[0]
+        looks.append(tuple(c[3] for c, f in zip(frame, flags, strict=True) if f and c is not pick))
+        rects.append(pick[1] if pick else None)
+        cxs.append(pick[2] if pick else None)
+        blobs.append(pick[3] if pick else None)
+        if pick is None:
             continue
+        a, r, _, blob = pick
         areas.append(a)
         # the blob is False outside its rectangle: the same pixels, in the same order
         x, y, w, h = r
@@ -521,7 +707,7 @@ def _peak_candidate(pk: int, hsvs, hues, goods, deps, pool, params: ProposalPara
         return None
     motion = 1.0 - float(np.mean(ious)) if ious else 0.5
     return _Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), tuple(cxs), tuple(rects), motion,
-                      len(areas) / len(hsvs), tuple(blobs))
+                      len(areas) / len(hsvs), tuple(blobs), tuple(looks))
 
 
 def _box_iou(a: tuple[Rect, np.ndarray], b: tuple[Rect, np.ndarray]) -> float:

@@ -152,3 +152,73 @@ def test_left_right_decided_over_frames_not_by_the_first():
     m = propose_model([f[0] for f in frames], [f[1] for f in frames])
     assert abs(m.provenance["hues"]["left"] - 60) < 4
     assert "mean over the proposal frames" in m.provenance["left_right_rule"]
+
+
+LOOKALIKE_BOX = (60, 262, 200, 58)  # x, y, w, h pixels: below the gloves of a 320x320 blob scene
+
+
+def _with_lookalike(frame, hsv=(65, 212, 200), box=LOOKALIKE_BOX, seed=0):
+    """A blob scene plus a static look-alike box (by default the LEFT glove's hue + 5, more
+    saturated and brighter: HSV 65/212/200 against 60/200/190; larger than a glove), in
+    the depth range; noise as the gloves'."""
+    rgb, depth, labels = (a.copy() for a in frame)
+    x, y, w, h = box
+    rng = np.random.default_rng(seed)
+    patch = np.zeros((h, w, 3), np.int16)
+    patch[...] = hsv
+    patch[..., 0] += rng.integers(-3, 4, (h, w)).astype(np.int16)
+    patch[..., 1:] += rng.normal(0, 6, (h, w, 2)).astype(np.int16)
+    rgb[y:y + h, x:x + w] = cv2.cvtColor(np.clip(patch, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB)
+    depth[y:y + h, x:x + w] = 0.9
+    return rgb, depth, labels
+
+
+def test_narrow_against_cuts_a_lookalike_keeps_the_glove():
+    from glovelabel.colour import narrow_against
+
+    rng = np.random.default_rng(0)
+
+    def pixels(h, s, v, n):
+        return np.stack([rng.normal(h, 2, n).round() % 180, rng.normal(s, 10, n).clip(0, 255).round(),
+                         rng.normal(v, 30, n).clip(0, 255).round()], 1).astype(np.uint8)
+
+    pos, neg = pixels(60, 190, 180, 5000), pixels(67, 232, 200, 6000)
+    r = HSVRange(52, 72, 150, 250, 60, 255)
+    n = narrow_against(r, pos, neg)
+    inside = lambda rr, px: rr.mask(px[None])[0].mean()  # noqa: E731
+    assert inside(n, pos) >= 0.85 and inside(n, neg) < 0.2 < inside(r, neg)
+    assert r.h_lo <= n.h_lo <= n.h_hi <= r.h_hi and n.s_hi <= r.s_hi  # never wider
+    assert narrow_against(r, pos, neg[:0]) == r  # nothing to cut against
+    # negatives of the glove's own colour (another piece of it): cutting would not pay
+    assert narrow_against(r, pos, pixels(60, 190, 180, 1000)) == r
+
+
+def test_rectangle_seeding_narrows_against_a_static_lookalike():
+    from glovelabel.label import LabelParams, label_frame
+
+    rgb, depth, labels = _with_lookalike(blobs.scene(h=320))
+    m = seed_from_rectangles([rgb], [blobs.rect_of(labels, 1, 15)], [blobs.rect_of(labels, 2, 15)], [depth])
+    assert m.provenance["narrowed_against_lookalikes"] == ["left"]
+    # a later frame: the glove half hidden, so the box is the larger blob of its colour
+    later = _with_lookalike(blobs.scene(h=320, shift=-10, seed=5), seed=5)
+    later[0][:, 214:] = later[0][0, 0]
+    lab = label_frame(later[0], later[1], m, LabelParams())
+    x, y, w, h = LOOKALIKE_BOX
+    assert np.count_nonzero(lab[y:y + h, x:x + w] == 1) < 0.05 * w * h
+    assert np.count_nonzero((lab == 1) & (later[2] == 1)) > 0.5 * np.count_nonzero(later[2][:, :214] == 1)
+
+
+def test_auto_proposal_prefers_the_moving_glove_to_a_static_lookalike():
+    # the look-alike box is far more saturated and brighter than the green glove (chroma 1.5x,
+    # a higher score by chroma alone) and 6 hue units from it; the gloves move, the box does not
+    frames = [_with_lookalike(blobs.scene(seed=s, shift=12 * s - 30, h=320), (66, 240, 245), seed=s)
+              for s in range(6)]
+    for left_hue in (None, 60):
+        m = propose_model([f[0] for f in frames], [f[1] for f in frames], left_hue=left_hue)
+        # the two hues are one peak of the smoothed histogram; its blob is the glove's
+        assert abs(m.provenance["hues"]["left"] - 62) < 4 and abs(m.provenance["hues"]["right"] - 1) < 4
+        rgb, _, lab = frames[0]
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        assert (m.left.mask(hsv) & (lab == 1)).sum() > 0.85 * (lab == 1).sum()
+        x, y, w, h = LOOKALIKE_BOX
+        assert m.left.mask(hsv)[y:y + h, x:x + w].mean() < 0.1

@@ -153,7 +153,7 @@ def test_chroma_range_opens_v_above_and_relaxes_the_floors():
     from glovelabel.colour import chroma_range
 
     r = chroma_range(HSVRange(170, 8, 120, 200, 100, 230), v_floor=0.5, s_floor=0.75)
-    assert (r.h_lo, r.h_hi, r.s_lo, r.s_hi, r.v_lo, r.v_hi) == (170, 8, 90, 255, 50, 255)
+    assert (r.h_lo, r.h_hi, r.s_lo, r.s_hi, r.v_lo, r.v_hi) == (170, 8, 90, 200, 50, 255)
     with pytest.raises(ConfigError):
         LabelParams(v_floor=0)
     with pytest.raises(ConfigError):
