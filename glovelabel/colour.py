@@ -142,30 +142,53 @@ _NARROW_SPREAD_H, _NARROW_SPREAD_S = 3, 10
 _NARROW_MIN_GAIN = 0.05
 
 
-def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: float = 0.15) -> HSVRange:
-    """``r`` with its hue interval and S upper bound narrowed (never widened) so that of the
-    Nx3 uint8 HSV pixels inside ``r``, as many glove pixels ``pos`` pass and as few other-blob
-    pixels ``neg`` (a look-alike object, a sleeve, skin of a near hue) as possible: the box
-    maximising ``kept pos - passed neg`` (pixel counts; the positives spread over +-3 H and
-    +-10 S units first) among those keeping at least ``1 - max_loss`` of the positives; ``r``
-    itself when that takes fewer negatives away than 5 % of the positives (stray pixels).
+def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: float = 0.15,
+                   floors: Sequence[tuple[int, int]] = ()) -> HSVRange:
+    """``r`` narrowed (never widened) so that of the Nx3 uint8 HSV pixels inside it, as many
+    glove pixels ``pos`` pass and as few other-blob pixels ``neg`` (a look-alike object, a
+    sleeve, a wooden table or skin of a near hue) as possible.
+
+    Searched: the hue interval, the S upper bound and, from ``floors`` ((S lower, V lower)
+    pairs, each at least ``r``'s), the lower bounds: the box maximising ``kept pos - passed
+    neg`` (pixel counts; the positives spread over +-3 H and +-10 S units first) among those
+    keeping at least ``1 - max_loss`` of the positives, ties to the widest. ``r`` itself when
+    that takes fewer negatives away than 5 % of the positives (stray pixels).
 
     Why counts: the labeller keeps one connected blob per glove, so what matters is whether
-    a look-alike's blob stays bigger than the glove's; a cut that costs the glove a few rim
-    pixels and takes the look-alike's bulk away wins. V is left alone (brightness is not a
-    property of the glove: :func:`chroma_range`).
+    another blob stays bigger than the glove's; a cut that costs the glove a few rim pixels
+    and takes the other blob's bulk away wins.
     """
     width = (r.h_hi - r.h_lo) % 180  # the interval is the offsets 0..width from h_lo
+    pos, neg = np.asarray(pos).reshape(-1, 3), np.asarray(neg).reshape(-1, 3)
     if len(neg) == 0 or len(pos) < 20 or width > 60:
         return r
+    n_pos = int(np.count_nonzero(r.mask(pos[None])[0]))
+    n_neg = int(np.count_nonzero(r.mask(neg[None])[0]))
+    if n_neg == 0 or n_pos < 20:
+        return r
+    best, best_score = r, -np.inf
+    for s_lo, v_lo in [(r.s_lo, r.v_lo), *floors]:
+        cand = HSVRange(r.h_lo, r.h_hi, max(r.s_lo, int(s_lo)), r.s_hi, max(r.v_lo, int(v_lo)), r.v_hi)
+        got = _best_hue_s_box(cand, pos, neg, (1 - max_loss) * n_pos)
+        if got is not None and got[1] > best_score + 1e-9:
+            best, best_score = got
+    n_left = int(np.count_nonzero(best.mask(neg[None])[0]))
+    if not np.isfinite(best_score) or n_neg - n_left < _NARROW_MIN_GAIN * n_pos:
+        return r
+    return best
+
+
+def _best_hue_s_box(r: HSVRange, pos: np.ndarray, neg: np.ndarray, min_kept: float) -> tuple[HSVRange, float] | None:
+    """The hue interval and S upper bound inside ``r`` (its lower bounds fixed) maximising
+    kept positives (spread) - passed negatives, with at least ``min_kept`` positives kept
+    (raw counts); None when none keeps that many."""
+    width = (r.h_hi - r.h_lo) % 180
+    n, ns = width + 1, r.s_hi - r.s_lo + 1
 
     def inside(px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        px = np.asarray(px).reshape(-1, 3)
         o = (px[:, 0].astype(np.int64) - r.h_lo) % 180
         ok = (o <= width) & (px[:, 1] >= r.s_lo) & (px[:, 1] <= r.s_hi) & (px[:, 2] >= r.v_lo) & (px[:, 2] <= r.v_hi)
         return o[ok], px[ok, 1].astype(np.int64) - r.s_lo
-
-    n, ns = width + 1, r.s_hi - r.s_lo + 1
 
     def prefix(o: np.ndarray, s_: np.ndarray, spread: tuple[int, int] = (0, 0)) -> np.ndarray:
         hist = np.bincount(o * ns + s_, minlength=n * ns).reshape(n, ns).astype(np.float32)
@@ -177,25 +200,23 @@ def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: floa
 
     po, ps = inside(pos)
     no, nss = inside(neg)
-    if len(no) == 0 or len(po) < 20:
-        return r
+    if len(po) < min_kept:
+        return None
     # the positives spread by the seeding's margins: the glove's hue and S vary from the seed
     # frames' over a recording, so a bin next to the glove's counts as the glove's too and the
-    # margins survive a few scattered negatives
-    cp, cn = prefix(po, ps, (_NARROW_SPREAD_H, _NARROW_SPREAD_S)), prefix(no, nss)
+    # margins survive a few scattered negatives; the loss bound counts the raw positives
+    cs, cr, cn = prefix(po, ps, (_NARROW_SPREAD_H, _NARROW_SPREAD_S)), prefix(po, ps), prefix(no, nss)
     a, b = np.arange(n)[:, None, None], np.arange(n)[None, :, None]
     t = np.arange(ns)[None, None, :]
-    kept = cp[b + 1, t + 1] - cp[a, t + 1]  # hue offsets a..b, S s_lo..s_lo + t
+    kept = cs[b + 1, t + 1] - cs[a, t + 1]  # hue offsets a..b, S s_lo..s_lo + t
+    raw = cr[b + 1, t + 1] - cr[a, t + 1]
     passed = cn[b + 1, t + 1] - cn[a, t + 1]
-    score = np.where((a <= b) & (kept >= (1 - max_loss) * len(po)), kept - passed, -np.inf)
-    # ties: the widest box (the most positives)
-    best = np.unravel_index(np.argmax(score + 1e-6 * kept), score.shape)
-    # a cut must take a blob's worth of negatives away (at least _NARROW_MIN_GAIN of the
-    # glove's pixels), not trim the margins for a few stray pixels
-    if not np.isfinite(score[best]) or cn[n, ns] - passed[best] < _NARROW_MIN_GAIN * len(po):
-        return r
-    ia, ib, it = (int(v) for v in best)
-    return HSVRange((r.h_lo + ia) % 180, (r.h_lo + ib) % 180, r.s_lo, r.s_lo + it, r.v_lo, r.v_hi)
+    score = np.where((a <= b) & (raw >= min_kept), kept - passed, -np.inf)
+    k = np.unravel_index(np.argmax(score + 1e-6 * kept), score.shape)  # ties: the widest
+    if not np.isfinite(score[k]):
+        return None
+    ia, ib, it = (int(v) for v in k)
+    return HSVRange((r.h_lo + ia) % 180, (r.h_lo + ib) % 180, r.s_lo, r.s_lo + it, r.v_lo, r.v_hi), float(score[k])
 
 
 def other_blob_pixels(hsv: np.ndarray, test: HSVRange, exclude: np.ndarray, ok: np.ndarray,
@@ -240,17 +261,24 @@ class ColourModel:
     left: HSVRange
     right: HSVRange
     provenance: dict = field(default_factory=dict, compare=False)
+    #: (left, right) ranges of the chroma model (:func:`seeded_chroma`) that
+    #: ``LabelParams(colour="chroma")`` tests; None (older model files, hand-written ones):
+    #: :func:`chroma_range` of the boxes
+    chroma: tuple[HSVRange, HSVRange] | None = None
 
     def swapped(self) -> "ColourModel":
         """The same model with the two gloves exchanged (records it in the provenance)."""
         prov = dict(self.provenance)
         prov["swapped"] = not prov.get("swapped", False)
-        return ColourModel(self.right, self.left, prov)
+        return ColourModel(self.right, self.left, prov, self.chroma[::-1] if self.chroma else None)
 
     def to_dict(self) -> dict:
-        return {"schema": MODEL_SCHEMA, "schema_version": MODEL_SCHEMA_VERSION,
-                "left": self.left.to_dict(), "right": self.right.to_dict(),
-                "provenance": self.provenance}
+        d = {"schema": MODEL_SCHEMA, "schema_version": MODEL_SCHEMA_VERSION,
+             "left": self.left.to_dict(), "right": self.right.to_dict(),
+             "provenance": self.provenance}
+        if self.chroma is not None:  # optional: model files without it still load, and old tools ignore it
+            d["chroma"] = {"left": self.chroma[0].to_dict(), "right": self.chroma[1].to_dict()}
+        return d
 
     @classmethod
     def from_dict(cls, d: dict, source: str | os.PathLike | None = None) -> "ColourModel":
@@ -261,8 +289,10 @@ class ColourModel:
             if int(d.get("schema_version", 0)) > MODEL_SCHEMA_VERSION:
                 raise ValueError(f"schema_version {d['schema_version']} is newer than this tool "
                                  f"({MODEL_SCHEMA_VERSION})")
+            chroma = d.get("chroma")
             return cls(HSVRange.from_dict(d["left"]), HSVRange.from_dict(d["right"]),
-                       dict(d.get("provenance", {})))
+                       dict(d.get("provenance", {})),
+                       (HSVRange.from_dict(chroma["left"]), HSVRange.from_dict(chroma["right"])) if chroma else None)
         except (KeyError, TypeError, ValueError, ConfigError, AttributeError) as e:
             msg = str(e) if not isinstance(e, KeyError) else f"missing key {e}"
             raise InputError(source, f"bad colour model: {msg}") from None
@@ -385,15 +415,15 @@ def seed_from_rectangles(images: Sequence[np.ndarray], left_rects: Sequence[Rect
                 f"GrabCut found almost no foreground ({n_fg[side]} pixels)"
             raise ConfigError(f"{why} in the {side}-glove rectangles: check --{side} X,Y,W,H covers the glove")
         ranges[side] = HSVRange.from_pixels(px, lo_pct, hi_pct)
-    ranges, narrowed = _narrowed_rect_ranges(images, depths, left_rects, right_rects, pools, ranges,
-                                             depth_min_m, depth_max_m)
+    chroma, narrowed = _rect_chroma(images, depths, left_rects, right_rects, pools, ranges,
+                                    depth_min_m, depth_max_m)
     prov = {"method": "grabcut-rect", "tool_version": __version__,
             "rectangles": {"left": [list(map(int, r)) for r in left_rects],
                            "right": [list(map(int, r)) for r in right_rects]},
             "percentiles": [lo_pct, hi_pct], "grabcut_iterations": iterations,
             "narrowed_against_lookalikes": narrowed}
     prov.update(provenance or {})
-    return ColourModel(ranges["left"], ranges["right"], prov)
+    return ColourModel(ranges["left"], ranges["right"], prov, (chroma["left"], chroma["right"]))
 
 
 #: look-alike blobs count from this fraction of the image area (a glove's smallest blob, as
@@ -401,10 +431,10 @@ def seed_from_rectangles(images: Sequence[np.ndarray], left_rects: Sequence[Rect
 _LOOKALIKE_MIN_FRAC = 0.002
 
 
-def _narrowed_rect_ranges(images, depths, left_rects, right_rects, pools, ranges, depth_min_m, depth_max_m):
-    """Each glove's range narrowed (:func:`narrow_against`) against the blobs outside both
-    rectangles (grown by a quarter of their size) that pass its :func:`chroma_range` on the
-    seed images; and the sides that changed."""
+def _rect_chroma(images, depths, left_rects, right_rects, pools, ranges, depth_min_m, depth_max_m):
+    """Each glove's :func:`seeded_chroma` against the blobs outside both rectangles (grown by
+    a quarter of their size) that pass its :func:`chroma_range` on the seed images; and the
+    sides where those blobs narrowed it."""
     neg: dict[str, list[np.ndarray]] = {"left": [], "right": []}
     for img, dep, lr, rr in zip(images, depths, left_rects, right_rects, strict=True):
         hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
@@ -417,19 +447,23 @@ def _narrowed_rect_ranges(images, depths, left_rects, right_rects, pools, ranges
         for side in neg:
             neg[side].append(other_blob_pixels(hsv, chroma_range(ranges[side]), inside, ok,
                                                _LOOKALIKE_MIN_FRAC * h * w))
-    out, narrowed = dict(ranges), []
+    out, narrowed = {}, []
     for side, r in ranges.items():
-        out[side] = _narrow_box(r, np.concatenate(pools[side]), np.concatenate(neg[side]))
-        if out[side] != r:
+        out[side] = seeded_chroma(r, np.concatenate(pools[side]), np.concatenate(neg[side]))
+        if out[side] != chroma_range(r):
             narrowed.append(side)
     return out, narrowed
 
 
-def _narrow_box(r: HSVRange, pos: np.ndarray, neg: np.ndarray) -> HSVRange:
-    """The box ``r`` with the hue interval and S upper bound that :func:`narrow_against` gives
-    its :func:`chroma_range` (what the labeller tests) for these pixels."""
-    n = narrow_against(chroma_range(r), pos, neg)
-    return HSVRange(n.h_lo, n.h_hi, r.s_lo, min(r.s_hi, n.s_hi), r.v_lo, r.v_hi)
+def seeded_chroma(r: HSVRange, pos: np.ndarray, neg: np.ndarray) -> HSVRange:
+    """The chroma range a ``colour="chroma"`` labelling tests for the glove of box ``r``:
+    :func:`chroma_range`, narrowed (:func:`narrow_against`) against the other blobs' pixels
+    ``neg`` where they would pass it, the S and V floors raised back towards ``r``'s if
+    that is what keeps them out (a table of the glove's hue but duller, say)."""
+    c = chroma_range(r)
+    floors = [(round(c.s_lo + f * (r.s_lo - c.s_lo)), round(c.v_lo + g * (r.v_lo - c.v_lo)))
+              for f in (0.0, 0.5, 1.0) for g in (0.0, 0.5, 1.0)][1:]
+    return narrow_against(c, pos, neg, floors=floors)
 
 
 @dataclass(frozen=True)
@@ -498,6 +532,26 @@ def _smooth_circular(hist: np.ndarray, sigma: float = 2.0) -> np.ndarray:
     return np.convolve(padded, k / k.sum(), mode="valid")
 
 
+#: neighbouring pixels whose depths differ by more than this (metres) lie on different surfaces
+DEPTH_EDGE_M = 0.04
+
+
+def depth_edges(depth: np.ndarray, jump_m: float = DEPTH_EDGE_M) -> np.ndarray:
+    """HxW bool: both pixels of every horizontal or vertical neighbour pair whose depths
+    (metres) differ by more than ``jump_m`` (a 2-px line along each depth discontinuity, which
+    8-connected blobs cannot cross). NaN depth is never an edge (holes inside a glove)."""
+    d = np.asarray(depth, np.float32)
+    out = np.zeros(d.shape, bool)
+    with np.errstate(invalid="ignore"):
+        jx = np.abs(d[:, 1:] - d[:, :-1]) > jump_m
+        jy = np.abs(d[1:] - d[:-1]) > jump_m
+    out[:, 1:] |= jx
+    out[:, :-1] |= jx
+    out[1:] |= jy
+    out[:-1] |= jy
+    return out
+
+
 def _glove_components(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tuple[float, float] | None,
                       area_m2: tuple[float, float], min_px: float, ksize: int = 5,
                       most: int = 4) -> list[tuple[int, tuple, float, np.ndarray]]:
@@ -510,9 +564,15 @@ def _glove_components(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: t
     win = masks.nonzero_window(mask_u8, ksize // 2)
     if win is None:
         return []
-    m, (x0, y0, _, _) = win
+    m, (x0, y0, x1, y1) = win
     out = []
-    for comp in masks.components(masks.median_blur(m, ksize), min_px):
+    blurred = masks.median_blur(m, ksize)
+    if depth is not None:
+        # a glove is one surface: cut the blob where the depth jumps (a glove resting on a
+        # table of its hue, a sleeve behind it), so the blob is the glove's alone
+        blurred = blurred.copy()
+        blurred[depth_edges(depth[y0:y1, x0:x1])] = 0
+    for comp in masks.components(blurred, min_px):
         x, y, w, h = comp.box
         x, y = x + x0, y + y0
         if depth is not None and focal_px is not None:
@@ -611,14 +671,16 @@ def _propose(imgs, deps, pool, params: ProposalParams, left_hue, swap, source, d
     # other blobs that would pass it
     chosen, rule = _left_then_right(chosen, left_hue, swap)
     ranges = [_blob_range(c, imgs, hsvs, oks, params, grabcut) for c in chosen]
-    ranges = [_narrow_box(r, _blob_pixels(c, hsvs, oks), _other_pixels(c, r, hsvs, oks, min_area))
-              for c, r in zip(chosen, ranges, strict=True)]
+    chroma = tuple(seeded_chroma(r, _in_box(r, _blob_pixels(c, hsvs, oks)), _other_pixels(c, r, hsvs, oks, min_area))
+                   for c, r in zip(chosen, ranges, strict=True))
     prov = {"method": "auto", "tool_version": __version__, "frames_used": len(imgs),
             "hues": {"left": chosen[0].hue, "right": chosen[1].hue},
             "blob_rects_first_frame": {"left": chosen[0].rects[0], "right": chosen[1].rects[0]},
             "left_right_rule": rule, "grabcut": grabcut, "swap": swap,
-            "left_hue_option": left_hue}
-    return ColourModel(ranges[0], ranges[1], prov)
+            "left_hue_option": left_hue,
+            "narrowed_against_lookalikes": [side for side, r, c in zip(("left", "right"), ranges, chroma, strict=True)
+                                            if c != chroma_range(r)]}
+    return ColourModel(ranges[0], ranges[1], prov, chroma)
 
 
 def _candidates(hist, hsvs, hues, goods, deps, pool, params: ProposalParams, focal_px,
@@ -642,6 +704,12 @@ def _candidates(hist, hsvs, hues, goods, deps, pool, params: ProposalParams, foc
             cands.append(cand)
             n_near, n_far = n_near + near, n_far + (not near)
     return cands
+
+
+def _in_box(r: HSVRange, px: np.ndarray) -> np.ndarray:
+    """The Nx3 HSV pixels inside ``r``: a blob's pixels that its range fit kept (skin or a
+    table the blob touches, which the fit left out, are not the glove's)."""
+    return px[r.mask(px[None])[0]] if len(px) else px
 
 
 def _blob_pixels(c: _Candidate, hsvs, oks) -> np.ndarray:

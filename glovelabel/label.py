@@ -31,6 +31,7 @@ from glovelabel.camera import CV_SCALAR_SHAPES, DEPTH_MAX_M, DEPTH_MIN_M, depth_
 from glovelabel.colour import ColourModel, HSVRange, chroma_range
 from glovelabel.errors import ConfigError
 from glovelabel.masks import BACKGROUND, LEFT, RIGHT, Blob  # noqa: F401  (BACKGROUND: part of this API)
+from glovelabel.quality import quality_row
 
 REFINE_CHOICES = ("none", "depth", "grabcut")
 COLOUR_CHOICES = ("box", "chroma")
@@ -61,8 +62,10 @@ class LabelParams:
     adapt_rate: float = 0.3  #: adaptation step (0 = frozen, 1 = replace), per frame
     min_area_px: int = 0  #: a blob smaller than this (pixels) is dropped (0 keeps any)
     colour: str = "chroma"  #: "box" (the seeded HSV box, §3.2) or "chroma" (H, S; V a lower bound only)
-    v_floor: float = 0.5  #: "chroma": the V lower bound is this x the seeded one (darkening by 1/this still passes)
-    s_floor: float = 0.7  #: "chroma": the S lower bound is this x the seeded one (dark shading desaturates)
+    #: "chroma" with a model without seeded chroma ranges: the V lower bound is this x the box's
+    #: (darkening by 1/this still passes) and the S lower bound this x the box's (shading desaturates)
+    v_floor: float = 0.5
+    s_floor: float = 0.7
 
     def __post_init__(self) -> None:
         if self.median_ksize < 1 or self.median_ksize % 2 == 0:
@@ -84,9 +87,12 @@ class LabelParams:
 
     def ranges(self, model: ColourModel) -> tuple[HSVRange, HSVRange]:
         """The (left, right) HSV ranges this labelling tests: the model's boxes (``colour="box"``)
-        or their :func:`~glovelabel.colour.chroma_range` (``"chroma"``)."""
+        or its seeded chroma ranges (``"chroma"``; a model without them, from an older file:
+        the boxes' :func:`~glovelabel.colour.chroma_range` with ``v_floor`` and ``s_floor``)."""
         if self.colour == "box":
             return model.left, model.right
+        if model.chroma is not None:
+            return model.chroma
         return tuple(chroma_range(r, self.v_floor, self.s_floor) for r in (model.left, model.right))
 
     def to_dict(self) -> dict:
@@ -146,6 +152,12 @@ class Labeller:
 
     def label(self, rgb: np.ndarray | None, depth: np.ndarray, depth_unit_m: float | None = None, *,
               i420: np.ndarray | None = None) -> np.ndarray:
+        """HxW uint8 labels of one frame (see :meth:`label_with_quality`, which also gives the
+        frame's quality row)."""
+        return self.label_with_quality(rgb, depth, depth_unit_m, i420=i420)[0]
+
+    def label_with_quality(self, rgb: np.ndarray | None, depth: np.ndarray, depth_unit_m: float | None = None, *,
+                           i420: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """HxW uint8 labels of one frame: RGB uint8 HxWx3, depth float32 HxW metres (NaN invalid),
         or the depth's uint16 integers (0 invalid) with ``depth_unit_m`` metres per step: then
         only the windows around the gloves are converted to metres (the labels are the same).
@@ -166,13 +178,15 @@ class Labeller:
         metres = _Metres(depth, depth_unit_m, [box for _, box in colour.values()])
         # 2. per glove: median blur, largest component, refinement
         blobs: dict[int, Blob] = {}
+        found: dict[int, tuple[int, int]] = {}  # side -> (blob pixels before refining, rival's pixels)
         for side, (m, box) in colour.items():
-            blob = self._glove_blob(side, m, box, rgb, metres)
+            blob, n_blob, n_rival = self._glove_blob(side, m, box, rgb, metres)
+            found[side] = n_blob, n_rival
             if blob is not None:
                 blobs[side] = blob
         # 3. S; overlap, depth outside R_D or NaN -> background
         out = _combine(blobs, depth.shape, metres, self.params.depth_min_m, self.params.depth_max_m)
-        return self._finish(hsv, out, blobs)
+        return self._finish(hsv, out, blobs), quality_row(out, blobs, found)
 
     def _usable_gate(self, shape: tuple[int, int], i420) -> np.ndarray | None:
         """The chroma gate's table when this frame can use it (planes of its size, even sides,
@@ -216,23 +230,24 @@ class Labeller:
         return self._ranges[side].mask_u8(cv2.cvtColor(box, cv2.COLOR_RGB2HSV))
 
     def _glove_blob(self, side: int, m: np.ndarray, box: tuple[int, int, int, int], rgb: np.ndarray | None,
-                    metres: "_Metres") -> Blob | None:
+                    metres: "_Metres") -> tuple[Blob | None, int, int]:
         """One glove's blob (frame pixels) from its colour mask ``m``, the window ``box``
         (x0, y0, x1, y1) of the frame: blurred, its largest component (or, with ``temporal``,
-        the one overlapping the previous frame's), refined; None when nothing is left."""
+        the one overlapping the previous frame's), refined; None when nothing is left. With
+        it: the component's pixels before refining and the largest other component's."""
         p = self.params
         x0, y0, x1, y1 = box
         prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
-        blob = masks.largest_component(masks.median_blur(m, p.median_ksize), p.min_area_px, prefer=prev)
+        blob, rival = masks.chosen_component(masks.median_blur(m, p.median_ksize), p.min_area_px, prefer=prev)
         if blob is None:
-            return None
+            return None, 0, rival
         (x, y, w, h), bm = blob
-        blob = (x + x0, y + y0, w, h), bm
+        blob, n = ((x + x0, y + y0, w, h), bm), int(np.count_nonzero(bm))
         if p.refine == "depth":
-            return _depth_snap(blob, metres.window, p.depth_tol_m, metres.origin)
+            return _depth_snap(blob, metres.window, p.depth_tol_m, metres.origin), n, rival
         if p.refine == "grabcut":
-            return _grabcut_refine(rgb, blob)
-        return blob
+            return _grabcut_refine(rgb, blob), n, rival
+        return blob, n, rival
 
     def _finish(self, hsv: np.ndarray | None, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
         p = self.params

@@ -160,7 +160,17 @@ def shard_summary(shard: Shard) -> dict:
         "tool_version": m.tool_version,
         "created": m.created,
         "params": m.params,
+        "quality": _quality_summary(shard),
     }
+
+
+def _quality_summary(shard: Shard) -> dict | None:
+    """:func:`glovelabel.quality.summary` of the shard's quality rows; None for a shard
+    without them (written before they existed, or by a tool)."""
+    from glovelabel.quality import summary
+
+    q = shard.quality()
+    return None if q is None else summary(q, shard.source_index)
 
 
 def summary_totals(summaries: list[dict]) -> dict:

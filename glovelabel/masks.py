@@ -160,23 +160,32 @@ def largest_component(mask: np.ndarray, min_area: int = 0, prefer: np.ndarray | 
     the one overlapping it most wins instead (temporal consistency: a larger same-coloured
     distractor must not take the label from the hand tracked in the previous frame).
     """
+    return chosen_component(mask, min_area, prefer)[0]
+
+
+def chosen_component(mask: np.ndarray, min_area: int = 0,
+                     prefer: np.ndarray | None = None) -> tuple[Blob | None, int]:
+    """(:func:`largest_component`'s blob, the pixels of the largest *other* component): the
+    second says how close a rival blob of the same colour came (0 when there is none)."""
     h, w = mask.shape
     # 16-bit labels are cheaper to write; a mask has at most ceil(h/2)*ceil(w/2) 8-connected blobs
     ltype = cv2.CV_16U if ((h + 1) // 2) * ((w + 1) // 2) < 65535 else cv2.CV_32S
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=ltype)
     if n <= 1:
-        return None
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        return None, 0
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    best = 1 + int(np.argmax(areas))
     if prefer is not None and n > 2:
         ov = np.bincount(lab[prefer], minlength=n)[1:]  # overlap counts: one bincount, no loop
         if ov.max() > 0:
             best = 1 + int(np.argmax(ov))
     x, y, w, h, area = stats[best].tolist()
+    rival = int(np.delete(areas, best - 1).max()) if n > 2 else 0
     if area < min_area:
-        return None
+        return None, rival
     # cv2 calls from here on (they release the GIL, numpy's boolean indexing does not), so
     # ingest's labelling threads run side by side
-    return (x, y, w, h), _compare(lab[y:y + h, x:x + w], best, cv2.CMP_EQ)
+    return ((x, y, w, h), _compare(lab[y:y + h, x:x + w], best, cv2.CMP_EQ)), rival
 
 
 # --- label maps ----------------------------------------------------------------------------

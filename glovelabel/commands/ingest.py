@@ -205,6 +205,10 @@ def _report(res) -> None:
     if res.truncation:
         typer.echo(f"recording truncated (accepted with --allow-truncated): {res.truncation}")
     typer.echo(f"colour model: {res.model_path}")
+    for line in res.warnings:
+        typer.echo(f"warning: {line}", err=True)
+    if res.warnings:
+        typer.echo("check these frames in `glovelabel review` (see docs/ingest.md, quality signals)", err=True)
 
 
 def register(app: typer.Typer) -> None:

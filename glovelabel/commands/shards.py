@@ -216,3 +216,20 @@ def _print_table(summaries: list[dict], totals: dict) -> None:
             # The glove ranges are what a reader checks; provenance and the rest are in --json.
             brief = {k: cm[k] for k in ("left", "right") if k in cm} or cm
             con.print(f"  colour model: {json.dumps(brief, sort_keys=True)}", highlight=False, markup=False)
+        _print_quality(con, s.get("quality"))
+
+
+def _print_quality(con, q: dict | None) -> None:
+    """The shard's quality summary (glovelabel.quality): per glove frames labelled, median
+    pixels, depth rejection; then each finding naming its frames."""
+    from rich.markup import escape
+
+    if q is None:
+        con.print("  quality: not recorded (shard written before quality signals, or by a tool)", highlight=False)
+        return
+    parts = [f"{side.upper()} {q[side]['frames_labelled']}/{q['frames']} frames labelled, median "
+             f"{q[side]['median_px']:.0f} px, depth rejected {100 * q[side]['mean_depth_drop']:.0f}%"
+             for side in ("left", "right")]
+    con.print("  quality: " + "; ".join(parts), highlight=False)
+    for line in q["findings"]:
+        con.print(f"  [yellow]check:[/] {escape(line)}", highlight=False)

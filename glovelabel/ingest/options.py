@@ -139,6 +139,8 @@ class IngestResult:
     already_complete: bool = False
     setup_seconds: float = 0.0  #: opening, colour model, hashing: time before the frame loop
     truncation: str | None = None  #: how the recording fell short of its header (allow_truncated)
+    #: what the quality signals say looks wrong, naming the frames (glovelabel.quality.warnings)
+    warnings: tuple[str, ...] = ()
 
     @property
     def fps(self) -> float:

@@ -78,12 +78,13 @@ class FrameLabeller:
             self._segment = seg
         raw, unit, i420 = fr.depth_raw, fr.depth_unit_m, fr.color_i420
         # i420 lets the labeller skip the HSV test where no glove can be
-        lab = self.labeller.label(fr.color, fr.depth, i420=i420) if fr.depth is not None else \
-            self.labeller.label(fr.color, raw, unit, i420=i420)
+        lab, quality = self.labeller.label_with_quality(fr.color, fr.depth, i420=i420) if fr.depth is not None \
+            else self.labeller.label_with_quality(fr.color, raw, unit, i420=i420)
         if raw is None or unit != self.opts.depth_unit_m:  # the stream's integers are in another unit
             raw = depth_to_raw(fr.depth_m(), self.opts.depth_unit_m)
         return fr.index, fr.shape, self._encoder_for(fr).encode(
-            raw, lab, fr.color, fr.index, fr.timestamp, where=self.path, color_i420=i420, color_jpeg=fr.color_jpeg)
+            raw, lab, fr.color, fr.index, fr.timestamp, where=self.path, color_i420=i420, color_jpeg=fr.color_jpeg,
+            quality=quality)
 
     def _encoder_for(self, fr: Frame) -> FrameEncoder:
         if self._encoder is None:

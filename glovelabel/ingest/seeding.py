@@ -3,6 +3,7 @@ automatically from a few frames spread over the first seconds."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Callable
 
@@ -86,7 +87,7 @@ def build_model(path: Path, rec: Recording, seed: SeedSpec, params: LabelParams,
                               left_hue=seed.left_hue, swap=seed.swap, source=path,
                               depth_min_m=params.depth_min_m, depth_max_m=params.depth_max_m,
                               focal_px=(rec.intrinsics.fx, rec.intrinsics.fy))
-        model = ColourModel(model.left, model.right, {**model.provenance, **prov})
+        model = dataclasses.replace(model, provenance={**model.provenance, **prov})
         log(f"auto colour model: LEFT hue {model.provenance['hues']['left']:.0f}, RIGHT hue "
             f"{model.provenance['hues']['right']:.0f} ({model.provenance['left_right_rule']})")
     return model

@@ -196,9 +196,10 @@ class RunWriter:
             if p not in self.written:
                 p.unlink(missing_ok=True)  # a segment beyond this run's end, left by an older run
         mpath = model_path_for(self.out_dir, self.rid)
+        warns = quality_warnings(self.written)
         result = IngestResult(self.out_dir, self.rid, tuple(self.written), self.n_kept + n_written, n_written,
                               n_skipped, s0, time.perf_counter() - t0, self.model, mpath, setup_seconds=setup_seconds,
-                              truncation=truncation)
+                              truncation=truncation, warnings=tuple(warns))
         self.model.save(mpath)
         record = {
             "schema": RUN_RECORD_SCHEMA, "complete": True, "tool_version": __version__,
@@ -208,9 +209,28 @@ class RunWriter:
             "shards": [{"file": p.name, **shard_pin(p)} for p in self.written]}
         if truncation:
             record["source_truncated"] = truncation
+        if warns:
+            record["quality_warnings"] = warns
         _write_manifest(self.out_dir, self.rid)
         write_json(run_record_path(self.out_dir, self.rid), record)
         return result
+
+
+def quality_warnings(shards: list[Path]) -> list[str]:
+    """:func:`glovelabel.quality.warnings` over the quality rows of a recording's shards (in
+    segment order, so a stretch may run across shards); shards without rows are left out."""
+    import numpy as np
+
+    from glovelabel.quality import warnings
+
+    rows, index = [], []
+    for p in shards:
+        with open_shard(p) as sh:
+            q = sh.quality()
+            if q is not None:
+                rows.append(q)
+                index.append(sh.source_index)
+    return warnings(np.concatenate(rows), np.concatenate(index)) if rows else []
 
 
 def _write_manifest(out_dir: Path, rid: str) -> None:

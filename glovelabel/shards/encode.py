@@ -42,6 +42,8 @@ class EncodedFrame:
     #: computes it, or HDF5's Fletcher-32 filter covers the chunk)
     depth_crc: int | None = None
     labels_crc: int | None = None
+    #: the labeller's quality row of the frame (float32, glovelabel.quality.COLUMNS), or None
+    quality: np.ndarray | None = None
 
 
 class FrameEncoder:
@@ -68,14 +70,15 @@ class FrameEncoder:
     def encode(self, depth_m: np.ndarray, labels: np.ndarray, color: np.ndarray | None, source_index: int,
                timestamp: float, status: Status | int = Status.UNREVIEWED, *, where: Path | str = "frame",
                jpeg_pool=None, wait_jpeg: bool = True, color_i420: np.ndarray | None = None,
-               color_jpeg: bytes | None = None) -> EncodedFrame:
+               color_jpeg: bytes | None = None, quality: np.ndarray | None = None) -> EncodedFrame:
         """Check and encode one frame (arguments as :meth:`ShardWriter.append`); ShardError naming
         ``where`` on bad input. With ``jpeg_pool`` (an Executor) the JPEG runs beside the deflate;
         with ``wait_jpeg=False`` too the frame carries the pending Future and the caller's thread
         moves on (``append_encoded`` waits for it). ``color_i420``: the decoder's planes that
         ``color`` was converted from (see :func:`encode_jpeg_i420`), encoded instead of ``color``.
         ``color_jpeg``: JPEG bytes whose decode is ``color`` (the recording's own), stored as they
-        are instead of encoding again."""
+        are instead of encoding again. ``quality``: the frame's quality row, carried to the
+        shard's ``quality`` dataset."""
         depth_m, labels = np.asarray(depth_m), np.asarray(labels)
         self._check_depth_labels(depth_m, labels, source_index, where)
         color = self._checked_color(color, color_i420, source_index, where)
@@ -97,7 +100,7 @@ class FrameEncoder:
             else:
                 color = jpeg.result() if wait_jpeg else jpeg
         return EncodedFrame(d_chunk, l_chunk, color, int(source_index), float(timestamp), code, self.key,
-                            from_source, *crcs)
+                            from_source, *crcs, quality=quality)
 
     def _check_depth_labels(self, depth_m: np.ndarray, labels: np.ndarray, source_index: int,
                             where: Path | str) -> None:

@@ -143,6 +143,29 @@ class Shard:
         """(n,) float64 frame timestamps, seconds."""
         return self._timestamps.copy()
 
+    def quality(self) -> np.ndarray | None:
+        """(n, len(COLUMNS)) float32 quality rows the labeller wrote (glovelabel.quality), in
+        the shard's frame order; None for a shard without them (written before they existed,
+        or by a tool). Columns stored under other names are matched by name (NaN if absent)."""
+        from glovelabel.quality import COLUMNS, DATASET
+
+        f = self._file()
+        if DATASET not in f:
+            return None
+        d = f[DATASET]
+        data = d[:]
+        try:
+            names = json.loads(attr_str(d.attrs.get("columns", "[]")))
+        except ValueError:
+            names = []
+        if list(names) == list(COLUMNS):
+            return data.astype(np.float32)
+        out = np.full((len(data), len(COLUMNS)), np.nan, np.float32)
+        for j, c in enumerate(COLUMNS):
+            if c in names:
+                out[:, j] = data[:, names.index(c)]
+        return out
+
     def status_counts(self) -> dict[str, int]:
         """Frames per status name, all four names present."""
         counts = np.bincount(self.status, minlength=len(Status))

@@ -87,6 +87,7 @@ class ShardWriter:
         # calls per frame, and nothing is lost, since an unclosed shard is discarded anyway.
         self._meta_rows: list[tuple[int, int, float]] = []
         self._crc_rows: list[list[int]] = []  # per frame: CRC-32 of the depth, labels, colour chunk
+        self._quality_rows: list[np.ndarray | None] = []  # per frame: the labeller's quality row
         # JPEG buffers are written _COLOR_BATCH at a time (one vlen write per batch)
         self._color_rows: list = []
         self._color_at = 0
@@ -218,6 +219,7 @@ class ShardWriter:
         except OSError as e:
             raise self._write_error(e) from None
         self._meta_rows.append((frame.status, frame.source_index, frame.timestamp))
+        self._quality_rows.append(frame.quality)
         self._n_source_jpeg += frame.color_from_source
         self.n_frames = i + 1
         if self._flusher is not None:
@@ -338,6 +340,7 @@ class ShardWriter:
                     self._f.attrs["source_frame_range"] = np.array([int(si.min()), int(si.max()) + 1])
                 self._crc.resize(n, axis=0)
                 self._crc[:] = np.array(self._crc_rows, dtype=np.uint32).reshape(n, len(CRC_COLUMNS))
+                self._write_quality()
             self._shutdown_pool()
             self._stop_flusher()
             self._f.attrs["n_frames"] = n
@@ -351,6 +354,21 @@ class ShardWriter:
                 raise self._write_error(e) from None
             raise
         self._closed = True
+
+    def _write_quality(self) -> None:
+        """The ``quality`` dataset (frames x glovelabel.quality.COLUMNS, float32; NaN rows for
+        frames appended without one), when any frame came with a row. Shards without it (older
+        ones, or written by tools) read as before (:meth:`Shard.quality` gives None)."""
+        from glovelabel.quality import COLUMNS, DATASET
+
+        if all(r is None for r in self._quality_rows):
+            return
+        rows = np.full((len(self._quality_rows), len(COLUMNS)), np.nan, np.float32)
+        for i, r in enumerate(self._quality_rows):
+            if r is not None:
+                rows[i] = r
+        d = self._f.create_dataset(DATASET, data=rows, chunks=(min(4096, len(rows)), len(COLUMNS)), fletcher32=True)
+        d.attrs["columns"] = json.dumps(list(COLUMNS))
 
     def _shutdown_pool(self) -> None:
         if self._pool is not None:

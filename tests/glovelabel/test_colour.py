@@ -59,6 +59,17 @@ def test_circular_statistics_give_wrapped_range_for_red_pixels():
     assert not r.mask(_hsv_image([90, 150])).any()
 
 
+def test_colour_model_with_chroma_ranges_round_trips_and_old_files_load(tmp_path):
+    box, chroma = HSVRange(50, 70, 120, 250, 90, 230), HSVRange(52, 68, 100, 240, 45, 255)
+    m = ColourModel(box, HSVRange(170, 8, 100, 255, 80, 255), {"method": "manual"}, (chroma, chroma))
+    m.save(tmp_path / "m.json")
+    back = ColourModel.load(tmp_path / "m.json")
+    assert back.chroma == (chroma, chroma) and back.swapped().chroma == (chroma, chroma)
+    d = m.to_dict()
+    del d["chroma"]  # a model file written before the chroma model
+    assert ColourModel.from_dict(d).chroma is None
+
+
 def test_colour_model_json_round_trip(tmp_path):
     m = ColourModel(HSVRange(55, 65, 150, 255, 80, 255), HSVRange(172, 6, 120, 255, 60, 255),
                     {"method": "grabcut-rect", "seed_frames": [0, 5], "rectangles": {"left": [[1, 2, 30, 40]]}})
@@ -219,6 +230,7 @@ def test_auto_proposal_prefers_the_moving_glove_to_a_static_lookalike():
         assert abs(m.provenance["hues"]["left"] - 62) < 4 and abs(m.provenance["hues"]["right"] - 1) < 4
         rgb, _, lab = frames[0]
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-        assert (m.left.mask(hsv) & (lab == 1)).sum() > 0.85 * (lab == 1).sum()
+        left = m.chroma[0]  # what the default labelling tests
+        assert (left.mask(hsv) & (lab == 1)).sum() > 0.85 * (lab == 1).sum()
         x, y, w, h = LOOKALIKE_BOX
-        assert m.left.mask(hsv)[y:y + h, x:x + w].mean() < 0.1
+        assert left.mask(hsv)[y:y + h, x:x + w].mean() < 0.1
