@@ -151,6 +151,27 @@ def warnings(q: np.ndarray, source_index: np.ndarray) -> list[str]:
     return [f.message() for f in findings(q, source_index) if f.kind in WARN_KINDS]
 
 
+#: suspicion weights (glovelabel.review.suspicion) of a frame inside a finding's stretch
+SUSPICION = {"static": 1.0, "depth": 0.8, "rival": 0.5}
+
+
+def frame_flags(q: np.ndarray, source_index: np.ndarray) -> list[list[tuple[float, str]]]:
+    """Per frame of ``q``: the (weight, reason) suspicion terms of the findings whose stretches
+    hold it (kinds in :data:`SUSPICION`), for the reviewer's queue."""
+    si = np.asarray(source_index)
+    out: list[list[tuple[float, str]]] = [[] for _ in range(len(si))]
+    why = {"static": "label has not moved for {n} frames (static look-alike?)",
+           "depth": "blob mostly rejected by depth", "rival": "a rival blob of its colour nearly as large"}
+    for f in findings(q, si):
+        if f.kind not in SUSPICION:
+            continue
+        for a, b in f.stretches:
+            hit = np.flatnonzero((si >= a) & (si <= b))
+            for i in hit:
+                out[i].append((SUSPICION[f.kind], f"{f.side} {why[f.kind].format(n=len(hit))} (ingest quality)"))
+    return out
+
+
 def summary(q: np.ndarray, source_index: np.ndarray) -> dict:
     """JSON-friendly per-glove summary for ``glovelabel info``: frames labelled, median pixels,
     mean depth rejection, flagged frames per kind, and every finding's message."""

@@ -234,10 +234,23 @@ class ReviewSession:
                 progress(k + 1, total)
         for s, st in enumerate(self.shards):
             refs = [FrameRef(s, i) for i in range(st.n_frames)]
-            for ref, sus in zip(refs, score_frames([self._stats[r] for r in refs], (st.shard.height, st.shard.width)),
-                                strict=True):
+            scores = score_frames([self._stats[r] for r in refs], (st.shard.height, st.shard.width),
+                                  self._quality_flags(st))
+            for ref, sus in zip(refs, scores, strict=True):
                 self._suspicion[ref] = sus
         return dict(self._suspicion)
+
+    def _quality_flags(self, st) -> list | None:
+        """Per frame of shard state ``st``: the ingest's quality findings as suspicion terms
+        (glovelabel.quality.frame_flags), for frames still unreviewed (an edit or a decision
+        supersedes what ingest saw); None for a shard without quality rows."""
+        from glovelabel.quality import frame_flags
+
+        q = st.shard.quality()
+        if q is None:
+            return None
+        flags = frame_flags(q, st.shard.source_index)
+        return [f if int(st.status[i]) == int(Status.UNREVIEWED) else [] for i, f in enumerate(flags)]
 
     def suspicion(self, ref: FrameRef | None = None) -> Suspicion:
         """One frame's suspicion against its neighbours (from the current labels)."""

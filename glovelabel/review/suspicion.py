@@ -139,14 +139,16 @@ def _swap_term(cur: tuple[HandStats, HandStats], nbs: Sequence[tuple[HandStats, 
     return []
 
 
-def score_frames(stats: Sequence[tuple[HandStats, HandStats]], shape: tuple[int, int]) -> list[Suspicion]:
+def score_frames(stats: Sequence[tuple[HandStats, HandStats]], shape: tuple[int, int],
+                 extra: Sequence[Sequence[tuple[float, str]]] | None = None) -> list[Suspicion]:
     """The :class:`Suspicion` of each frame of one shard, ``stats`` in frame order; ``shape``
-    (H, W) pixels."""
+    (H, W) pixels; ``extra``: per frame more (weight, reason) terms, e.g. the ingest's quality
+    findings (:func:`glovelabel.quality.frame_flags`)."""
     diag = float(np.hypot(*shape))
     out = []
     for i, cur in enumerate(stats):
         nbs = [stats[j] for j in (i - 1, i + 1) if 0 <= j < len(stats)]
-        terms = _swap_term(cur, nbs, diag)
+        terms = _swap_term(cur, nbs, diag) + (list(extra[i]) if extra is not None else [])
         for k, cls in enumerate(HANDS):
             terms += _own_terms(cls, cur[k])
             terms += _neighbour_terms(cls, cur[k], [n[k] for n in nbs], diag)

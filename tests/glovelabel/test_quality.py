@@ -136,3 +136,19 @@ def test_ingest_warns_naming_the_frames_where_a_glove_is_lost(tmp_path):
 def test_empty_tables_find_nothing(bad):
     assert findings(bad, np.zeros(0, np.int64)) == []
     assert quality_row(np.zeros((4, 4), np.uint8), {}, {})[COL["left_px"]] == 0
+
+
+def test_frame_flags_feed_the_reviewers_suspicion_queue():
+    from glovelabel.quality import frame_flags
+    from glovelabel.review.suspicion import HandStats, score_frames
+
+    q = _table(80)
+    q[10:60, COL["right_cx"]], q[10:60, COL["right_cy"]], q[10:60, COL["right_px"]] = 300.0, 200.0, 4000.0
+    flags = frame_flags(q, np.arange(80))
+    assert [i for i, f in enumerate(flags) if f] == list(range(11, 60))
+    assert "static look-alike" in flags[30][0][1]
+    hand = HandStats(4000, 300.0, 200.0, 1, 0, False, False)
+    stats = [(hand, hand)] * 80
+    plain, flagged = score_frames(stats, (480, 640)), score_frames(stats, (480, 640), flags)
+    assert plain[30].score == 0 and flagged[30].score == 1.0 and "ingest quality" in flagged[30].explain()
+    assert flagged[5].score == 0
