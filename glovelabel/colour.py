@@ -458,11 +458,17 @@ def _rect_chroma(images, depths, left_rects, right_rects, pools, ranges, depth_m
 def seeded_chroma(r: HSVRange, pos: np.ndarray, neg: np.ndarray) -> HSVRange:
     """The chroma range a ``colour="chroma"`` labelling tests for the glove of box ``r``:
     :func:`chroma_range`, narrowed (:func:`narrow_against`) against the other blobs' pixels
-    ``neg`` where they would pass it, the S and V floors raised back towards ``r``'s if
-    that is what keeps them out (a table of the glove's hue but duller, say)."""
+    ``neg`` where they would pass it. The S floor may rise in steps of 5 up to the glove
+    pixels' median S (a wooden table of an orange glove's hue, duller: the seed pixels may
+    hold some of it, so the box's floor can be too low; the 85 % bound on the glove pixels
+    kept still holds), the V floor back to the box's (no higher: brightness is not the
+    glove's)."""
     c = chroma_range(r)
-    floors = [(round(c.s_lo + f * (r.s_lo - c.s_lo)), round(c.v_lo + g * (r.v_lo - c.v_lo)))
-              for f in (0.0, 0.5, 1.0) for g in (0.0, 0.5, 1.0)][1:]
+    pos = np.asarray(pos).reshape(-1, 3)
+    top = int(np.median(pos[:, 1])) if len(pos) else r.s_lo
+    s_cands = [c.s_lo, r.s_lo, *range(c.s_lo + 5, max(c.s_lo + 5, top), 5)]
+    v_cands = [c.v_lo, round((c.v_lo + r.v_lo) / 2), r.v_lo]
+    floors = [(sl, vl) for sl in sorted(set(s_cands)) for vl in v_cands if (sl, vl) != (c.s_lo, c.v_lo)]
     return narrow_against(c, pos, neg, floors=floors)
 
 
@@ -496,14 +502,35 @@ class _Candidate:
     presence: float  # fraction of frames with a blob
     blobs: tuple = field(default=(), compare=False, repr=False)  # per frame: HxW bool mask or None
     lookalikes: tuple = field(default=(), compare=False, repr=False)  # per frame: static blobs' masks
+    solidity: float = 0.8  # median over the frames of the blob's area / its convex hull's
 
     @property
     def score(self) -> float:
         # chroma dominates: skin, shirts and tables can be large but are far less chromatic
         # than dyed gloves; sqrt(area) still prefers a hand-sized blob to a speck. Hands move
         # and coloured furniture does not: a static blob counts a fifth, so a box more saturated
-        # than the glove (chroma up to 1.5x, squared 2.3x) still loses to the moving glove
-        return self.chroma ** 2 * np.sqrt(self.area) * (0.2 + 1.6 * min(self.motion, 0.5)) * self.presence
+        # than the glove (chroma up to 1.5x, squared 2.3x) still loses to the moving glove.
+        # A hand has fingers and a thumb: its blob fills 60-90 % of its convex hull, a ball or
+        # a box 95-100 %, which counts down to 0.3
+        shape = float(np.clip((_SOLID_MAX - self.solidity) / _SOLID_SPAN, 0.3, 1.0))
+        return self.chroma ** 2 * np.sqrt(self.area) * (0.2 + 1.6 * min(self.motion, 0.5)) * self.presence * shape
+
+
+#: the score's shape factor: 1 up to solidity _SOLID_MAX - _SOLID_SPAN (0.90), 0.3 from 0.956
+_SOLID_MAX, _SOLID_SPAN = 0.98, 0.08
+
+
+def _solidity(blob: np.ndarray, rect: Rect) -> float:
+    """Area of the largest outer contour of ``blob`` (HxW bool, False outside ``rect``) over
+    its convex hull's (1 for a convex blob)."""
+    x, y, w, h = rect
+    cnts, _ = cv2.findContours(np.ascontiguousarray(blob[y:y + h, x:x + w]).view(np.uint8), cv2.RETR_EXTERNAL,
+                               cv2.CHAIN_APPROX_SIMPLE)
+    if not cnts:
+        return 1.0
+    c = max(cnts, key=cv2.contourArea)
+    hull = cv2.contourArea(cv2.convexHull(c))
+    return float(cv2.contourArea(c) / hull) if hull > 0 else 1.0
 
 
 def _chroma_ok(hsv: np.ndarray, chroma_min: int) -> np.ndarray:
@@ -752,7 +779,7 @@ def _peak_candidate(pk: int, hsvs, hues, goods, deps, pool, params: ProposalPara
 
     comps = list(pool.map(components, zip(hues, goods, deps, strict=True)))
     static = _static_flags(comps)
-    areas, chromas, rects, cxs, ious, prev, blobs, looks = [], [], [], [], [], None, [], []
+    areas, chromas, rects, cxs, ious, prev, blobs, looks, sols = [], [], [], [], [], None, [], [], []
     for hsv, frame, flags in zip(hsvs, comps, static, strict=True):
         moving = [c for c, f in zip(frame, flags, strict=True) if not f]
         pick = (moving or frame or [None])[0]
@@ -764,6 +791,7 @@ def _peak_candidate(pk: int, hsvs, hues, goods, deps, pool, params: ProposalPara
             continue
         a, r, _, blob = pick
         areas.append(a)
+        sols.append(_solidity(blob, r))
         # the blob is False outside its rectangle: the same pixels, in the same order
         x, y, w, h = r
         box, inner = hsv[y:y + h, x:x + w], blob[y:y + h, x:x + w]
@@ -775,7 +803,7 @@ def _peak_candidate(pk: int, hsvs, hues, goods, deps, pool, params: ProposalPara
         return None
     motion = 1.0 - float(np.mean(ious)) if ious else 0.5
     return _Candidate(float(pk), float(np.mean(areas)), float(np.mean(chromas)), tuple(cxs), tuple(rects), motion,
-                      len(areas) / len(hsvs), tuple(blobs), tuple(looks))
+                      len(areas) / len(hsvs), tuple(blobs), tuple(looks), float(np.median(sols)))
 
 
 def _box_iou(a: tuple[Rect, np.ndarray], b: tuple[Rect, np.ndarray]) -> float:

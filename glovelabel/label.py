@@ -180,7 +180,7 @@ class Labeller:
         blobs: dict[int, Blob] = {}
         found: dict[int, tuple[int, int]] = {}  # side -> (blob pixels before refining, rival's pixels)
         for side, (m, box) in colour.items():
-            blob, n_blob, n_rival = self._glove_blob(side, m, box, rgb, metres)
+            blob, n_blob, n_rival = self._glove_blob(side, m, box, rgb, metres, i420)
             found[side] = n_blob, n_rival
             if blob is not None:
                 blobs[side] = blob
@@ -230,7 +230,7 @@ class Labeller:
         return self._ranges[side].mask_u8(cv2.cvtColor(box, cv2.COLOR_RGB2HSV))
 
     def _glove_blob(self, side: int, m: np.ndarray, box: tuple[int, int, int, int], rgb: np.ndarray | None,
-                    metres: "_Metres") -> tuple[Blob | None, int, int]:
+                    metres: "_Metres", i420=None) -> tuple[Blob | None, int, int]:
         """One glove's blob (frame pixels) from its colour mask ``m``, the window ``box``
         (x0, y0, x1, y1) of the frame: blurred, its largest component (or, with ``temporal``,
         the one overlapping the previous frame's), refined; None when nothing is left. With
@@ -238,9 +238,12 @@ class Labeller:
         p = self.params
         x0, y0, x1, y1 = box
         prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
-        blob, rival = masks.chosen_component(masks.median_blur(m, p.median_ksize), p.min_area_px, prefer=prev)
+        blurred = masks.median_blur(m, p.median_ksize)
+        blob, rival = masks.chosen_component(blurred, p.min_area_px, prefer=prev)
         if blob is None:
             return None, 0, rival
+        if p.colour == "chroma" and prev is None and rival >= _RIVAL_CHECK * np.count_nonzero(blob[1]):
+            blob, rival = self._core_component(side, blurred, box, rgb, i420, metres.raw.shape, blob, rival)
         (x, y, w, h), bm = blob
         blob, n = ((x + x0, y + y0, w, h), bm), int(np.count_nonzero(bm))
         if p.refine == "depth":
@@ -248,6 +251,34 @@ class Labeller:
         if p.refine == "grabcut":
             return _grabcut_refine(rgb, blob), n, rival
         return blob, n, rival
+
+    def _core_component(self, side: int, blurred: np.ndarray, box: tuple[int, int, int, int], rgb, i420,
+                        shape: tuple[int, int], blob: Blob, rival: int) -> tuple[Blob, int]:
+        """When two blobs of the glove's colour are close in size: the one with the most
+        pixels in the central half of the glove's hue interval (a look-alike object a few
+        hue units off the glove passes the range near its edge; the glove fills its centre),
+        and the other's pixels. Window pixels as :meth:`_glove_blob`'s; the rare path."""
+        x0, y0, x1, y1 = box
+        H, W = shape
+        r = self._ranges[side]
+        width = (r.h_hi - r.h_lo) % 180
+        q = max(1, width // 4)
+        core = HSVRange((r.h_lo + q) % 180, (r.h_lo + width - q) % 180, r.s_lo, r.s_hi, r.v_lo, r.v_hi)
+        # the colour of the window (even-aligned for the planes-only path)
+        ex0, ey0 = x0 & ~1, y0 & ~1
+        ex1, ey1 = min(x1 + (x1 & 1), W), min(y1 + (y1 & 1), H)
+        win = rgb[ey0:ey1, ex0:ex1] if rgb is not None else i420_box_rgb(i420, ex0, ey0, ex1 - ex0, ey1 - ey0)
+        cm = core.mask_u8(cv2.cvtColor(np.ascontiguousarray(win), cv2.COLOR_RGB2HSV))[y0 - ey0:y1 - ey0,
+                                                                                      x0 - ex0:x1 - ex0]
+        comps = list(masks.components(blurred, _RIVAL_CHECK * rival))
+        if len(comps) < 2:
+            return blob, rival
+        counts = [int(np.count_nonzero(cm[c.box[1]:c.box[1] + c.box[3], c.box[0]:c.box[0] + c.box[2]][c.mask]))
+                  for c in comps]
+        k = int(np.argmax(counts))
+        c = comps[k]
+        others = [o.area for j, o in enumerate(comps) if j != k]
+        return (c.box, c.mask.view(np.uint8) * np.uint8(255)), max(others)
 
     def _finish(self, hsv: np.ndarray | None, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
         p = self.params
@@ -319,6 +350,10 @@ class _Metres:
             return self.window[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
         return depth_from_uint16(self.raw[y0:y1, x0:x1], self.unit_m)  # a GrabCut box grew past the window
 
+
+#: a rival blob of at least this fraction of the chosen one's pixels makes the labeller
+#: compare them by their pixels in the centre of the glove's hue interval (Labeller._core_component)
+_RIVAL_CHECK = 0.3
 
 #: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over 0-16.384 m
 #: (a cv2 call that releases the GIL, unlike np.median; 1 mm against a 10 cm tolerance)
