@@ -178,10 +178,10 @@ class Labeller:
         metres = _Metres(depth, depth_unit_m, [box for _, box in colour.values()])
         # 2. per glove: median blur, largest component, refinement
         blobs: dict[int, Blob] = {}
-        found: dict[int, tuple[int, int]] = {}  # side -> (blob pixels before refining, rival's pixels)
+        found: dict[int, tuple[int, int, float]] = {}  # side -> (blob px before refining, rival's px, core)
         for side, (m, box) in colour.items():
-            blob, n_blob, n_rival = self._glove_blob(side, m, box, rgb, metres, i420)
-            found[side] = n_blob, n_rival
+            blob, n_blob, n_rival, core = self._glove_blob(side, m, box, rgb, metres, i420)
+            found[side] = n_blob, n_rival, core
             if blob is not None:
                 blobs[side] = blob
         # 3. S; overlap, depth outside R_D or NaN -> background
@@ -230,27 +230,52 @@ class Labeller:
         return self._ranges[side].mask_u8(cv2.cvtColor(box, cv2.COLOR_RGB2HSV))
 
     def _glove_blob(self, side: int, m: np.ndarray, box: tuple[int, int, int, int], rgb: np.ndarray | None,
-                    metres: "_Metres", i420=None) -> tuple[Blob | None, int, int]:
+                    metres: "_Metres", i420=None) -> tuple[Blob | None, int, int, float]:
         """One glove's blob (frame pixels) from its colour mask ``m``, the window ``box``
         (x0, y0, x1, y1) of the frame: blurred, its largest component (or, with ``temporal``,
-        the one overlapping the previous frame's), refined; None when nothing is left. With
-        it: the component's pixels before refining and the largest other component's."""
+        the one overlapping the previous frame's), refined; None when nothing is left or (with
+        ``colour="chroma"``) under _CORE_MIN of it lies in the centre of the glove's hue. With
+        it: the component's pixels before refining, the largest other component's, and that
+        centre fraction (1.0 with ``colour="box"``)."""
         p = self.params
         x0, y0, x1, y1 = box
         prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
         blurred = masks.median_blur(m, p.median_ksize)
         blob, rival = masks.chosen_component(blurred, p.min_area_px, prefer=prev)
         if blob is None:
-            return None, 0, rival
+            return None, 0, rival, 0.0
         if p.colour == "chroma" and prev is None and rival >= _RIVAL_CHECK * np.count_nonzero(blob[1]):
             blob, rival = self._core_component(side, blurred, box, rgb, i420, metres.raw.shape, blob, rival)
         (x, y, w, h), bm = blob
         blob, n = ((x + x0, y + y0, w, h), bm), int(np.count_nonzero(bm))
+        core = 1.0
+        if p.colour == "chroma":
+            # a blob that passes the range only near its hue edges is another object's
+            # colour (a look-alike a few units off, the glove out of view): not the glove
+            core = self._core_fraction(side, blob, rgb, i420, metres.raw.shape)
+            if core < _CORE_MIN:
+                return None, n, rival, core
         if p.refine == "depth":
-            return _depth_snap(blob, metres.window, p.depth_tol_m, metres.origin), n, rival
+            return _depth_snap(blob, metres.window, p.depth_tol_m, metres.origin), n, rival, core
         if p.refine == "grabcut":
-            return _grabcut_refine(rgb, blob), n, rival
-        return blob, n, rival
+            return _grabcut_refine(rgb, blob), n, rival, core
+        return blob, n, rival, core
+
+    def _core_mask(self, side: int, rgb, i420, shape: tuple[int, int], x0: int, y0: int, x1: int,
+                   y1: int) -> np.ndarray:
+        """u8 mask of the frame box [x0, x1) x [y0, y1): pixels in the central half of the
+        ``side`` glove's tested hue interval (its S and V bounds as tested). From the RGB frame
+        or, without it, from the box's I420 planes (converted even-aligned)."""
+        r = self._ranges[side]
+        width = (r.h_hi - r.h_lo) % 180
+        q = max(1, width // 4)
+        core = HSVRange((r.h_lo + q) % 180, (r.h_lo + width - q) % 180, r.s_lo, r.s_hi, r.v_lo, r.v_hi)
+        H, W = shape
+        ex0, ey0 = x0 & ~1, y0 & ~1
+        ex1, ey1 = min(x1 + (x1 & 1), W), min(y1 + (y1 & 1), H)
+        win = rgb[ey0:ey1, ex0:ex1] if rgb is not None else i420_box_rgb(i420, ex0, ey0, ex1 - ex0, ey1 - ey0)
+        return core.mask_u8(cv2.cvtColor(np.ascontiguousarray(win), cv2.COLOR_RGB2HSV))[y0 - ey0:y1 - ey0,
+                                                                                      x0 - ex0:x1 - ex0]
 
     def _core_component(self, side: int, blurred: np.ndarray, box: tuple[int, int, int, int], rgb, i420,
                         shape: tuple[int, int], blob: Blob, rival: int) -> tuple[Blob, int]:
@@ -259,26 +284,25 @@ class Labeller:
         hue units off the glove passes the range near its edge; the glove fills its centre),
         and the other's pixels. Window pixels as :meth:`_glove_blob`'s; the rare path."""
         x0, y0, x1, y1 = box
-        H, W = shape
-        r = self._ranges[side]
-        width = (r.h_hi - r.h_lo) % 180
-        q = max(1, width // 4)
-        core = HSVRange((r.h_lo + q) % 180, (r.h_lo + width - q) % 180, r.s_lo, r.s_hi, r.v_lo, r.v_hi)
-        # the colour of the window (even-aligned for the planes-only path)
-        ex0, ey0 = x0 & ~1, y0 & ~1
-        ex1, ey1 = min(x1 + (x1 & 1), W), min(y1 + (y1 & 1), H)
-        win = rgb[ey0:ey1, ex0:ex1] if rgb is not None else i420_box_rgb(i420, ex0, ey0, ex1 - ex0, ey1 - ey0)
-        cm = core.mask_u8(cv2.cvtColor(np.ascontiguousarray(win), cv2.COLOR_RGB2HSV))[y0 - ey0:y1 - ey0,
-                                                                                      x0 - ex0:x1 - ex0]
         comps = list(masks.components(blurred, _RIVAL_CHECK * rival))
         if len(comps) < 2:
             return blob, rival
+        cm = self._core_mask(side, rgb, i420, shape, x0, y0, x1, y1)
         counts = [int(np.count_nonzero(cm[c.box[1]:c.box[1] + c.box[3], c.box[0]:c.box[0] + c.box[2]][c.mask]))
                   for c in comps]
         k = int(np.argmax(counts))
         c = comps[k]
         others = [o.area for j, o in enumerate(comps) if j != k]
         return (c.box, c.mask.view(np.uint8) * np.uint8(255)), max(others)
+
+    def _core_fraction(self, side: int, blob: Blob, rgb, i420, shape: tuple[int, int]) -> float:
+        """Fraction of ``blob``'s pixels (frame box) in the centre of the glove's hue interval."""
+        (x, y, w, h), bm = blob
+        n = int(np.count_nonzero(bm))
+        if not n:
+            return 0.0
+        cm = self._core_mask(side, rgb, i420, shape, x, y, x + w, y + h)
+        return int(np.count_nonzero(cv2.bitwise_and(cm, bm) if cm.shape not in CV_SCALAR_SHAPES else cm & bm)) / n
 
     def _finish(self, hsv: np.ndarray | None, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
         p = self.params
@@ -354,6 +378,9 @@ class _Metres:
 #: a rival blob of at least this fraction of the chosen one's pixels makes the labeller
 #: compare them by their pixels in the centre of the glove's hue interval (Labeller._core_component)
 _RIVAL_CHECK = 0.3
+#: colour="chroma": a blob with less than this fraction of its pixels in the central half of the
+#: glove's hue interval is dropped (Labeller._glove_blob)
+_CORE_MIN = 0.25
 
 #: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over 0-16.384 m
 #: (a cv2 call that releases the GIL, unlike np.median; 1 mm against a 10 cm tolerance)

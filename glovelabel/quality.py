@@ -14,7 +14,10 @@ Columns, per glove (``left_*``, ``right_*``):
   the blob's depth, R_D): a blob that is mostly not at one depth is not a hand;
 * ``rival``: the next-largest blob of the glove's colour over the chosen blob's pixels (near
   1: another object of that colour, or the glove split, nearly won);
-* ``cx``, ``cy``: centre of the labelled box, pixels (NaN when the glove is not labelled).
+* ``cx``, ``cy``: centre of the labelled box, pixels (NaN when the glove is not labelled);
+* ``core``: fraction of the blob's pixels in the central half of the glove's hue interval
+  (the colour-distance margin: a look-alike a few hue units off fills the interval's edge;
+  below 0.25 the labeller drops the blob; 1 with ``colour="box"``, 0 without a blob).
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ import numpy as np
 from glovelabel.masks import LEFT, RIGHT
 
 SIDES = {LEFT: "left", RIGHT: "right"}
-FIELDS = ("px", "depth_drop", "rival", "cx", "cy")
+FIELDS = ("px", "depth_drop", "rival", "cx", "cy", "core")
+_NF = len(FIELDS)
 COLUMNS = tuple(f"{name}_{f}" for name in SIDES.values() for f in FIELDS)
 DATASET = "quality"
 
@@ -46,19 +50,21 @@ MAX_STRETCHES = 6
 def quality_row(labels: np.ndarray, blobs: dict, found: dict) -> np.ndarray:
     """The :data:`COLUMNS` row (float32) of one labelled frame: ``labels`` HxW (0/1/2),
     ``blobs`` side -> the refined :data:`glovelabel.masks.Blob` (frame pixels), ``found`` side
-    -> (the blob's pixels before refinement, the largest other blob's pixels)."""
+    -> (the blob's pixels before refinement, the largest other blob's pixels, the blob's
+    core fraction)."""
     row = np.full(len(COLUMNS), np.nan, np.float32)
     for k, side in enumerate(SIDES):
-        n_blob, n_rival = found.get(side, (0, 0))
+        n_blob, n_rival, core = found.get(side, (0, 0, 0.0))
         px = 0
         if side in blobs:
             (x, y, w, h), _ = blobs[side]
             px = int(np.count_nonzero(labels[y:y + h, x:x + w] == side))
             if px:
-                row[5 * k + 3:5 * k + 5] = (x + w / 2.0, y + h / 2.0)
-        row[5 * k] = px
-        row[5 * k + 1] = 1.0 - px / n_blob if n_blob else 0.0
-        row[5 * k + 2] = n_rival / n_blob if n_blob else 0.0
+                row[_NF * k + 3:_NF * k + 5] = (x + w / 2.0, y + h / 2.0)
+        row[_NF * k] = px
+        row[_NF * k + 1] = 1.0 - px / n_blob if n_blob else 0.0
+        row[_NF * k + 2] = n_rival / n_blob if n_blob else 0.0
+        row[_NF * k + 5] = core
     return row
 
 
@@ -71,7 +77,7 @@ def _runs(flags: np.ndarray, min_len: int) -> list[tuple[int, int]]:
 
 def _static(q: np.ndarray, k: int) -> np.ndarray:
     """Per frame: the glove's label did not move nor change size since the previous frame."""
-    px, cx, cy = q[:, 5 * k], q[:, 5 * k + 3], q[:, 5 * k + 4]
+    px, cx, cy = q[:, _NF * k], q[:, _NF * k + 3], q[:, _NF * k + 4]
     out = np.zeros(len(q), bool)
     if len(q) > 1:
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -130,14 +136,14 @@ def findings(q: np.ndarray, source_index: np.ndarray) -> list[Finding]:
                                sum(b - a + 1 for a, b in runs)))
 
     for k, side in enumerate(SIDES.values()):
-        px = q[:, 5 * k]
+        px = q[:, _NF * k]
         if not (px > 0).any():
             out.append(Finding(side, "never", ((int(si[0]), int(si[-1])),), len(q)))
             continue
         add(side, "lost", px == 0, LOST_RUN)
         add(side, "static", _static(q, k), STATIC_RUN)
-        add(side, "depth", (px > 0) & (q[:, 5 * k + 1] > DEPTH_DROP))
-        add(side, "rival", (px > 0) & (q[:, 5 * k + 2] > RIVAL), 3)
+        add(side, "depth", (px > 0) & (q[:, _NF * k + 1] > DEPTH_DROP))
+        add(side, "rival", (px > 0) & (q[:, _NF * k + 2] > RIVAL), 3)
         add(side, "jump", _jumps(px))
     return out
 
@@ -179,11 +185,11 @@ def summary(q: np.ndarray, source_index: np.ndarray) -> dict:
     f = findings(q, source_index)
     out: dict = {"frames": int(len(q))}
     for k, side in enumerate(SIDES.values()):
-        px = q[:, 5 * k]
+        px = q[:, _NF * k]
         have = px > 0
         out[side] = {"frames_labelled": int(have.sum()),
                      "median_px": float(np.median(px[have])) if have.any() else 0.0,
-                     "mean_depth_drop": float(q[have, 5 * k + 1].mean()) if have.any() else 0.0,
+                     "mean_depth_drop": float(q[have, _NF * k + 1].mean()) if have.any() else 0.0,
                      "flagged": {x.kind: x.n_frames for x in f if x.side == side}}
     out["findings"] = [x.message() for x in f]
     return out

@@ -152,3 +152,15 @@ def test_frame_flags_feed_the_reviewers_suspicion_queue():
     plain, flagged = score_frames(stats, (480, 640)), score_frames(stats, (480, 640), flags)
     assert plain[30].score == 0 and flagged[30].score == 1.0 and "ingest quality" in flagged[30].explain()
     assert flagged[5].score == 0
+
+
+def test_a_blob_at_the_edge_of_the_glove_hue_is_dropped_and_recorded():
+    from glovelabel.label import LabelParams
+
+    # the LEFT "glove" is an object of hue 67: inside the range 52..68, outside its centre 56..64
+    rgb, depth, truth = blobs.scene(left_hsv=(67, 200, 190))
+    lab, q = Labeller(MODEL).label_with_quality(rgb, depth)
+    assert not (lab == 1).any() and q[COL["left_px"]] == 0 and 0 < q[COL["left_core"]] < 0.25
+    assert q[COL["right_core"]] > 0.9 and (lab == 2).any()
+    # the seeded box (§3.2) has no such check
+    assert (Labeller(MODEL, LabelParams(colour="box")).label(rgb, depth) == 1).sum() > 0.5 * (truth == 1).sum()
