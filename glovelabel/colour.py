@@ -140,6 +140,7 @@ def chroma_range(r: HSVRange, v_floor: float = 0.5, s_floor: float = 0.7) -> HSV
 #: narrow_against: the positives' histogram is spread over +-this many H and S units
 _NARROW_SPREAD_H, _NARROW_SPREAD_S = 3, 10
 _NARROW_MIN_GAIN = 0.05
+_NARROW_SAMPLE = 20000
 
 
 def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: float = 0.15,
@@ -162,14 +163,18 @@ def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: floa
     pos, neg = np.asarray(pos).reshape(-1, 3), np.asarray(neg).reshape(-1, 3)
     if len(neg) == 0 or len(pos) < 20 or width > 60:
         return r
-    n_pos = int(np.count_nonzero(r.mask(pos[None])[0]))
-    n_neg = int(np.count_nonzero(r.mask(neg[None])[0]))
+    pos, neg = pos[r.mask(pos[None])[0]], neg[r.mask(neg[None])[0]]
+    n_pos, n_neg = len(pos), len(neg)
     if n_neg == 0 or n_pos < 20:
         return r
+    # at most _NARROW_SAMPLE pixels of each, every k-th, counted k times: the same histograms
+    # to sampling noise, in a fraction of the time (seeding runs it per glove and floor)
+    kp, kn = max(1, n_pos // _NARROW_SAMPLE), max(1, n_neg // _NARROW_SAMPLE)
+    pos_s, neg_s = pos[::kp], neg[::kn]
     best, best_score = r, -np.inf
     for s_lo, v_lo in [(r.s_lo, r.v_lo), *floors]:
         cand = HSVRange(r.h_lo, r.h_hi, max(r.s_lo, int(s_lo)), r.s_hi, max(r.v_lo, int(v_lo)), r.v_hi)
-        got = _best_hue_s_box(cand, pos, neg, (1 - max_loss) * n_pos)
+        got = _best_hue_s_box(cand, pos_s, neg_s, (1 - max_loss) * n_pos, (kp, kn))
         if got is not None and got[1] > best_score + 1e-9:
             best, best_score = got
     n_left = int(np.count_nonzero(best.mask(neg[None])[0]))
@@ -178,10 +183,12 @@ def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: floa
     return best
 
 
-def _best_hue_s_box(r: HSVRange, pos: np.ndarray, neg: np.ndarray, min_kept: float) -> tuple[HSVRange, float] | None:
+def _best_hue_s_box(r: HSVRange, pos: np.ndarray, neg: np.ndarray, min_kept: float,
+                    weights: tuple[int, int] = (1, 1)) -> tuple[HSVRange, float] | None:
     """The hue interval and S upper bound inside ``r`` (its lower bounds fixed) maximising
     kept positives (spread) - passed negatives, with at least ``min_kept`` positives kept
-    (raw counts); None when none keeps that many."""
+    (raw counts); each positive / negative counts ``weights`` times (a sample's); None when
+    none keeps that many."""
     width = (r.h_hi - r.h_lo) % 180
     n, ns = width + 1, r.s_hi - r.s_lo + 1
 
@@ -190,8 +197,8 @@ def _best_hue_s_box(r: HSVRange, pos: np.ndarray, neg: np.ndarray, min_kept: flo
         ok = (o <= width) & (px[:, 1] >= r.s_lo) & (px[:, 1] <= r.s_hi) & (px[:, 2] >= r.v_lo) & (px[:, 2] <= r.v_hi)
         return o[ok], px[ok, 1].astype(np.int64) - r.s_lo
 
-    def prefix(o: np.ndarray, s_: np.ndarray, spread: tuple[int, int] = (0, 0)) -> np.ndarray:
-        hist = np.bincount(o * ns + s_, minlength=n * ns).reshape(n, ns).astype(np.float32)
+    def prefix(o: np.ndarray, s_: np.ndarray, w: int, spread: tuple[int, int] = (0, 0)) -> np.ndarray:
+        hist = np.bincount(o * ns + s_, minlength=n * ns).reshape(n, ns).astype(np.float32) * np.float32(w)
         if spread != (0, 0):
             hist = cv2.blur(hist, (2 * spread[1] + 1, 2 * spread[0] + 1), borderType=cv2.BORDER_CONSTANT)
         c = np.zeros((n + 1, ns + 1))
@@ -200,12 +207,13 @@ def _best_hue_s_box(r: HSVRange, pos: np.ndarray, neg: np.ndarray, min_kept: flo
 
     po, ps = inside(pos)
     no, nss = inside(neg)
-    if len(po) < min_kept:
+    if len(po) * weights[0] < min_kept:
         return None
     # the positives spread by the seeding's margins: the glove's hue and S vary from the seed
     # frames' over a recording, so a bin next to the glove's counts as the glove's too and the
     # margins survive a few scattered negatives; the loss bound counts the raw positives
-    cs, cr, cn = prefix(po, ps, (_NARROW_SPREAD_H, _NARROW_SPREAD_S)), prefix(po, ps), prefix(no, nss)
+    cs = prefix(po, ps, weights[0], (_NARROW_SPREAD_H, _NARROW_SPREAD_S))
+    cr, cn = prefix(po, ps, weights[0]), prefix(no, nss, weights[1])
     a, b = np.arange(n)[:, None, None], np.arange(n)[None, :, None]
     t = np.arange(ns)[None, None, :]
     kept = cs[b + 1, t + 1] - cs[a, t + 1]  # hue offsets a..b, S s_lo..s_lo + t
@@ -467,7 +475,7 @@ def seeded_chroma(r: HSVRange, pos: np.ndarray, neg: np.ndarray) -> HSVRange:
     pos = np.asarray(pos).reshape(-1, 3)
     top = int(np.median(pos[:, 1])) if len(pos) else r.s_lo
     s_cands = [c.s_lo, r.s_lo, *range(c.s_lo + 5, max(c.s_lo + 5, top), 5)]
-    v_cands = [c.v_lo, round((c.v_lo + r.v_lo) / 2), r.v_lo]
+    v_cands = [c.v_lo, r.v_lo]
     floors = [(sl, vl) for sl in sorted(set(s_cands)) for vl in v_cands if (sl, vl) != (c.s_lo, c.v_lo)]
     return narrow_against(c, pos, neg, floors=floors)
 
