@@ -122,7 +122,7 @@ class HSVRange:
                                                    v_lo - sv_margin, v_hi + sv_margin)
 
 
-def chroma_range(r: HSVRange, v_floor: float = 0.5, s_floor: float = 0.7) -> HSVRange:
+def chroma_range(r: HSVRange, v_floor: float = 0.6, s_floor: float = 0.8) -> HSVRange:
     """``r``'s chroma, with brightness only as a lower bound: hue as seeded, S from
     ``s_floor`` x ``r.s_lo`` to ``r.s_hi``, V from ``v_floor`` x ``r.v_lo`` to 255 (HSV units).
 
@@ -474,10 +474,18 @@ def seeded_chroma(r: HSVRange, pos: np.ndarray, neg: np.ndarray) -> HSVRange:
     c = chroma_range(r)
     pos = np.asarray(pos).reshape(-1, 3)
     top = int(np.median(pos[:, 1])) if len(pos) else r.s_lo
-    s_cands = [c.s_lo, r.s_lo, *range(c.s_lo + 5, max(c.s_lo + 5, top), 5)]
     v_cands = [c.v_lo, r.v_lo]
-    floors = [(sl, vl) for sl in sorted(set(s_cands)) for vl in v_cands if (sl, vl) != (c.s_lo, c.v_lo)]
-    return narrow_against(c, pos, neg, floors=floors)
+
+    def search(s_cands) -> HSVRange:
+        floors = [(sl, vl) for sl in sorted(set(s_cands)) for vl in v_cands if (sl, vl) != (c.s_lo, c.v_lo)]
+        return narrow_against(c, pos, neg, floors=floors)
+
+    # steps of 10, then 5 either side of the best (the same as steps of 5, in fewer searches
+    # where the objective has one peak)
+    coarse = search([c.s_lo, r.s_lo, *range(c.s_lo + 10, max(c.s_lo + 10, top), 10)])
+    if coarse.s_lo == c.s_lo:
+        return coarse
+    return search([coarse.s_lo - 5, coarse.s_lo, coarse.s_lo + 5])
 
 
 @dataclass(frozen=True)
@@ -632,6 +640,16 @@ def _glove_components(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: t
 _STATIC_IOU, _STATIC_FRAC = 0.6, 0.5
 
 
+def _iou_bound(a1: int, r1: Rect, a2: int, r2: Rect) -> float:
+    """An upper bound of two blobs' IoU from their pixel counts and rectangles (the overlap is
+    at most the rectangles', the union at least the larger blob): skips most exact IoUs."""
+    ix = min(r1[0] + r1[2], r2[0] + r2[2]) - max(r1[0], r2[0])
+    iy = min(r1[1] + r1[3], r2[1] + r2[3]) - max(r1[1], r2[1])
+    if ix <= 0 or iy <= 0:
+        return 0.0
+    return min(ix * iy, a1, a2) / max(a1, a2, 1)
+
+
 def _static_flags(comps: list[list[tuple]]) -> list[list[bool]]:
     """Per frame and blob of :func:`_glove_components`: whether it is static (a look-alike
     object: the same pixels in most other frames)."""
@@ -639,8 +657,9 @@ def _static_flags(comps: list[list[tuple]]) -> list[list[bool]]:
     for i, frame in enumerate(comps):
         others = [f for j, f in enumerate(comps) if j != i and f]
         flags = []
-        for _, r, _, blob in frame:
-            hits = sum(any(_box_iou((r, blob), (r2, b2)) >= _STATIC_IOU for _, r2, _, b2 in f) for f in others)
+        for a, r, _, blob in frame:
+            hits = sum(any(_iou_bound(a, r, a2, r2) >= _STATIC_IOU and _box_iou((r, blob), (r2, b2)) >= _STATIC_IOU
+                           for a2, r2, _, b2 in f) for f in others)
             flags.append(bool(others) and hits >= _STATIC_FRAC * len(others))
         out.append(flags)
     return out
@@ -749,18 +768,22 @@ def _in_box(r: HSVRange, px: np.ndarray) -> np.ndarray:
 
 def _blob_pixels(c: _Candidate, hsvs, oks) -> np.ndarray:
     """Nx3 HSV pixels of candidate ``c``'s blobs (valid depth) over the proposal frames."""
-    return np.concatenate([np.zeros((0, 3), np.uint8)] + [hsv[b & ok] for hsv, ok, b in zip(hsvs, oks, c.blobs,
-                                                                                            strict=True)
-                                                          if b is not None])
+    out = [np.zeros((0, 3), np.uint8)]
+    for hsv, ok, b, r in zip(hsvs, oks, c.blobs, c.rects, strict=True):
+        if b is not None:
+            x, y, w, h = r  # the blob is False outside its rectangle
+            out.append(hsv[y:y + h, x:x + w][b[y:y + h, x:x + w] & ok[y:y + h, x:x + w]])
+    return np.concatenate(out)
 
 
-def _other_pixels(c: _Candidate, r: HSVRange, hsvs, oks, min_area: float) -> np.ndarray:
-    """Nx3 HSV pixels of the other blobs passing ``r``'s :func:`chroma_range` in the frames
-    where ``c``'s blob was found (outside it, grown by 8 px): look-alikes, sleeves, skin."""
+def _other_pixels(c: _Candidate, r: HSVRange, hsvs, oks, min_area: float, n_frames: int = 4) -> np.ndarray:
+    """Nx3 HSV pixels of the other blobs passing ``r``'s :func:`chroma_range` in the first
+    ``n_frames`` frames where ``c``'s blob was found (outside it, grown by 8 px): look-alikes,
+    sleeves, skin. (A static object shows in each of them; four frames cost half of eight.)"""
     test = chroma_range(r)
     out = [np.zeros((0, 3), np.uint8)]
     for hsv, ok, b in zip(hsvs, oks, c.blobs, strict=True):
-        if b is not None:
+        if b is not None and len(out) <= n_frames:
             out.append(other_blob_pixels(hsv, test, masks.grow(b, 8), ok, min_area))
     return np.concatenate(out)
 

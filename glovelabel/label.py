@@ -62,10 +62,13 @@ class LabelParams:
     adapt_rate: float = 0.3  #: adaptation step (0 = frozen, 1 = replace), per frame
     min_area_px: int = 0  #: a blob smaller than this (pixels) is dropped (0 keeps any)
     colour: str = "chroma"  #: "box" (the seeded HSV box, §3.2) or "chroma" (H, S; V a lower bound only)
+    #: "chroma": drop a blob with under this fraction of its pixels in the central half of the
+    #: glove's hue interval (0 = off: measured +0.002 F1 at most for ~0.2 ms/frame, ADR 0013)
+    core_min: float = 0.0
     #: "chroma" with a model without seeded chroma ranges: the V lower bound is this x the box's
     #: (darkening by 1/this still passes) and the S lower bound this x the box's (shading desaturates)
-    v_floor: float = 0.5
-    s_floor: float = 0.7
+    v_floor: float = 0.6
+    s_floor: float = 0.8
 
     def __post_init__(self) -> None:
         if self.median_ksize < 1 or self.median_ksize % 2 == 0:
@@ -82,6 +85,8 @@ class LabelParams:
             raise ConfigError(f"--min-area must be >= 0 pixels, got {self.min_area_px}")
         if self.colour not in COLOUR_CHOICES:
             raise ConfigError(f"--colour must be one of {', '.join(COLOUR_CHOICES)}, got {self.colour!r}")
+        if not 0 <= self.core_min < 1:
+            raise ConfigError(f"--core-min must be in [0, 1), got {self.core_min}")
         if not (0 < self.v_floor <= 1 and 0 < self.s_floor <= 1):
             raise ConfigError(f"--v-floor and --s-floor must be in (0, 1], got {self.v_floor}, {self.s_floor}")
 
@@ -234,9 +239,9 @@ class Labeller:
         """One glove's blob (frame pixels) from its colour mask ``m``, the window ``box``
         (x0, y0, x1, y1) of the frame: blurred, its largest component (or, with ``temporal``,
         the one overlapping the previous frame's), refined; None when nothing is left or (with
-        ``colour="chroma"``) under _CORE_MIN of it lies in the centre of the glove's hue. With
-        it: the component's pixels before refining, the largest other component's, and that
-        centre fraction (1.0 with ``colour="box"``)."""
+        ``colour="chroma"`` and ``core_min`` > 0) under ``core_min`` of it lies in the centre of
+        the glove's hue. With it: the component's pixels before refining, the largest other
+        component's, and that centre fraction (NaN when not computed)."""
         p = self.params
         x0, y0, x1, y1 = box
         prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
@@ -248,12 +253,12 @@ class Labeller:
             blob, rival = self._core_component(side, blurred, box, rgb, i420, metres.raw.shape, blob, rival)
         (x, y, w, h), bm = blob
         blob, n = ((x + x0, y + y0, w, h), bm), int(np.count_nonzero(bm))
-        core = 1.0
-        if p.colour == "chroma":
+        core = float("nan")
+        if p.core_min > 0 and p.colour == "chroma":
             # a blob that passes the range only near its hue edges is another object's
             # colour (a look-alike a few units off, the glove out of view): not the glove
             core = self._core_fraction(side, blob, rgb, i420, metres.raw.shape)
-            if core < _CORE_MIN:
+            if core < p.core_min:
                 return None, n, rival, core
         if p.refine == "depth":
             return _depth_snap(blob, metres.window, p.depth_tol_m, metres.origin), n, rival, core
@@ -262,10 +267,11 @@ class Labeller:
         return blob, n, rival, core
 
     def _core_mask(self, side: int, rgb, i420, shape: tuple[int, int], x0: int, y0: int, x1: int,
-                   y1: int) -> np.ndarray:
-        """u8 mask of the frame box [x0, x1) x [y0, y1): pixels in the central half of the
-        ``side`` glove's tested hue interval (its S and V bounds as tested). From the RGB frame
-        or, without it, from the box's I420 planes (converted even-aligned)."""
+                   y1: int, step: int = 1) -> np.ndarray:
+        """u8 mask of the frame box [x0, x1) x [y0, y1) (every ``step``-th row and column from
+        its top-left pixel): pixels in the central half of the ``side`` glove's tested hue
+        interval (its S and V bounds as tested). From the RGB frame or, without it, from the
+        box's I420 planes (converted even-aligned): the same pixels either way."""
         r = self._ranges[side]
         width = (r.h_hi - r.h_lo) % 180
         q = max(1, width // 4)
@@ -273,9 +279,11 @@ class Labeller:
         H, W = shape
         ex0, ey0 = x0 & ~1, y0 & ~1
         ex1, ey1 = min(x1 + (x1 & 1), W), min(y1 + (y1 & 1), H)
-        win = rgb[ey0:ey1, ex0:ex1] if rgb is not None else i420_box_rgb(i420, ex0, ey0, ex1 - ex0, ey1 - ey0)
-        return core.mask_u8(cv2.cvtColor(np.ascontiguousarray(win), cv2.COLOR_RGB2HSV))[y0 - ey0:y1 - ey0,
-                                                                                      x0 - ex0:x1 - ex0]
+        if rgb is not None:
+            win = rgb[y0:y1:step, x0:x1:step]
+        else:
+            win = i420_box_rgb(i420, ex0, ey0, ex1 - ex0, ey1 - ey0)[y0 - ey0:y1 - ey0:step, x0 - ex0:x1 - ex0:step]
+        return core.mask_u8(cv2.cvtColor(np.ascontiguousarray(win), cv2.COLOR_RGB2HSV))
 
     def _core_component(self, side: int, blurred: np.ndarray, box: tuple[int, int, int, int], rgb, i420,
                         shape: tuple[int, int], blob: Blob, rival: int) -> tuple[Blob, int]:
@@ -296,13 +304,15 @@ class Labeller:
         return (c.box, c.mask.view(np.uint8) * np.uint8(255)), max(others)
 
     def _core_fraction(self, side: int, blob: Blob, rgb, i420, shape: tuple[int, int]) -> float:
-        """Fraction of ``blob``'s pixels (frame box) in the centre of the glove's hue interval."""
+        """Fraction of ``blob``'s pixels (frame box) in the centre of the glove's hue interval,
+        counted on every 2nd row and column (a statistic: a quarter of the conversions)."""
         (x, y, w, h), bm = blob
-        n = int(np.count_nonzero(bm))
+        sub = bm[::2, ::2]
+        n = int(np.count_nonzero(sub))
         if not n:
             return 0.0
-        cm = self._core_mask(side, rgb, i420, shape, x, y, x + w, y + h)
-        return int(np.count_nonzero(cv2.bitwise_and(cm, bm) if cm.shape not in CV_SCALAR_SHAPES else cm & bm)) / n
+        cm = self._core_mask(side, rgb, i420, shape, x, y, x + w, y + h, step=2)
+        return int(np.count_nonzero(cm[sub > 0])) / n
 
     def _finish(self, hsv: np.ndarray | None, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
         p = self.params
@@ -378,9 +388,6 @@ class _Metres:
 #: a rival blob of at least this fraction of the chosen one's pixels makes the labeller
 #: compare them by their pixels in the centre of the glove's hue interval (Labeller._core_component)
 _RIVAL_CHECK = 0.3
-#: colour="chroma": a blob with less than this fraction of its pixels in the central half of the
-#: glove's hue interval is dropped (Labeller._glove_blob)
-_CORE_MIN = 0.25
 
 #: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over 0-16.384 m
 #: (a cv2 call that releases the GIL, unlike np.median; 1 mm against a 10 cm tolerance)

@@ -17,15 +17,18 @@ Columns, per glove (``left_*``, ``right_*``):
 * ``cx``, ``cy``: centre of the labelled box, pixels (NaN when the glove is not labelled);
 * ``core``: fraction of the blob's pixels in the central half of the glove's hue interval
   (the colour-distance margin: a look-alike a few hue units off fills the interval's edge;
-  below 0.25 the labeller drops the blob; 1 with ``colour="box"``, 0 without a blob).
+  with ``LabelParams.core_min`` > 0 only, NaN otherwise: it costs a colour conversion of the
+  blob per frame).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
+from glovelabel.camera import CV_SCALAR_SHAPES
 from glovelabel.masks import LEFT, RIGHT
 
 SIDES = {LEFT: "left", RIGHT: "right"}
@@ -54,11 +57,11 @@ def quality_row(labels: np.ndarray, blobs: dict, found: dict) -> np.ndarray:
     core fraction)."""
     row = np.full(len(COLUMNS), np.nan, np.float32)
     for k, side in enumerate(SIDES):
-        n_blob, n_rival, core = found.get(side, (0, 0, 0.0))
+        n_blob, n_rival, core = found.get(side, (0, 0, np.nan))
         px = 0
         if side in blobs:
             (x, y, w, h), _ = blobs[side]
-            px = int(np.count_nonzero(labels[y:y + h, x:x + w] == side))
+            px = _count(labels[y:y + h, x:x + w], side)
             if px:
                 row[_NF * k + 3:_NF * k + 5] = (x + w / 2.0, y + h / 2.0)
         row[_NF * k] = px
@@ -66,6 +69,14 @@ def quality_row(labels: np.ndarray, blobs: dict, found: dict) -> np.ndarray:
         row[_NF * k + 2] = n_rival / n_blob if n_blob else 0.0
         row[_NF * k + 5] = core
     return row
+
+
+def _count(region: np.ndarray, value: int) -> int:
+    """Pixels of ``region`` (uint8) equal to ``value``: cv2 (no GIL, no temporary bool array)
+    except for the shapes OpenCV's binding reads as a Scalar."""
+    if region.shape in CV_SCALAR_SHAPES or region.size == 0:
+        return int(np.count_nonzero(region == value))
+    return cv2.countNonZero(cv2.compare(region, value, cv2.CMP_EQ))
 
 
 def _runs(flags: np.ndarray, min_len: int) -> list[tuple[int, int]]:

@@ -138,10 +138,10 @@ def test_adaptation_follows_a_darkening_glove():
     assert lb.current_ranges[0].v_lo < MODEL.left.v_lo
 
 
-@pytest.mark.parametrize("v", [60, 90, 255])
+@pytest.mark.parametrize("v", [70, 90, 255])
 def test_chroma_colour_keeps_a_glove_that_darkens_or_brightens(v):
-    # the seeded box is V 100..255 (darkening to 60 fails it); the chroma model's V bound is
-    # v_floor x 100 = 50, with no adaptation and no state
+    # the seeded box is V 100..255 (darkening to 70 fails it); the chroma model's V bound is
+    # v_floor x 100 = 60, with no adaptation and no state
     rgb, depth, truth = blobs.scene(left_hsv=(60, 200, v), seed=3)
     box = _f1(label_frame(rgb, depth, MODEL, LabelParams(colour="box")), truth)[1]
     chroma = _f1(label_frame(rgb, depth, MODEL), truth)[1]
@@ -419,7 +419,7 @@ def test_gated_labelling_of_tiny_blobs_and_empty_frames():
         rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
         depth = np.full((30, 40), 0.6, np.float32)
         # the seeded box: the black (Y 16) pixels sharing the glove's blocks convert to HSV
-        # (60, 255, 62), below the box's V 100 but above the chroma model's floor 0.5 x 100
+        # (60, 255, 62), below the box's V 100 but above the chroma model's floor 0.6 x 100
         lb = Labeller(MODEL, LabelParams(median_ksize=1, colour="box"))
         lb.chroma_gate()
         want = lb.label(rgb, depth)

@@ -159,8 +159,11 @@ def test_a_blob_at_the_edge_of_the_glove_hue_is_dropped_and_recorded():
 
     # the LEFT "glove" is an object of hue 67: inside the range 52..68, outside its centre 56..64
     rgb, depth, truth = blobs.scene(left_hsv=(67, 200, 190))
-    lab, q = Labeller(MODEL).label_with_quality(rgb, depth)
+    lab, q = Labeller(MODEL, LabelParams(core_min=0.25)).label_with_quality(rgb, depth)
     assert not (lab == 1).any() and q[COL["left_px"]] == 0 and 0 < q[COL["left_core"]] < 0.25
     assert q[COL["right_core"]] > 0.9 and (lab == 2).any()
+    # off by default (the column is then not computed)
+    lab, q = Labeller(MODEL).label_with_quality(rgb, depth)
+    assert (lab == 1).any() and np.isnan(q[COL["left_core"]])
     # the seeded box (§3.2) has no such check
     assert (Labeller(MODEL, LabelParams(colour="box")).label(rgb, depth) == 1).sum() > 0.5 * (truth == 1).sum()

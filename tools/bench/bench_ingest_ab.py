@@ -4,8 +4,9 @@ On a shared machine (a training job on the other core, say) absolute frames/s mo
 load; what stays meaningful is the ratio of two runs made back to back. Each round runs
 `ingest()` once from each tree (`--old`, `--new`: repository roots, e.g. a `git archive` of
 the base commit and the working tree) in its own process, in alternating order, on each
-recording, and prints frames/s (end to end, and the frame loop alone) and the new/old ratio
-per round; then the median ratio over the rounds. The recordings are those of
+recording, and prints frames/s (end to end, and the frame loop alone), the process's CPU
+time per frame (steadier than wall time under load) and the new/old ratios per round; then
+the median ratios over the rounds. The recordings are those of
 `tools/bench/bench_ingest_speed.py` (`--frames` frames cycling through `--base` rendered
 frames of `--scene`), made with the new tree and reused from `--workdir`.
 
@@ -27,8 +28,10 @@ from pathlib import Path
 _RUN = """
 import json, sys, time
 from glovelabel.ingest import IngestOptions, ingest
+c0 = time.process_time()
 res = ingest(sys.argv[1], IngestOptions(out_dir=sys.argv[2], force=True), progress=False)
-print(json.dumps({"fps": res.fps, "loop_fps": res.loop_fps, "n": res.n_written}))
+cpu = time.process_time() - c0
+print(json.dumps({"fps": res.fps, "loop_fps": res.loop_fps, "n": res.n_written, "cpu_ms": 1e3 * cpu / res.n_written}))
 """
 
 
@@ -65,18 +68,21 @@ def main() -> None:
     workdir.mkdir(parents=True, exist_ok=True)
     for n in (int(v) for v in args.frames.split(",")):
         rec = make_recording(workdir, n, args.base, args.scene)
-        ratios, loop_ratios = [], []
+        ratios, loop_ratios, cpu_ratios = [], [], []
         print(f"{rec.name}: {n} frames, {args.rounds} rounds (old/new order alternates)")
         for r in range(args.rounds):
             order = [("old", args.old), ("new", args.new)][:: 1 if r % 2 == 0 else -1]
             got = {name: run(tree.resolve(), rec, tmp / f"out-{name}") for name, tree in order}
             ratios.append(got["new"]["fps"] / got["old"]["fps"])
             loop_ratios.append(got["new"]["loop_fps"] / got["old"]["loop_fps"])
-            print(f"  round {r}: old {got['old']['fps']:6.1f} fps ({got['old']['loop_fps']:6.1f} loop)  "
-                  f"new {got['new']['fps']:6.1f} fps ({got['new']['loop_fps']:6.1f} loop)  "
-                  f"new/old {ratios[-1]:.3f} ({loop_ratios[-1]:.3f} loop)", flush=True)
-        print(f"  median new/old: {statistics.median(ratios):.3f} end to end, "
-              f"{statistics.median(loop_ratios):.3f} frame loop (range {min(ratios):.3f}-{max(ratios):.3f})")
+            cpu_ratios.append(got["new"]["cpu_ms"] / got["old"]["cpu_ms"])
+            print(f"  round {r}: old {got['old']['fps']:6.1f} fps ({got['old']['loop_fps']:6.1f} loop, "
+                  f"{got['old']['cpu_ms']:5.1f} CPU ms/frame)  new {got['new']['fps']:6.1f} fps "
+                  f"({got['new']['loop_fps']:6.1f} loop, {got['new']['cpu_ms']:5.1f} CPU ms/frame)  "
+                  f"new/old {ratios[-1]:.3f} ({loop_ratios[-1]:.3f} loop, CPU {cpu_ratios[-1]:.3f})", flush=True)
+        print(f"  median new/old: {statistics.median(ratios):.3f} frames/s end to end, "
+              f"{statistics.median(loop_ratios):.3f} frame loop (range {min(ratios):.3f}-{max(ratios):.3f}); "
+              f"CPU per frame {statistics.median(cpu_ratios):.3f} (range {min(cpu_ratios):.3f}-{max(cpu_ratios):.3f})")
 
 
 if __name__ == "__main__":
