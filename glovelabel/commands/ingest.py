@@ -50,6 +50,8 @@ TEMPORAL = typer.Option(False, "--temporal/--no-temporal", help="Keep the blob o
 ADAPT = typer.Option(False, "--adapt/--no-adapt", help="Re-estimate S/V bounds per frame (lighting changes; "
                      "can lock onto same-coloured clutter).")
 MIN_AREA = typer.Option(0, "--min-area", help="Drop blobs smaller than this many pixels.")
+CORE_MIN = typer.Option(0.0, "--core-min", help="--colour chroma: drop a blob with under this fraction of its "
+                        "pixels in the central half of the glove's hue interval (0 = off).")
 COLOUR = typer.Option("chroma", "--colour", help="Colour test: chroma (hue and saturation, V only a lower bound: "
                       "holds when the exposure changes) or box (the seeded HSV box, §3.2).")
 
@@ -156,6 +158,7 @@ def ingest(
     adapt: bool = ADAPT,
     min_area: int = MIN_AREA,
     colour: str = COLOUR,
+    core_min: float = CORE_MIN,
     serial: bool = typer.Option(False, "--serial", help="Decode, label and write on one thread."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Labelling threads (default: one per core, at "
                                           "most 4; 1 with --temporal/--adapt)."),
@@ -176,7 +179,7 @@ def ingest(
         raise ConfigError(f"--color-format must be jpeg, raw or none, got {color_format!r}")
     params = LabelParams(median_ksize=median, depth_min_m=depth_min, depth_max_m=depth_max, refine=refine,
                          depth_tol_m=depth_tol, temporal=temporal, adapt=adapt, min_area_px=min_area,
-                         colour=colour)
+                         colour=colour, core_min=core_min)
     spec = _seed_spec(left, right, seed_frames, model, swap, left_hue)
     opts = IngestOptions(out_dir=str(output) if output else None, start=start, end=end, every=every,
                          shard_frames=shard_frames, subject_id=subject, recording_id=recording_id, force=force,
