@@ -141,6 +141,10 @@ def chroma_range(r: HSVRange, v_floor: float = 0.6, s_floor: float = 0.8) -> HSV
 _NARROW_SPREAD_H, _NARROW_SPREAD_S = 3, 10
 _NARROW_MIN_GAIN = 0.05
 _NARROW_SAMPLE = 20000
+#: narrow_against counts a glove pixel kept this many times a negative passed: a disconnected
+#: blob of the glove's colour is mostly dropped by the largest-component step anyway, so a cut
+#: must pay twice (at 1 the S floor rose far enough to cost held-out auto-seeded gloves ~2 % F1)
+_POS_WEIGHT = 2.0
 
 
 def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: float = 0.15,
@@ -150,7 +154,7 @@ def narrow_against(r: HSVRange, pos: np.ndarray, neg: np.ndarray, max_loss: floa
     sleeve, a wooden table or skin of a near hue) as possible.
 
     Searched: the hue interval, the S upper bound and, from ``floors`` ((S lower, V lower)
-    pairs, each at least ``r``'s), the lower bounds: the box maximising ``kept pos - passed
+    pairs, each at least ``r``'s), the lower bounds: the box maximising ``2 x kept pos - passed
     neg`` (pixel counts; the positives spread over +-3 H and +-10 S units first) among those
     keeping at least ``1 - max_loss`` of the positives, ties to the widest. ``r`` itself when
     that takes fewer negatives away than 5 % of the positives (stray pixels).
@@ -219,7 +223,7 @@ def _best_hue_s_box(r: HSVRange, pos: np.ndarray, neg: np.ndarray, min_kept: flo
     kept = cs[b + 1, t + 1] - cs[a, t + 1]  # hue offsets a..b, S s_lo..s_lo + t
     raw = cr[b + 1, t + 1] - cr[a, t + 1]
     passed = cn[b + 1, t + 1] - cn[a, t + 1]
-    score = np.where((a <= b) & (raw >= min_kept), kept - passed, -np.inf)
+    score = np.where((a <= b) & (raw >= min_kept), _POS_WEIGHT * kept - passed, -np.inf)
     k = np.unravel_index(np.argmax(score + 1e-6 * kept), score.shape)  # ties: the widest
     if not np.isfinite(score[k]):
         return None
