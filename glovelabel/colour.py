@@ -601,7 +601,7 @@ def depth_edges(depth: np.ndarray, jump_m: float = DEPTH_EDGE_M) -> np.ndarray:
 
 def _glove_components(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: tuple[float, float] | None,
                       area_m2: tuple[float, float], min_px: float, ksize: int = 5,
-                      most: int = 4) -> list[tuple[int, tuple, float, np.ndarray]]:
+                      most: int = 4, edges: np.ndarray | None = None) -> list[tuple[int, tuple, float, np.ndarray]]:
     """The (up to ``most``) largest blobs whose metric area (from depth and focal lengths) is
     hand-sized, largest first, each as (pixels, rect, centroid column, HxW bool mask).
 
@@ -618,7 +618,9 @@ def _glove_components(mask_u8: np.ndarray, depth: np.ndarray | None, focal_px: t
         # a glove is one surface: cut the blob where the depth jumps (a glove resting on a
         # table of its hue, a sleeve behind it), so the blob is the glove's alone
         blurred = blurred.copy()
-        blurred[depth_edges(depth[y0:y1, x0:x1])] = 0
+        # ``edges``: depth_edges of the whole frame, when the caller has them (the same pixels
+        # but at the window's border, where the window's own cannot see the outside neighbour)
+        blurred[edges[y0:y1, x0:x1] if edges is not None else depth_edges(depth[y0:y1, x0:x1])] = 0
     for comp in masks.components(blurred, min_px):
         x, y, w, h = comp.box
         x, y = x + x0, y + y0
@@ -723,7 +725,9 @@ def _propose(imgs, deps, pool, params: ProposalParams, left_hue, swap, source, d
     hist = _hue_histogram(hsvs, sels)
     min_area = params.min_area_frac * imgs[0].shape[0] * imgs[0].shape[1]
     # 2. a candidate glove per hue peak, the two best far enough apart
-    cands = _candidates(hist, hsvs, hues, goods, deps, pool, params, focal_px, min_area)
+    # the depth jumps once per frame, not once per hue peak
+    edges = list(pool.map(lambda d: depth_edges(d) if d is not None else None, deps))
+    cands = _candidates(hist, hsvs, hues, goods, deps, pool, params, focal_px, min_area, edges)
     chosen = _two_gloves(cands, params, source, len(imgs), min_area)
     # 4. which is LEFT; 3. each glove's range from its blob pixels, narrowed against the
     # other blobs that would pass it
@@ -741,11 +745,16 @@ def _propose(imgs, deps, pool, params: ProposalParams, left_hue, swap, source, d
     return ColourModel(ranges[0], ranges[1], prov, chroma)
 
 
+#: near peaks examined beyond the max_peaks distinct ones (one per glove, and one spare)
+_NEAR_PEAKS = 3
+
+
 def _candidates(hist, hsvs, hues, goods, deps, pool, params: ProposalParams, focal_px,
-                min_area: float) -> list[_Candidate]:
+                min_area: float, edges=None) -> list[_Candidate]:
     """The glove candidates of the hue peaks, highest first: up to ``max_peaks`` at least
-    ``min_separation / 2`` from each other, and as many again nearer (a look-alike object's
-    hue sits 5-15 units from its glove's, and it must not hide the glove's own peak)."""
+    ``min_separation / 2`` from each other, and up to _NEAR_PEAKS nearer ones (a look-alike
+    object's hue sits 5-15 units from its glove's, and it must not hide the glove's own peak;
+    each candidate costs a blob search on every proposal frame)."""
     cands: list[_Candidate] = []
     n_far = n_near = 0
     for pk in _hue_peaks(hist):
@@ -755,9 +764,9 @@ def _candidates(hist, hsvs, hues, goods, deps, pool, params: ProposalParams, foc
         if any(hue_distance(pk, c.hue) < params.peak_halfwidth / 2 for c in cands):
             continue
         near = any(hue_distance(pk, c.hue) < params.min_separation / 2 for c in cands)
-        if near and n_near >= params.max_peaks:
+        if near and n_near >= _NEAR_PEAKS:
             continue
-        cand = _peak_candidate(pk, hsvs, hues, goods, deps, pool, params, focal_px, min_area)
+        cand = _peak_candidate(pk, hsvs, hues, goods, deps, pool, params, focal_px, min_area, edges)
         if cand is not None:
             cands.append(cand)
             n_near, n_far = n_near + near, n_far + (not near)
@@ -800,7 +809,7 @@ def _hue_peaks(hist: np.ndarray) -> list[int]:
 
 
 def _peak_candidate(pk: int, hsvs, hues, goods, deps, pool, params: ProposalParams, focal_px,
-                    min_area: float) -> _Candidate | None:
+                    min_area: float, edges=None) -> _Candidate | None:
     """The glove candidate of hue peak ``pk``: per frame, the largest hand-sized blob of the
     chromatic pixels within ``peak_halfwidth`` of it that is not static (a blob in the same
     place in most frames: a look-alike object), else the largest; None when it has none or is
@@ -808,11 +817,12 @@ def _peak_candidate(pk: int, hsvs, hues, goods, deps, pool, params: ProposalPara
     lo, hi = (pk - params.peak_halfwidth) % 180, (pk + params.peak_halfwidth) % 180
 
     def components(a):
-        hue, good, dep = a
+        hue, good, dep, edge = a
         return _glove_components(cv2.bitwise_and(_hue_mask_u8(hue, lo, hi), good), dep, focal_px,
-                                 params.hand_area_m2, min_area)
+                                 params.hand_area_m2, min_area, edges=edge)
 
-    comps = list(pool.map(components, zip(hues, goods, deps, strict=True)))
+    edges = edges if edges is not None else [None] * len(deps)
+    comps = list(pool.map(components, zip(hues, goods, deps, edges, strict=True)))
     static = _static_flags(comps)
     areas, chromas, rects, cxs, ious, prev, blobs, looks, sols = [], [], [], [], [], None, [], [], []
     for hsv, frame, flags in zip(hsvs, comps, static, strict=True):
