@@ -28,11 +28,13 @@ import numpy as np
 
 from glovelabel import chroma_gate, masks
 from glovelabel.camera import CV_SCALAR_SHAPES, DEPTH_MAX_M, DEPTH_MIN_M, depth_from_uint16, i420_box_rgb, i420_to_rgb
-from glovelabel.colour import ColourModel, HSVRange
+from glovelabel.colour import ColourModel, HSVRange, chroma_range
 from glovelabel.errors import ConfigError
 from glovelabel.masks import BACKGROUND, LEFT, RIGHT, Blob  # noqa: F401  (BACKGROUND: part of this API)
+from glovelabel.quality import quality_row
 
 REFINE_CHOICES = ("none", "depth", "grabcut")
+COLOUR_CHOICES = ("box", "chroma")
 
 
 @dataclass(frozen=True)
@@ -44,7 +46,10 @@ class LabelParams:
     most and costs little (figures: docs/ingest.md, ADR 0003). ``adapt`` helps a little on
     most recordings, but when the largest blob of a frame is same-coloured clutter it adapts
     to the clutter and locks on, so it is off; so is ``temporal``, which locks on the same way.
-    ``refine="none", adapt=False`` is exactly §3.2.
+    ``colour="chroma"`` (default) labels with each seeded range's chroma (hue and saturation)
+    and V only as a lower bound (:func:`glovelabel.colour.chroma_range`): a camera's exposure
+    or a lamp scales V (and leaves H and S), so the seeded V range, measured on a few frames,
+    is not a property of the glove. ``colour="box", refine="none", adapt=False`` is exactly §3.2.
     """
 
     median_ksize: int = 5  #: median blur kernel (odd, pixels); 1 disables the blur
@@ -56,6 +61,14 @@ class LabelParams:
     adapt: bool = False  #: re-estimate S/V bounds from each frame's mask for the next frame
     adapt_rate: float = 0.3  #: adaptation step (0 = frozen, 1 = replace), per frame
     min_area_px: int = 0  #: a blob smaller than this (pixels) is dropped (0 keeps any)
+    colour: str = "chroma"  #: "box" (the seeded HSV box, §3.2) or "chroma" (H, S; V a lower bound only)
+    #: "chroma": drop a blob with under this fraction of its pixels in the central half of the
+    #: glove's hue interval (0 = off: measured +0.002 F1 at most for ~0.2 ms/frame, ADR 0013)
+    core_min: float = 0.0
+    #: "chroma" with a model without seeded chroma ranges: the V lower bound is this x the box's
+    #: (darkening by 1/this still passes) and the S lower bound this x the box's (shading desaturates)
+    v_floor: float = 0.6
+    s_floor: float = 0.8
 
     def __post_init__(self) -> None:
         if self.median_ksize < 1 or self.median_ksize % 2 == 0:
@@ -70,6 +83,22 @@ class LabelParams:
             raise ConfigError(f"--adapt-rate must be in [0, 1], got {self.adapt_rate}")
         if self.min_area_px < 0:
             raise ConfigError(f"--min-area must be >= 0 pixels, got {self.min_area_px}")
+        if self.colour not in COLOUR_CHOICES:
+            raise ConfigError(f"--colour must be one of {', '.join(COLOUR_CHOICES)}, got {self.colour!r}")
+        if not 0 <= self.core_min < 1:
+            raise ConfigError(f"--core-min must be in [0, 1), got {self.core_min}")
+        if not (0 < self.v_floor <= 1 and 0 < self.s_floor <= 1):
+            raise ConfigError(f"--v-floor and --s-floor must be in (0, 1], got {self.v_floor}, {self.s_floor}")
+
+    def ranges(self, model: ColourModel) -> tuple[HSVRange, HSVRange]:
+        """The (left, right) HSV ranges this labelling tests: the model's boxes (``colour="box"``)
+        or its seeded chroma ranges (``"chroma"``; a model without them, from an older file:
+        the boxes' :func:`~glovelabel.colour.chroma_range` with ``v_floor`` and ``s_floor``)."""
+        if self.colour == "box":
+            return model.left, model.right
+        if model.chroma is not None:
+            return model.chroma
+        return tuple(chroma_range(r, self.v_floor, self.s_floor) for r in (model.left, model.right))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -90,6 +119,8 @@ class Labeller:
     def __init__(self, model: ColourModel, params: LabelParams = LabelParams()):
         self.model = model
         self.params = params
+        #: the (left, right) ranges tested before any adaptation (params.ranges of the model)
+        self.base_ranges = params.ranges(model)
         self._gate: np.ndarray | None = None
         self._gate_lock = threading.Lock()
         self._start_lock = threading.Lock()
@@ -99,7 +130,7 @@ class Labeller:
     def reset(self) -> None:
         """Forget the previous frame (temporal state) and the adapted colour ranges."""
         self._prev: dict[int, np.ndarray | None] = {LEFT: None, RIGHT: None}
-        self._ranges: dict[int, HSVRange] = {LEFT: self.model.left, RIGHT: self.model.right}
+        self._ranges: dict[int, HSVRange] = {LEFT: self.base_ranges[0], RIGHT: self.base_ranges[1]}
         self._sv: dict[int, np.ndarray] = {k: np.array([r.s_lo, r.s_hi, r.v_lo, r.v_hi], np.float64)
                                            for k, r in self._ranges.items()}
 
@@ -109,11 +140,11 @@ class Labeller:
         return self._ranges[LEFT], self._ranges[RIGHT]
 
     def chroma_gate(self) -> np.ndarray:
-        """The model's (left, right) :func:`glovelabel.chroma_gate.build_table`, built once
+        """The tested (left, right) ranges' :func:`glovelabel.chroma_gate.build_table`, built once
         (thread-safe; waits for a build already running)."""
         with self._gate_lock:
             if self._gate is None:
-                self._gate = chroma_gate.build_table((self.model.left, self.model.right))
+                self._gate = chroma_gate.build_table(self.base_ranges)
             return self._gate
 
     def start_chroma_gate(self) -> None:
@@ -126,6 +157,12 @@ class Labeller:
 
     def label(self, rgb: np.ndarray | None, depth: np.ndarray, depth_unit_m: float | None = None, *,
               i420: np.ndarray | None = None) -> np.ndarray:
+        """HxW uint8 labels of one frame (see :meth:`label_with_quality`, which also gives the
+        frame's quality row)."""
+        return self.label_with_quality(rgb, depth, depth_unit_m, i420=i420)[0]
+
+    def label_with_quality(self, rgb: np.ndarray | None, depth: np.ndarray, depth_unit_m: float | None = None, *,
+                           i420: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """HxW uint8 labels of one frame: RGB uint8 HxWx3, depth float32 HxW metres (NaN invalid),
         or the depth's uint16 integers (0 invalid) with ``depth_unit_m`` metres per step: then
         only the windows around the gloves are converted to metres (the labels are the same).
@@ -146,13 +183,15 @@ class Labeller:
         metres = _Metres(depth, depth_unit_m, [box for _, box in colour.values()])
         # 2. per glove: median blur, largest component, refinement
         blobs: dict[int, Blob] = {}
+        found: dict[int, tuple[int, int, float]] = {}  # side -> (blob px before refining, rival's px, core)
         for side, (m, box) in colour.items():
-            blob = self._glove_blob(side, m, box, rgb, metres)
+            blob, n_blob, n_rival, core = self._glove_blob(side, m, box, rgb, metres, i420)
+            found[side] = n_blob, n_rival, core
             if blob is not None:
                 blobs[side] = blob
         # 3. S; overlap, depth outside R_D or NaN -> background
         out = _combine(blobs, depth.shape, metres, self.params.depth_min_m, self.params.depth_max_m)
-        return self._finish(hsv, out, blobs)
+        return self._finish(hsv, out, blobs), quality_row(out, blobs, found)
 
     def _usable_gate(self, shape: tuple[int, int], i420) -> np.ndarray | None:
         """The chroma gate's table when this frame can use it (planes of its size, even sides,
@@ -196,23 +235,84 @@ class Labeller:
         return self._ranges[side].mask_u8(cv2.cvtColor(box, cv2.COLOR_RGB2HSV))
 
     def _glove_blob(self, side: int, m: np.ndarray, box: tuple[int, int, int, int], rgb: np.ndarray | None,
-                    metres: "_Metres") -> Blob | None:
+                    metres: "_Metres", i420=None) -> tuple[Blob | None, int, int, float]:
         """One glove's blob (frame pixels) from its colour mask ``m``, the window ``box``
         (x0, y0, x1, y1) of the frame: blurred, its largest component (or, with ``temporal``,
-        the one overlapping the previous frame's), refined; None when nothing is left."""
+        the one overlapping the previous frame's), refined; None when nothing is left or (with
+        ``colour="chroma"`` and ``core_min`` > 0) under ``core_min`` of it lies in the centre of
+        the glove's hue. With it: the component's pixels before refining, the largest other
+        component's, and that centre fraction (NaN when not computed)."""
         p = self.params
         x0, y0, x1, y1 = box
         prev = self._prev[side][y0:y1, x0:x1] if p.temporal and self._prev[side] is not None else None
-        blob = masks.largest_component(masks.median_blur(m, p.median_ksize), p.min_area_px, prefer=prev)
+        blurred = masks.median_blur(m, p.median_ksize)
+        blob, rival = masks.chosen_component(blurred, p.min_area_px, prefer=prev)
         if blob is None:
-            return None
+            return None, 0, rival, 0.0
+        if p.colour == "chroma" and prev is None and rival >= _RIVAL_CHECK * np.count_nonzero(blob[1]):
+            blob, rival = self._core_component(side, blurred, box, rgb, i420, metres.raw.shape, blob, rival)
         (x, y, w, h), bm = blob
-        blob = (x + x0, y + y0, w, h), bm
+        blob, n = ((x + x0, y + y0, w, h), bm), int(np.count_nonzero(bm))
+        core = float("nan")
+        if p.core_min > 0 and p.colour == "chroma":
+            # a blob that passes the range only near its hue edges is another object's
+            # colour (a look-alike a few units off, the glove out of view): not the glove
+            core = self._core_fraction(side, blob, rgb, i420, metres.raw.shape)
+            if core < p.core_min:
+                return None, n, rival, core
         if p.refine == "depth":
-            return _depth_snap(blob, metres.window, p.depth_tol_m, metres.origin)
+            return _depth_snap(blob, metres.window, p.depth_tol_m, metres.origin), n, rival, core
         if p.refine == "grabcut":
-            return _grabcut_refine(rgb, blob)
-        return blob
+            return _grabcut_refine(rgb, blob), n, rival, core
+        return blob, n, rival, core
+
+    def _core_mask(self, side: int, rgb, i420, shape: tuple[int, int], x0: int, y0: int, x1: int,
+                   y1: int, step: int = 1) -> np.ndarray:
+        """u8 mask of the frame box [x0, x1) x [y0, y1) (every ``step``-th row and column from
+        its top-left pixel): pixels in the central half of the ``side`` glove's tested hue
+        interval (its S and V bounds as tested). From the RGB frame or, without it, from the
+        box's I420 planes (converted even-aligned): the same pixels either way."""
+        r = self._ranges[side]
+        width = (r.h_hi - r.h_lo) % 180
+        q = max(1, width // 4)
+        core = HSVRange((r.h_lo + q) % 180, (r.h_lo + width - q) % 180, r.s_lo, r.s_hi, r.v_lo, r.v_hi)
+        H, W = shape
+        ex0, ey0 = x0 & ~1, y0 & ~1
+        ex1, ey1 = min(x1 + (x1 & 1), W), min(y1 + (y1 & 1), H)
+        if rgb is not None:
+            win = rgb[y0:y1:step, x0:x1:step]
+        else:
+            win = i420_box_rgb(i420, ex0, ey0, ex1 - ex0, ey1 - ey0)[y0 - ey0:y1 - ey0:step, x0 - ex0:x1 - ex0:step]
+        return core.mask_u8(cv2.cvtColor(np.ascontiguousarray(win), cv2.COLOR_RGB2HSV))
+
+    def _core_component(self, side: int, blurred: np.ndarray, box: tuple[int, int, int, int], rgb, i420,
+                        shape: tuple[int, int], blob: Blob, rival: int) -> tuple[Blob, int]:
+        """When two blobs of the glove's colour are close in size: the one with the most
+        pixels in the central half of the glove's hue interval (a look-alike object a few
+        hue units off the glove passes the range near its edge; the glove fills its centre),
+        and the other's pixels. Window pixels as :meth:`_glove_blob`'s; the rare path."""
+        x0, y0, x1, y1 = box
+        comps = list(masks.components(blurred, _RIVAL_CHECK * rival))
+        if len(comps) < 2:
+            return blob, rival
+        cm = self._core_mask(side, rgb, i420, shape, x0, y0, x1, y1)
+        counts = [int(np.count_nonzero(cm[c.box[1]:c.box[1] + c.box[3], c.box[0]:c.box[0] + c.box[2]][c.mask]))
+                  for c in comps]
+        k = int(np.argmax(counts))
+        c = comps[k]
+        others = [o.area for j, o in enumerate(comps) if j != k]
+        return (c.box, c.mask.view(np.uint8) * np.uint8(255)), max(others)
+
+    def _core_fraction(self, side: int, blob: Blob, rgb, i420, shape: tuple[int, int]) -> float:
+        """Fraction of ``blob``'s pixels (frame box) in the centre of the glove's hue interval,
+        counted on every 2nd row and column (a statistic: a quarter of the conversions)."""
+        (x, y, w, h), bm = blob
+        sub = bm[::2, ::2]
+        n = int(np.count_nonzero(sub))
+        if not n:
+            return 0.0
+        cm = self._core_mask(side, rgb, i420, shape, x, y, x + w, y + h, step=2)
+        return int(np.count_nonzero(cm[sub > 0])) / n
 
     def _finish(self, hsv: np.ndarray | None, out: np.ndarray, blobs: dict[int, Blob]) -> np.ndarray:
         p = self.params
@@ -230,7 +330,7 @@ class Labeller:
         seeded model, so a run of bad frames cannot drag the model onto the background.
         """
         p = self.params
-        for side, base in ((LEFT, self.model.left), (RIGHT, self.model.right)):
+        for side, base in ((LEFT, self.base_ranges[0]), (RIGHT, self.base_ranges[1])):
             if side not in blobs:
                 continue
             (x, y, w, h), _ = blobs[side]
@@ -284,6 +384,10 @@ class _Metres:
             return self.window[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
         return depth_from_uint16(self.raw[y0:y1, x0:x1], self.unit_m)  # a GrabCut box grew past the window
 
+
+#: a rival blob of at least this fraction of the chosen one's pixels makes the labeller
+#: compare them by their pixels in the centre of the glove's hue interval (Labeller._core_component)
+_RIVAL_CHECK = 0.3
 
 #: --refine depth: the blob's median depth comes from a histogram of 1 mm bins over 0-16.384 m
 #: (a cv2 call that releases the GIL, unlike np.median; 1 mm against a 10 cm tolerance)
