@@ -120,3 +120,12 @@ def _fit_frame(est: PSOEstimator, shard, i: int, frame: int, stats: dict) -> dic
 
 
 __all__ = ["HAND_LABELS", "PRESETS", "fit_shards", "make_config"]
+
+
+def is_shard_input(path: str | Path) -> bool:
+    """True for a seg shard, a manifest or a folder holding shards; False for anything else
+    (a recording, a depth PNG folder: the demo's inputs)."""
+    p = Path(path)
+    if p.is_dir():
+        return (p / "manifest.json").is_file() or any(p.glob("*.h5"))
+    return p.suffix == ".h5" or p.name == "manifest.json"

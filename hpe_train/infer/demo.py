@@ -29,6 +29,7 @@ class DemoOptions:
     pose_model: str | None = None
     estimator: str = "network"
     fit_preset: str = "refined"
+    fit_config: object = None  # a hpe_train.fit FitConfig for --estimator pso (None: fit_preset's)
     backend: str = "torch"
     smooth: bool = False
     depth_scale: float | None = None
@@ -82,7 +83,8 @@ def _pso_estimator(opts: DemoOptions):
 
     if opts.pose_model:
         raise ConfigError("--pose-model does not apply to --estimator pso (it fits the hand model, no network)")
-    return PSOEstimator(make_config(opts.fit_preset)), {"model": "pso", "preset": opts.fit_preset}
+    cfg = opts.fit_config if opts.fit_config is not None else make_config(opts.fit_preset)
+    return PSOEstimator(cfg), {"model": "pso", "preset": opts.fit_preset}
 
 
 def check_options(opts: DemoOptions) -> None:

@@ -116,6 +116,24 @@ def test_pso_estimator_in_the_demo(depth_folder, ckpts, tmp_path, capsys):
     assert not (tmp_path / "bad" / "joints.jsonl").exists()
 
 
+def test_fit_command_on_a_depth_folder(depth_folder, ckpts, tmp_path, capsys):
+    """`hpe-train fit` takes what the demo takes: HandSeg finds the hands, the fit (with the
+    command's options) estimates them; joints.jsonl in the demo's layout, no video."""
+    out = tmp_path / "fit"
+    base = ["fit", str(depth_folder), "--seg-model", str(ckpts["seg"]), "--quiet"]
+    assert run_app(app, [*base, "-o", str(out), "--intrinsics", "241.42,241.42,160,120", "--preset", "thesis",
+                         "--iterations", "2"]) == 0
+    recs = read_jsonl(out / "joints.jsonl")
+    assert [r["frame"] for r in recs] == [0, 1, 2, 3] and all(r["hands"] or r["failure"] for r in recs)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["estimator"] == "pso" and s["models"]["pose"] == {"model": "pso", "preset": "thesis"}
+    assert not (out / "overlay.mp4").exists()
+    capsys.readouterr()
+    assert run_app(app, [*base, "-o", str(tmp_path / "bad")]) == 2  # a depth folder needs intrinsics
+    err = capsys.readouterr().err.strip()
+    assert "--intrinsics" in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
 def test_pso_estimator_on_a_segmented_hand_is_bounded(right_hand):
     """The PSO fitter behind the demo's pipeline (the true mask stands in for HandSeg)."""
     from hpe_train.fit.estimator import PSOEstimator
