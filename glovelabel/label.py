@@ -105,8 +105,10 @@ class LabelParams:
 
     @classmethod
     def from_dict(cls, d: dict) -> "LabelParams":
+        """The parameters a shard or run record holds. One written before ``colour`` existed
+        was labelled with the seeded box, so that is what it gets, not today's default."""
         names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+        return cls(**{"colour": "box", **{k: v for k, v in d.items() if k in names}})
 
 
 class Labeller:
@@ -292,7 +294,7 @@ class Labeller:
         hue units off the glove passes the range near its edge; the glove fills its centre),
         and the other's pixels. Window pixels as :meth:`_glove_blob`'s; the rare path."""
         x0, y0, x1, y1 = box
-        comps = list(masks.components(blurred, _RIVAL_CHECK * rival))
+        comps = list(masks.components(blurred, max(self.params.min_area_px, _RIVAL_CHECK * rival)))
         if len(comps) < 2:
             return blob, rival
         cm = self._core_mask(side, rgb, i420, shape, x0, y0, x1, y1)

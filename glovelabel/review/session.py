@@ -85,6 +85,7 @@ class ReviewSession:
         self._order = list(range(len(self.frames)))
         self._suspicion: dict[FrameRef, Suspicion] = {}
         self._stats: dict[FrameRef, tuple[HandStats, HandStats]] = {}
+        self._ingest_flags: dict[int, list | None] = {}  # shard -> frame_flags of its quality rows
         self.verdict_times: list[float] = []
         self.last_rejected: FrameRef | None = None
         self._stroke: _Stroke | None = None
@@ -237,21 +238,25 @@ class ReviewSession:
         for s, st in enumerate(self.shards):
             refs = [FrameRef(s, i) for i in range(st.n_frames)]
             scores = score_frames([self._stats[r] for r in refs], (st.shard.height, st.shard.width),
-                                  self._quality_flags(st))
+                                  self._quality_flags(s))
             for ref, sus in zip(refs, scores, strict=True):
                 self._suspicion[ref] = sus
         return dict(self._suspicion)
 
-    def _quality_flags(self, st) -> list | None:
-        """Per frame of shard state ``st``: the ingest's quality findings as suspicion terms
-        (glovelabel.quality.frame_flags), for frames still unreviewed (an edit or a decision
-        supersedes what ingest saw); None for a shard without quality rows."""
+    def _quality_flags(self, s: int) -> list | None:
+        """Per frame of shard ``s``: the ingest's quality findings as suspicion terms
+        (glovelabel.quality.frame_flags; the rows read once per session), for frames still
+        unreviewed (an edit or a decision supersedes what ingest saw); None for a shard
+        without quality rows."""
         from glovelabel.quality import frame_flags
 
-        q = st.shard.quality()
-        if q is None:
+        st = self.shards[s]
+        if s not in self._ingest_flags:
+            q = st.shard.quality()
+            self._ingest_flags[s] = None if q is None else frame_flags(q, st.shard.source_index)
+        flags = self._ingest_flags[s]
+        if flags is None:
             return None
-        flags = frame_flags(q, st.shard.source_index)
         return [f if int(st.status[i]) == int(Status.UNREVIEWED) else [] for i, f in enumerate(flags)]
 
     def suspicion(self, ref: FrameRef | None = None) -> Suspicion:
@@ -259,7 +264,9 @@ class ReviewSession:
         ref = ref or self.current
         refs = [r for r in (self.neighbour(ref, -1), ref, self.neighbour(ref, 1)) if r is not None]
         st = self.shards[ref.shard].shard
-        return score_frames([self.stats(r) for r in refs], (st.height, st.width))[refs.index(ref)]
+        flags = self._quality_flags(ref.shard)  # as the queue sees them (suspicion_scores)
+        extra = None if flags is None else [flags[r.index] for r in refs]
+        return score_frames([self.stats(r) for r in refs], (st.height, st.width), extra)[refs.index(ref)]
 
     # -- changing (every change is one undoable step) -----------------------------------------
     def _frame_state(self, ref: FrameRef, with_labels: bool) -> FrameState:

@@ -153,11 +153,19 @@ class Shard:
         if DATASET not in f:
             return None
         d = f[DATASET]
-        data = d[:]
         try:
+            data = d[:]
             names = json.loads(attr_str(d.attrs.get("columns", "[]")))
+        except OSError as e:
+            raise ShardError(self.path, f"'{DATASET}' data unreadable ({' '.join(str(e).split())[:100]})") from None
         except ValueError:
             names = []
+        if not (isinstance(names, list) and all(isinstance(c, str) for c in names)):
+            names = []
+        if (data.ndim != 2 or len(data) != self.n_frames or not np.issubdtype(data.dtype, np.number)
+                or (names and data.shape[1] != len(names))):
+            raise ShardError(self.path, f"malformed '{DATASET}' dataset: shape {data.shape} {data.dtype}, "
+                                        f"expected ({self.n_frames}, {len(names) or len(COLUMNS)}) numbers")
         if list(names) == list(COLUMNS):
             return data.astype(np.float32)
         out = np.full((len(data), len(COLUMNS)), np.nan, np.float32)

@@ -455,3 +455,10 @@ def test_depth_snap_median_bin_equals_one_cumsum_over_all_bins():
         med = (int(np.searchsorted(cum, cum[-1] / 2.0)) + 0.5) * 16.384 / 16384
         want = cv2.bitwise_and(m, cv2.inRange(d, med - 0.1, med + 0.1))
         assert np.array_equal(got, want), trial
+
+
+def test_params_of_a_shard_from_before_the_colour_option_keep_the_box():
+    from glovelabel.label import LabelParams
+
+    assert LabelParams.from_dict({"median_ksize": 5}).colour == "box"  # what labelled it then
+    assert LabelParams.from_dict(LabelParams().to_dict()) == LabelParams()  # a new shard: as written

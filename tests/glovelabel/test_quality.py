@@ -167,3 +167,24 @@ def test_a_blob_at_the_edge_of_the_glove_hue_is_dropped_and_recorded():
     assert (lab == 1).any() and np.isnan(q[COL["left_core"]])
     # the seeded box (§3.2) has no such check
     assert (Labeller(MODEL, LabelParams(colour="box")).label(rgb, depth) == 1).sum() > 0.5 * (truth == 1).sum()
+
+
+def test_a_malformed_quality_dataset_is_one_clear_line(tmp_path):
+    import h5py
+
+    from glovelabel.errors import ShardError
+    from glovelabel.quality import DATASET
+
+    rows = _table(3)
+    depth, lab = np.full((8, 10), 0.6, np.float32), np.zeros((8, 10), np.uint8)
+    rgb = np.zeros((8, 10, 3), np.uint8)
+    with ShardWriter(tmp_path / "q.h5", _meta()) as w:
+        for i in range(3):
+            w.append_encoded(w.encoder.encode(depth, lab, rgb, i, i / 30, quality=rows[i]))
+    with h5py.File(tmp_path / "q.h5", "r+") as f:
+        cols = f[DATASET].attrs["columns"]
+        del f[DATASET]
+        f.create_dataset(DATASET, data=np.zeros((2, len(COLUMNS)), np.float32))  # one row short
+        f[DATASET].attrs["columns"] = cols
+    with open_shard(tmp_path / "q.h5") as sh, pytest.raises(ShardError, match="malformed 'quality' dataset"):
+        sh.quality()
