@@ -63,7 +63,13 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_ingest_speed import make_recording
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench_ingest_ab_"))
+    with tempfile.TemporaryDirectory(prefix="bench_ingest_ab_") as d:  # the outputs; removed at the end
+        compare(args, Path(d), make_recording)
+
+
+def compare(args, tmp: Path, make_recording) -> None:
+    """The paired rounds of every ``--frames`` length; ingest outputs under ``tmp``, the
+    recordings under ``--workdir`` (kept for the next run) or ``tmp``."""
     workdir = args.workdir or tmp
     workdir.mkdir(parents=True, exist_ok=True)
     for n in (int(v) for v in args.frames.split(",")):
