@@ -55,6 +55,16 @@ def checkpoint_task(path: str | os.PathLike, payload: dict) -> str:
         raise TrainingError(f"{path}: checkpoint is for model {name!r}, which this version does not know") from None
 
 
+def dequantize(state: dict, scales: dict) -> dict:
+    """A model state with every int8 tensor named in ``scales`` back in float32: ``q * scale``
+    per output channel (dim 0), the inverse of the shipped int8 form (hpe_train.infer.weights)."""
+    out = dict(state)
+    for k, scale in scales.items():
+        q = state[k]
+        out[k] = q.float() * scale.float().reshape(-1, *([1] * (q.dim() - 1)))
+    return out
+
+
 def load_model(path: str | os.PathLike, task: str, device: torch.device | str = "cpu"):
     """Rebuild the model checkpoint ``path`` was trained as, load its weights, eval mode;
     returns (model, payload). ``task`` ("seg" or "pose") is what the caller needs: a
@@ -70,7 +80,7 @@ def load_model(path: str | os.PathLike, task: str, device: torch.device | str = 
                             f"{TASK_NAMES.get(task, task)} one")
     model = create_model(name)
     try:
-        model.load_state_dict(payload["model_state"])
+        model.load_state_dict(dequantize(payload["model_state"], payload.get("quant_scales") or {}))
     except (RuntimeError, KeyError) as e:
         raise TrainingError(f"{path}: weights do not fit {name}: {' '.join(str(e).split())[:200]}") from None
     return model.to(device).eval(), payload

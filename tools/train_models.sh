@@ -8,9 +8,9 @@
 #         on held-out recordings (other seeds) against the ground truth
 #   pose: hpe_train.synth_msra --views wide (right hands, palm and back towards the camera) ->
 #         import-msra, plus hpe_train.pose.scenedata (every hand of rendered recordings, left ones
-#         mirrored) -> hpe-train pose train crossinfomobilenet-640 on both, one subject of each
+#         mirrored) -> hpe-train pose train $POSE_MODEL (crossinfomobilenet-128) on both, one subject of each
 #         held out
-#   then: hpe_train.infer.weights ship: fp16 weights + models/<name>.json card data (sha256)
+#   then: hpe_train.infer.weights ship: fp16 (seg) or int8 (pose) weights + models/<name>.json cards (sha256)
 #
 # Sizing (env): SEG_TRAIN_RECORDINGS=24 SEG_TEST_RECORDINGS=4 SEG_FRAMES=60 SEG_EPOCHS=75
 #   POSE_SUBJECTS=8 POSE_GESTURES=17 POSE_FRAMES=20 POSE_SCENES=20 POSE_SCENE_FRAMES=60
@@ -31,6 +31,7 @@ POSE_SUBJECTS=${POSE_SUBJECTS:-8}
 POSE_GESTURES=${POSE_GESTURES:-17}
 POSE_FRAMES=${POSE_FRAMES:-20}
 POSE_EPOCHS=${POSE_EPOCHS:-10}
+POSE_MODEL=${POSE_MODEL:-crossinfomobilenet-128}
 POSE_SCENES=${POSE_SCENES:-20}
 POSE_SCENE_FRAMES=${POSE_SCENE_FRAMES:-60}
 POSE_MAX_TRAIN_FRAMES=${POSE_MAX_TRAIN_FRAMES:-2500}
@@ -84,9 +85,9 @@ pose_chain() {
   test_subject="$test_subject,S$((POSE_SCENES - 1))"
   if [ ! -f "$run/done.json" ]; then
     local resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
-    echo "== pose train crossinfomobilenet-640 ($POSE_EPOCHS epochs, $test_subject held out) -> $run"
+    echo "== pose train $POSE_MODEL ($POSE_EPOCHS epochs, $test_subject held out) -> $run"
     $HT pose train --data "$DATA/pose-mix" --out "$run" --test-subjects "$test_subject" \
-      --model crossinfomobilenet-640 --epochs "$POSE_EPOCHS" --batch-size 16 \
+      --model "$POSE_MODEL" --epochs "$POSE_EPOCHS" --batch-size 16 \
       --max-train-frames "$POSE_MAX_TRAIN_FRAMES" --threads "$THREADS" --workers 0 --device cpu \
       --no-progress "${resume[@]}"
   fi
@@ -107,7 +108,7 @@ fi
   $PY -m hpe_train.infer.weights ship "$RUNS/handseg-8/last.pt" "$OUT/handseg-8.pt" --task seg \
     --run "$RUNS/handseg-8" --eval "$RUNS/handseg-8/eval/report.json"
 [ -f "$RUNS/pose/done.json" ] && \
-  $PY -m hpe_train.infer.weights ship "$RUNS/pose/last.pt" "$OUT/crossinfomobilenet-640.pt" --task pose \
+  $PY -m hpe_train.infer.weights ship "$RUNS/pose/last.pt" "$OUT/$POSE_MODEL.pt" --task pose --weights int8 \
     --run "$RUNS/pose" --eval "$RUNS/pose/eval.json"
 $PY -m hpe_train.infer.weights cards "$OUT"
 echo "models in $OUT/ (cards: $OUT/README.md, data in $OUT/*.json)"

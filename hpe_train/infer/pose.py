@@ -4,7 +4,7 @@ The network was trained on RIGHT hands (MSRA15 and the synthetic MSRA-format dat
 hand is mirrored in and out: its depth is flipped left-right (the image of the point
 (-x, y, z) under intrinsics with cx' = W - 1 - cx), the joints come back with x negated.
 
-    est = NetworkPoseEstimator("models/crossinfomobilenet-640.pt")
+    est = NetworkPoseEstimator("models/crossinfomobilenet-128.pt")
     e = est.estimate(depth_m, hand_mask, intrinsics, "left")    # -> HandEstimate
 
 ``estimate`` has the interface of :class:`hpe_train.fit.estimator.PSOEstimator`

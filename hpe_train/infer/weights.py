@@ -1,13 +1,15 @@
-"""The shipped models (``models/`` at the repository root): slim fp16 checkpoints and their cards.
+"""The shipped models (``models/`` at the repository root): slim checkpoints and their cards.
 
 ``ship(src, dest, task, ...)`` turns a training checkpoint into the file that ships: the same
 checkpoint format (so :func:`hpe_train.checkpoint.load_model` reads it, refusing the other
-task), only the model's weights (floating-point tensors stored as float16, halving the size;
-they load back into the float32 model), the config, and no optimiser state. Beside it goes
+task), only the model's weights (floating-point tensors stored as float16, halving the size, or
+conv / linear weights as int8 with a scale per output channel, a quarter; they load back into
+the float32 model), the config, and no optimiser state. Beside it goes
 ``<name>.json``: the model card's data (sha256 of the file, size, the run's recipe and wall
 time, the held-out scores). ``default_model(task)`` is where the demo finds the shipped file.
 
-Run as ``python -m hpe_train.infer.weights ship SRC DEST --task seg|pose [--run RUN] [--eval JSON]``;
+Run as ``python -m hpe_train.infer.weights ship SRC DEST --task seg|pose [--run RUN] [--eval JSON]
+[--weights float16|int8]``;
 ``python -m hpe_train.infer.weights cards`` writes ``models/README.md`` from the JSON cards.
 """
 
@@ -28,7 +30,7 @@ from hpe_train.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_mod
 #: The folder the shipped models live in (repository root / models).
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 #: The shipped file of each task.
-DEFAULT_FILES = {"seg": "handseg-8.pt", "pose": "crossinfomobilenet-640.pt"}
+DEFAULT_FILES = {"seg": "handseg-8.pt", "pose": "crossinfomobilenet-128.pt"}
 
 
 def default_model(task: str) -> Path:
@@ -48,26 +50,51 @@ def sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def slim_payload(payload: dict) -> dict:
-    """The shipped form of a checkpoint payload: format tags, config, fp16 model weights."""
-    state = {k: (v.half() if v.is_floating_point() else v) for k, v in payload["model_state"].items()}
-    return {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, "config": payload["config"],
-            "model_state": state, "epoch": payload.get("epoch"), "weights_dtype": "float16"}
+WEIGHT_DTYPES = ("float16", "int8")
+
+
+def _int8(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Symmetric per-output-channel int8 of a conv / linear weight: (q int8, scale (out,) fp32)."""
+    amax = w.detach().float().reshape(w.shape[0], -1).abs().amax(dim=1).clamp_min(1e-12)
+    scale = amax / 127.0
+    q = torch.round(w.float() / scale.reshape(-1, *([1] * (w.dim() - 1)))).clamp(-127, 127).to(torch.int8)
+    return q, scale
+
+
+def slim_payload(payload: dict, weights: str = "float16") -> dict:
+    """The shipped form of a checkpoint payload: format tags, config, the model weights as
+    float16, or (``weights="int8"``) conv and linear weights as int8 with a float32 scale per
+    output channel (``quant_scales``) and the rest as float16: a quarter of float32's bytes,
+    dequantised by :func:`hpe_train.checkpoint.load_model`."""
+    if weights not in WEIGHT_DTYPES:
+        raise ValueError(f"weights must be one of {WEIGHT_DTYPES}, got {weights!r}")
+    state, scales = {}, {}
+    for k, v in payload["model_state"].items():
+        if weights == "int8" and v.is_floating_point() and v.dim() >= 2:
+            state[k], scales[k] = _int8(v)
+        else:
+            state[k] = v.half() if v.is_floating_point() else v
+    out = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, "config": payload["config"],
+           "model_state": state, "epoch": payload.get("epoch"), "weights_dtype": weights}
+    if scales:
+        out["quant_scales"] = scales
+    return out
 
 
 def ship(src: str | os.PathLike, dest: str | os.PathLike, task: str, run: str | os.PathLike | None = None,
-         eval_json: str | os.PathLike | None = None) -> dict:
-    """Write the slim fp16 copy of checkpoint ``src`` to ``dest`` and the card data to
-    ``dest`` with suffix .json; check the copy loads as ``task``. Returns the card dict."""
+         eval_json: str | os.PathLike | None = None, weights: str = "float16") -> dict:
+    """Write the slim copy (``weights``: float16 or int8, see :func:`slim_payload`) of
+    checkpoint ``src`` to ``dest`` and the card data to ``dest`` with suffix .json; check the
+    copy loads as ``task``. Returns the card dict."""
     load_model(src, task)  # refuses a checkpoint of the other task before anything is written
     payload = read_checkpoint(src)
     dest = Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(dest) as tmp:
-        torch.save(slim_payload(payload), tmp)
+        torch.save(slim_payload(payload, weights), tmp)
     load_model(dest, task)
     card = {"file": dest.name, "task": task, "model": payload["config"]["model"], "sha256": sha256(dest),
-            "bytes": dest.stat().st_size, "weights_dtype": "float16", "epoch": payload.get("epoch"),
+            "bytes": dest.stat().st_size, "weights_dtype": weights, "epoch": payload.get("epoch"),
             "config": payload["config"]}
     if run is not None:
         run = Path(run)
@@ -160,6 +187,8 @@ def main(argv: list[str]) -> int:
     s.add_argument("--task", choices=("seg", "pose"), required=True)
     s.add_argument("--run")
     s.add_argument("--eval")
+    s.add_argument("--weights", choices=WEIGHT_DTYPES, default="float16",
+                   help="float16 (default) or int8 conv/linear weights with a scale per output channel")
     c = sub.add_parser("cards")
     c.add_argument("models_dir", nargs="?", default=str(MODELS_DIR))
     a = ap.parse_args(argv)
@@ -167,7 +196,7 @@ def main(argv: list[str]) -> int:
         if a.cmd == "cards":
             print(f"wrote {write_cards(a.models_dir)}")
             return 0
-        card = ship(a.src, a.dest, a.task, a.run, a.eval)
+        card = ship(a.src, a.dest, a.task, a.run, a.eval, a.weights)
     except GloveLabelError as e:
         print_error(str(e))
         return 2

@@ -17,7 +17,7 @@ over frames where the hand is visible with enough points. Variants:
 Usage: PYTHONPATH=. .venv/bin/python tools/bench/bench_fit.py [--sequences 3] [--frames 30]
        [--variants thesis,refined] [--threads 1] [--first-seed 100] [--markdown]
 
-  network: ...    the pose network (--network, default the shipped CrossInfoMobileNet-640) on
+  network: ...    the pose network (--network, default the shipped pose model) on
                   the same frames and masks, one thread (no scale: it has none)
 """
 
@@ -37,8 +37,9 @@ from glovelabel.camera import Intrinsics  # noqa: E402
 from glovelabel.synth.hand import HandShape  # noqa: E402
 from glovelabel.synth.scene import SyntheticSequence  # noqa: E402
 from hpe_train.fit import FitConfig, PSOEstimator, Weights  # noqa: E402
+from hpe_train.infer.weights import DEFAULT_FILES, MODELS_DIR  # noqa: E402
 
-SHIPPED_POSE = Path(__file__).resolve().parents[2] / "models" / "crossinfomobilenet-640.pt"
+SHIPPED_POSE = MODELS_DIR / DEFAULT_FILES["pose"]
 INTR = Intrinsics(241.42, 241.42, 160.0, 120.0, 320, 240)
 TIPS = [4, 8, 12, 16, 20]
 TRUE_SCALES: list[float] = []

@@ -16,6 +16,7 @@ from glovelabel.cliutil import run_app
 from hpe_train.cli import app
 from hpe_train.infer.jsonl import read_jsonl
 from hpe_train.infer.score import score
+from hpe_train.infer.weights import DEFAULT_FILES, default_model
 
 ROOT = Path(__file__).resolve().parents[3]
 REAL = ROOT.parent / "shared" / "data" / "real"
@@ -30,7 +31,8 @@ ALIGNED_ERROR_MAX_MM = 45.0
 MODELS = ROOT / "models"
 
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not (MODELS / "handseg-8.pt").is_file(), reason="models/ not built (make models)")]
+              pytest.mark.skipif(not all((MODELS / f).is_file() for f in DEFAULT_FILES.values()),
+                                 reason="models/ not built (make models)")]
 
 REAL_INPUTS = [
     ("azure-kinect-pyk4a/recording.mkv", []),
@@ -75,7 +77,7 @@ def test_shipped_pose_beats_the_mean_pose_on_exact_masks():
 
     intr = DEFAULT_INTRINSICS.resized(320, 240)
     seq = SyntheticSequence("easy", 7, 75, intr)
-    est = NetworkPoseEstimator(MODELS / "crossinfomobilenet-640.pt", threads=1)
+    est = NetworkPoseEstimator(default_model("pose"), threads=1)
     for side, lab in (("left", 1), ("right", 2)):
         pred, true = [], []
         for i in range(0, 75, 3):

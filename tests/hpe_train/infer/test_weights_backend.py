@@ -33,6 +33,27 @@ def test_ship_writes_fp16_that_loads_as_its_task(ckpts, tmp_path):
     assert not (tmp_path / "p.pt").exists()
 
 
+def test_ship_int8_quarter_size_and_close_outputs(ckpts, tmp_path):
+    """int8 conv / linear weights (a scale per output channel) load back into the float model;
+    the pose network's outputs stay close to the float32 checkpoint's."""
+    f16, i8 = tmp_path / "f16.pt", tmp_path / "i8.pt"
+    ship(ckpts["pose"], f16, "pose")
+    card = ship(ckpts["pose"], i8, "pose", weights="int8")
+    assert card["weights_dtype"] == "int8" and i8.stat().st_size < 0.6 * f16.stat().st_size
+    payload = torch.load(i8, weights_only=True)
+    q = {k for k, v in payload["model_state"].items() if v.dtype == torch.int8}
+    assert q and q == set(payload["quant_scales"])
+    assert all(payload["model_state"][k].dim() >= 2 for k in q)
+    a, _ = load_model(ckpts["pose"], "pose")
+    b, _ = load_model(i8, "pose")
+    assert all(v.dtype == torch.float32 for v in b.state_dict().values() if v.is_floating_point())
+    x = torch.rand(2, 1, 96, 96) * 2 - 1
+    with torch.no_grad():
+        ja, jb = a(x)["joints"], b(x)["joints"]
+    assert torch.isfinite(jb).all()
+    assert float((ja - jb).abs().max()) <= 0.05 * max(1.0, float(ja.abs().max()))
+
+
 def test_onnx_matches_torch(ckpts, right_hand):
     depth, _, _, _ = right_hand
     t = HandSegPredictor(ckpts["seg"], backend="torch")
