@@ -24,7 +24,7 @@ if not REAL.is_dir():
     REAL = Path("/work/shared/data/real")
 SAMPLE = ROOT / "datasets" / "sample"
 # Bounds on the bundled sample, from the shipped models' measured figures (docs/models.md:
-# detection 0.89 / 0.83, mean joint error 51 / 68 mm, centroid-aligned 28 / 36 mm) with margin.
+# detection 0.89 / 0.83, mean joint error 52 / 63 mm, centroid-aligned 30 / 33 mm) with margin.
 DETECTION_MIN = 0.75
 MEAN_ERROR_MAX_MM = 85.0
 ALIGNED_ERROR_MAX_MM = 45.0
@@ -69,7 +69,7 @@ def test_sample_hands_found_and_joints_bounded(tmp_path):
 def test_shipped_pose_beats_the_mean_pose_on_exact_masks():
     """The pose network alone, on the sample's scene (tools/make_sample.py: easy, seed 7) at
     320x240 with the renderer's exact hand masks: its centroid-aligned error is below that of the
-    mean pose of the very frames it is scored on (measured 19 / 27 mm against 24 / 35 mm)."""
+    mean pose of the very frames it is scored on (measured 22 / 26 mm against 24 / 34 mm)."""
     import numpy as np
 
     from glovelabel.synth.scene import DEFAULT_INTRINSICS, SyntheticSequence
